@@ -1,0 +1,1 @@
+"""ODIN ground station: optimal thrust planner, mission runner and reports."""

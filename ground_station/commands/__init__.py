@@ -1,0 +1,1 @@
+"""Subcommands of ``odin-gs``: each module defines ``register(subparsers)`` and sets ``func``."""

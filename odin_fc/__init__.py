@@ -1,0 +1,1 @@
+"""ODIN flight controller: the onboard executor (firmware in the loop)."""

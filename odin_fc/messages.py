@@ -1,0 +1,109 @@
+"""Typed messages exchanged by the flight-controller stages (like PX4 uORB topics).
+
+The pipeline is one-way: sensors → estimator → executor → allocator → thruster driver → CAN.
+Each stage reads the messages of the stage before it and publishes its own; no stage reaches
+into another's internals. Messages are small frozen dataclasses with a timestamp in seconds of
+the vehicle clock (simulated time in SITL).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from odin_fc.model.params import FloatArray
+
+
+class Mode(IntEnum):
+    """Executor modes; the value is the MAVLink custom_mode shown in HEARTBEAT."""
+
+    DISARMED = 0
+    ARMED = 1
+    DIVE = 2
+    SETTLE = 3
+    PLAYBACK = 4
+    PLAN_END_HOLD = 5
+    SURFACE = 6
+    ABORT = 7
+    FAULT_HOLD = 8
+
+
+@dataclass(frozen=True)
+class SensorSample:
+    """One set of onboard sensor readings (what the vehicle can measure, not the truth)."""
+
+    time: float
+    depth: float | None = None  # m, positive down, from the pressure sensor
+    pressure: float | None = None  # Pa, absolute
+    gyro: FloatArray | None = None  # rad/s, body (p, q, r)
+    accel: FloatArray | None = None  # m/s², body specific force
+    attitude: FloatArray | None = None  # rad, (roll, pitch, yaw) from the attitude reference (AHRS)
+
+
+@dataclass(frozen=True)
+class ThrusterStatus:
+    """Telemetry of one ESC, decoded from its CAN status frame."""
+
+    time: float
+    thruster: int  # 1..8
+    thrust: float  # N, measured/estimated by the ESC
+    rpm: float
+    current: float  # A
+    temperature: float  # °C
+    fault_flags: int
+    counter: int
+
+
+@dataclass(frozen=True)
+class StateEstimate:
+    """The estimator's output: the 12-state χ and its 1-sigma uncertainty."""
+
+    time: float
+    state: FloatArray  # (x, y, z, φ, θ, ψ, u, v, w, p, q, r)
+    sigma: FloatArray  # 12, standard deviations
+    horizontal_dead_reckoned: bool = True  # x, y have no onboard sensor: integrated from the model
+
+
+@dataclass(frozen=True)
+class WrenchRequest:
+    """Closed-loop request: a body wrench (surge, sway, heave, roll, pitch, yaw) for the allocator."""
+
+    time: float
+    wrench: FloatArray  # 6
+
+
+@dataclass(frozen=True)
+class ThrustRequest:
+    """Open-loop request: the eight thrusts straight from the plan (N, thruster 1..8 order)."""
+
+    time: float
+    thrust: FloatArray  # 8
+
+
+@dataclass(frozen=True)
+class ThrustCommand:
+    """The allocator's output, what the thruster driver sends: 8 thrusts and the arm flag."""
+
+    time: float
+    thrust: FloatArray  # 8, N, within bounds, unusable thrusters at 0
+    armed: bool
+    saturated: tuple[bool, ...] = field(default=(False,) * 8)
+    residual: float = 0.0  # |requested − achieved| wrench norm, when a wrench was requested
+
+
+@dataclass(frozen=True)
+class ExecutorStatus:
+    """Mode and mission progress, for telemetry and logs."""
+
+    time: float
+    mode: Mode
+    plan_id: int | None
+    plan_progress: float  # seconds into playback
+    reason: str = ""
+
+
+def zeros(n: int) -> FloatArray:
+    """A fresh float vector of zeros (messages must not share mutable arrays)."""
+    return np.zeros(n, dtype=float)

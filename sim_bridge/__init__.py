@@ -1,0 +1,1 @@
+"""ODIN SITL bridge: the simulated vehicle (dynamics, ESCs, sensors, faults)."""
