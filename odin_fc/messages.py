@@ -107,3 +107,42 @@ class ExecutorStatus:
 def zeros(n: int) -> FloatArray:
     """A fresh float vector of zeros (messages must not share mutable arrays)."""
     return np.zeros(n, dtype=float)
+
+
+# --- Operator side: what the ground link hands to the executor, and what it reports back ---------
+
+
+class CommandKind(IntEnum):
+    """Operator commands the executor understands (arrive over MAVLink COMMAND_LONG)."""
+
+    ARM = 1
+    DISARM = 2
+    START_MISSION = 3  # dive, settle, then play the stored plan
+    ABORT = 4  # thrusters to zero from any state: the vehicle surfaces by buoyancy
+    RESUME_PLAYBACK = 5  # after a replan upload in FAULT_HOLD
+
+
+@dataclass(frozen=True)
+class OperatorCommand:
+    """One operator command; ``reply`` is filled by the executor (accepted, and why not)."""
+
+    time: float
+    kind: CommandKind
+    source: str = "mavlink"
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """The executor's answer to an :class:`OperatorCommand`."""
+
+    accepted: bool
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class VehicleEvent:
+    """Something worth telling the operator (mode change, fault detected, plan rejected...)."""
+
+    time: float
+    severity: int  # MAV_SEVERITY: 0 emergency .. 6 info
+    text: str

@@ -51,12 +51,22 @@ class VehicleParams:
     current_per_newton_positive: float  # A per N when gamma >= 0
     tmin_reference: float  # fully actuated minimum time that defines T = cT * Tmin
     junction_duration: float  # default STPP junction length, seconds
+    water_density: float  # kg/m³, for the pressure-to-depth conversion
+    surface_pressure: float  # Pa, atmospheric pressure at the water surface
     sha256: str  # hash of the parameter file, stamped into every plan
 
     @property
     def net_weight(self) -> float:
         """m g - rho g V: negative, because ODIN is positively buoyant."""
         return self.mass * self.gravity - self.buoyancy_force
+
+    def depth_from_pressure(self, pressure: float) -> float:
+        """Depth in metres (positive down) from an absolute pressure in pascals."""
+        return (pressure - self.surface_pressure) / (self.water_density * self.gravity)
+
+    def pressure_at_depth(self, depth: float) -> float:
+        """Absolute pressure in pascals at ``depth`` metres below the surface."""
+        return self.surface_pressure + self.water_density * self.gravity * depth
 
     def current(self, thrust: FloatArray | float) -> FloatArray:
         """Current in amperes drawn by thrusters producing ``thrust`` newtons (elementwise)."""
@@ -130,6 +140,7 @@ def parse_params(text: str) -> VehicleParams:
         raise ParameterError("vehicle parameters: thrust_min must be < 0 < thrust_max")
     mass = _scalar(raw, "mass")
     ref = raw.get("reference", {})
+    env = raw.get("environment", {})
     return VehicleParams(
         gravity=_scalar(raw, "gravity"),
         mass=mass,
@@ -148,6 +159,8 @@ def parse_params(text: str) -> VehicleParams:
         current_per_newton_positive=_scalar(thr, "current_per_newton_positive"),
         tmin_reference=_scalar(ref, "tmin_fully_actuated"),
         junction_duration=_scalar(ref, "junction_duration"),
+        water_density=_scalar(env, "water_density"),
+        surface_pressure=_scalar(env, "surface_pressure"),
         sha256=hashlib.sha256(text.encode()).hexdigest(),
     )
 
