@@ -1,0 +1,85 @@
+"""The small interface between the flight controller and its ground link (MAVLink on ODIN).
+
+The application loop (odin_fc/app.py) owns one object implementing :class:`GroundLink`. Once per
+control tick it calls :meth:`GroundLink.poll` to collect operator commands and
+:meth:`GroundLink.publish` to hand over the latest telemetry. The link decides what to stream and
+when; it never reaches into the stages. Plans arrive through the link into a :class:`PlanSource`,
+and tunables through a :class:`ParameterSource`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from odin_fc.messages import (
+    CommandResult,
+    ExecutorStatus,
+    OperatorCommand,
+    SensorSample,
+    StateEstimate,
+    ThrustCommand,
+    ThrusterStatus,
+    VehicleEvent,
+)
+from odin_fc.plan import Plan
+
+
+@dataclass(frozen=True)
+class VehicleTelemetry:
+    """Everything the link may report, as of one control tick."""
+
+    time: float
+    status: ExecutorStatus
+    estimate: StateEstimate | None
+    sensors: SensorSample | None
+    command: ThrustCommand | None
+    thrusters: tuple[ThrusterStatus | None, ...]  # 8, None where no status frame arrived yet
+    consumed_charge: float  # A·s since arming, from ESC currents (the paper's criterion)
+    current: float  # A, total of the eight ESCs now
+    unusable_thrusters: tuple[int, ...] = ()
+    events: tuple[VehicleEvent, ...] = field(default=())  # new since the previous tick
+
+
+class PlanSource(Protocol):
+    """Where the executor finds the plan to fly (kept by the link's plan store)."""
+
+    def current(self) -> Plan | None:
+        """The stored, validated plan, or None."""
+        ...
+
+
+class ParameterSource(Protocol):
+    """Named float tunables (MAVLink PARAM_* names, at most 16 characters)."""
+
+    def names(self) -> list[str]:
+        """All parameter names, in a fixed order (that order is the MAVLink param_index)."""
+        ...
+
+    def get(self, name: str) -> float:
+        """Current value of a parameter; KeyError if unknown."""
+        ...
+
+    def set(self, name: str, value: float) -> float:
+        """Set a parameter (clamped or rejected per its definition); returns the value now in force."""
+        ...
+
+
+class GroundLink(Protocol):
+    """One ground link; MAVLink is the implementation, tests may use a fake."""
+
+    def poll(self, now: float) -> list[OperatorCommand]:
+        """Read what arrived since the last call; return the operator commands for the executor."""
+        ...
+
+    def reply(self, command: OperatorCommand, result: CommandResult) -> None:
+        """Answer a command returned by :meth:`poll` (COMMAND_ACK on MAVLink)."""
+        ...
+
+    def publish(self, telemetry: VehicleTelemetry) -> None:
+        """Hand over the latest telemetry; the link streams it at its own rates."""
+        ...
+
+    def close(self) -> None:
+        """Release sockets and files."""
+        ...
