@@ -101,8 +101,8 @@ def compare_playback(record: MissionRecord, params: VehicleParams | None = None)
     params = params or default_params()
     if record.playback_start is None:
         return None
-    end = record.playback_end if record.playback_end is not None else record.playback_start + record.plan.duration
-    end = min(end, record.playback_start + record.plan.duration)
+    plan_end = record.playback_start + record.plan.duration
+    end = plan_end if record.playback_end is None else min(record.playback_end, plan_end)
     mask = (record.truth_time >= record.playback_start - 1e-9) & (record.truth_time <= end + 1e-9)
     if mask.sum() < 2:
         return None
@@ -145,7 +145,7 @@ def figure_pose(cmp: PlaybackComparison, record: MissionRecord, path: Path) -> P
     for j, ax in enumerate(axes.T.flat):
         ax.plot(cmp.time, planned[:, j], color="tab:blue", ls="--", lw=1.2, label="planned")
         ax.plot(cmp.time, actual[:, j], color="tab:orange", lw=1.2, label="actual (truth)")
-        for t_fault, thruster, kind in record.faults:
+        for t_fault, _thruster, _kind in record.faults:
             if record.playback_start is not None:
                 ax.axvline(t_fault - record.playback_start, color="tab:red", lw=0.8, alpha=0.6)
         ax.set_ylabel(POSE_LABELS[j])

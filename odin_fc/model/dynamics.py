@@ -22,7 +22,7 @@ import numpy as np
 from odin_fc.model.params import N_STATES, N_THRUSTERS, FloatArray, VehicleParams, default_params
 
 
-def rotation_matrix(phi: Any, theta: Any, psi: Any) -> ca.SX | ca.MX:
+def rotation_matrix(phi: Any, theta: Any, psi: Any) -> Any:
     """Body-to-earth rotation R = Rz(ψ) Ry(θ) Rx(φ), for CasADi symbols or floats."""
     cf, sf = ca.cos(phi), ca.sin(phi)
     ct, st = ca.cos(theta), ca.sin(theta)
