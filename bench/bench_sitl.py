@@ -1,0 +1,192 @@
+"""SITL speed and real-time jitter.
+
+    python bench/bench_sitl.py            # full (60 s runs, 20 s real-time run), ~2-3 min
+    python bench/bench_sitl.py --quick    # short runs, for CI
+
+Cases (all on one machine, the numbers go to bench/results/sitl.json):
+
+1. ``sim-only``: the simulator against an inline scripted FC (pre-encoded command frames handed back
+   synchronously, no thread, no bus): the simulator's own cost per tick.
+2. ``stub-thread/<bus>``: the simulator against a scripted FC in a thread (the test stub).
+3. ``fc-thread/<bus>``: the simulator and the real flight controller (odin_fc.app) in a thread.
+4. ``fc-process``: the real flight controller as a separate process over python-can-remote.
+5. ``realtime``: real FC in a thread, paced at real time: control-loop jitter at 50 Hz.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))  # the scripted FC stub lives with the tests
+
+from test_sim_fcstub import ScriptedFC, hold  # noqa: E402
+
+from odin_fc.protocol.can.codec import SITL_SYNC_ID, encode, encode_thruster_command  # noqa: E402
+from sim_bridge.launcher import LaunchConfig, run_sitl  # noqa: E402
+from sim_bridge.simulator import SimConfig, Simulator  # noqa: E402
+
+THRUST = np.array([0.5, -3.0, -0.5, -3.0, 0.5, -3.0, -0.5, -3.0])
+
+
+class InlineFCBus(can.BusABC):
+    """A bus that *is* a scripted FC: on SITL_SYNC it queues pre-encoded commands and FC_SYNC."""
+
+    def __init__(self, ticks: int) -> None:
+        super().__init__(channel="inline")
+        self.channel_info = "inline scripted FC"
+        self._queue: deque[can.Message] = deque()
+        self._cmds = [[encode_thruster_command(i, float(THRUST[i - 1]), True, c) for i in range(1, 9)]
+                      for c in range(256)]
+        self._syncs = [encode("FC_SYNC", Tick=k) for k in range(ticks + 1)]
+        self._tick = 0
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.arbitration_id == SITL_SYNC_ID:
+            k = self._tick
+            self._tick += 1
+            self._queue.extend(self._cmds[k & 0xFF])
+            self._queue.append(self._syncs[k])
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return (self._queue.popleft() if self._queue else None), False
+
+
+def sim_only(duration: float) -> dict[str, Any]:
+    sim_cfg = SimConfig(duration=duration, seed=1)
+    ticks = round(duration / sim_cfg.period)
+    bus = InlineFCBus(ticks)
+    sim = Simulator(sim_cfg, bus)
+    t0, c0 = time.perf_counter(), time.process_time()
+    result = sim.run()
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    bus.shutdown()
+    return {"case": "sim-only", "vehicle_s": duration, "wall_s": wall, "realtime_multiple": duration / wall,
+            "realtime_multiple_cpu": duration / cpu, "sim_us_per_tick": wall / ticks * 1e6,
+            "sim_cpu_us_per_tick": cpu / ticks * 1e6, "frames_sent": result.summary["frames_sent"]}
+
+
+def breakdown() -> dict[str, float]:
+    """Microbenchmarks of the simulator's per-tick pieces (µs per call, best of 5)."""
+    import timeit
+
+    from odin_fc.protocol.can import open_bus
+    from odin_fc.protocol.can.codec import decode
+    from odin_fc.protocol.can.logger import CandumpLogger
+
+    def best(fn: Any, n: int = 2000) -> float:
+        return min(timeit.repeat(fn, number=n, repeat=5)) / n * 1e6
+
+    bus = InlineFCBus(10)
+    sim = Simulator(SimConfig(duration=1.0), bus)
+    faults = sim.faults.update(0.0)
+    for i in range(8):
+        sim.esc.command(i, float(THRUST[i]), 1, 1, 0.0)
+    x = np.zeros(12)
+    gam = np.zeros((sim.substeps, 8))
+    status = encode("THRUSTER_STATUS_1", Thrust=1.0, Rpm=700, Current=0.3, Temperature=20, FaultFlags=0,
+                    Counter=1)
+    cmd = encode_thruster_command(1, 1.0, True, 1)
+    a, b = open_bus("virtual:bd"), open_bus("virtual:bd")
+    la, lb = open_bus("local:bd"), open_bus("local:bd")
+    log = CandumpLogger(Path(os.devnull))
+    out = {
+        "encode_status_frame": best(lambda: encode("THRUSTER_STATUS_1", Thrust=1.0, Rpm=700, Current=0.3,
+                                                   Temperature=20, FaultFlags=0, Counter=1)),
+        "decode_command_frame": best(lambda: decode(cmd)),
+        "virtual_send_recv": best(lambda: (a.send(status), b.recv(0))),
+        "local_send_recv": best(lambda: (la.send(status), lb.recv(0))),
+        "log_frame": best(lambda: log.log(status, 1.0, received=False)),
+        "esc_advance": best(lambda: sim.esc.advance(0.0, faults)),
+        "esc_status_frames_8": best(lambda: sim.esc.status_frames(0.0, faults), 500),
+        "physics_period": best(lambda: sim.physics.advance(x, gam)),
+        "sensors_period": best(lambda: [sim.sensors.sample(j + 1, x, x) for j in range(sim.substeps)], 500),
+    }
+    for bus_ in (a, b, la, lb, bus):
+        bus_.shutdown()
+    log.close()
+    return out
+
+
+def _summarise(case: str, summary: dict[str, Any]) -> dict[str, Any]:
+    row = {
+        "case": case,
+        "vehicle_s": summary["vehicle_time_s"],
+        "wall_s": summary["wall_s"],
+        "realtime_multiple": summary["realtime_multiple"],
+        "realtime_multiple_cpu": summary["realtime_multiple_cpu"],
+        "sim_us_per_tick": summary["sim_cost_per_tick_us"],
+        "fc_response_p50_ms": summary["fc_response_p50_ms"],
+        "fc_response_p99_ms": summary["fc_response_p99_ms"],
+    }
+    if "fc_cost_per_tick" in summary:
+        row["fc_pipeline_us_mean"] = summary["fc_cost_per_tick"].get("mean_us")
+        row["fc_pipeline_us_p99"] = summary["fc_cost_per_tick"].get("p99_us")
+    pacing = summary["pacing"]
+    for key in ("jitter_p50_ms", "jitter_p99_ms", "jitter_max_ms", "lateness_p99_ms"):
+        if key in pacing:
+            row[key] = pacing[key]
+    return row
+
+
+def stub_thread(duration: float, bus: str) -> dict[str, Any]:
+    config = LaunchConfig(sim=SimConfig(duration=duration, seed=1), can=f"{bus}:bench-stub", fc="thread")
+    summary = run_sitl(config, fc_factory=lambda b: ScriptedFC(b, hold(THRUST)))
+    return _summarise(f"stub-thread/{bus}", summary)
+
+
+def fc_thread(duration: float, bus: str, speedup: float | None = None,
+              case: str | None = None) -> dict[str, Any]:
+    config = LaunchConfig(sim=SimConfig(duration=duration, seed=1, speedup=speedup), can=f"{bus}:bench-fc",
+                          fc="thread")
+    return _summarise(case or f"fc-thread/{bus}", run_sitl(config))
+
+
+def fc_process(duration: float) -> dict[str, Any]:
+    config = LaunchConfig(sim=SimConfig(duration=duration, seed=1), can="virtual:bench", fc="process")
+    return _summarise("fc-process/remote", run_sitl(config))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="short runs (CI)")
+    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "sitl.json")
+    args = parser.parse_args()
+    d = 10.0 if args.quick else 60.0
+    rt = 5.0 if args.quick else 20.0
+    parts = breakdown()
+    print("per-call costs, µs: " + ", ".join(f"{k} {v:.1f}" for k, v in parts.items()))
+    rows = [sim_only(d), stub_thread(d, "local"), stub_thread(d, "virtual"), fc_thread(d, "local"),
+            fc_thread(d, "virtual"), fc_process(d / 2),
+            fc_thread(rt, "virtual", speedup=1.0, case="realtime")]
+    print(f"{'case':22s} {'x realtime':>10s} {'x rt (CPU)':>10s} {'sim µs/tick':>11s} {'FC µs/tick':>10s} "
+          f"{'jitter p99 ms':>13s}")
+    for r in rows:
+        fc_cost = r.get("fc_pipeline_us_mean")
+        jit = r.get("jitter_p99_ms")
+        fc_text = f"{fc_cost:.0f}" if fc_cost else "-"
+        jit_text = f"{jit:.3f}" if jit is not None else "-"
+        print(f"{r['case']:22s} {r['realtime_multiple']:10.1f} {r['realtime_multiple_cpu']:10.1f} "
+              f"{r['sim_us_per_tick']:11.0f} {fc_text:>10s} {jit_text:>13s}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"machine": platform.platform(), "python": platform.python_version(), "cpu_count": os.cpu_count(),
+            "load_average": os.getloadavg(), "breakdown_us": parts, "rows": rows}
+    args.out.write_text(json.dumps(meta, indent=2) + "\n")
+    print(f"written {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Wire protocols of the ODIN vehicle: CAN (thrusters, sensors, SITL lockstep) and MAVLink (ground link)."""

@@ -1,0 +1,265 @@
+"""Thruster fault injection for the simulated ESCs.
+
+One fault at a time per thruster (a new one replaces the old); :meth:`FaultInjector.clear` heals it.
+
+=========  =====================================================  ==========================================
+kind       what the water sees (ground truth)                     what the ESC status frame says
+=========  =====================================================  ==========================================
+dead       no thrust, no current                                  Thrust 0, Rpm 0, Current 0, MISMATCH when
+                                                                  the setpoint is not ~0
+stuck      the given thrust, whatever the command or arming       that thrust and its current, MISMATCH
+weak       gain × the thrust asked (gain in [0, 1))               the reduced thrust and its current, MISMATCH
+phantom    gain × thrust asked + bias (calibration error)         what was asked, as if healthy: invisible
+silent     thrust as asked (the ESC works)                        nothing: the ESC stops sending status
+=========  =====================================================  ==========================================
+
+Faults take effect at the first control-tick boundary at or after their time (tick resolution,
+20 ms by default), so scheduled faults keep a run deterministic. :meth:`FaultInjector.inject`
+and :meth:`FaultInjector.clear` may also be called from another thread during a run (e.g. a
+MAVLink ``MAV_CMD_INJECT_FAILURE`` handler); they apply at the next tick boundary.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from odin_fc.model.params import N_THRUSTERS
+
+
+class FaultKind(StrEnum):
+    """Kinds of thruster fault."""
+
+    DEAD = "dead"
+    STUCK = "stuck"
+    WEAK = "weak"
+    PHANTOM = "phantom"
+    SILENT = "silent"
+
+
+#: Integer codes stored in the ground truth (0 = healthy).
+FAULT_CODES = {None: 0, FaultKind.DEAD: 1, FaultKind.STUCK: 2, FaultKind.WEAK: 3,
+               FaultKind.PHANTOM: 4, FaultKind.SILENT: 5}
+
+
+class FaultError(ValueError):
+    """A fault spec or schedule entry is invalid."""
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """One thruster fault. ``thrust`` is used by STUCK, ``gain`` by WEAK and PHANTOM, ``bias`` by PHANTOM."""
+
+    kind: FaultKind
+    thrust: float = 0.0
+    gain: float = 1.0
+    bias: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("thrust", "gain", "bias"):
+            if not math.isfinite(getattr(self, name)):
+                raise FaultError(f"fault {self.kind.value}: {name} must be finite")
+        if self.kind is FaultKind.WEAK and not 0.0 <= self.gain < 1.0:
+            raise FaultError(f"fault weak: gain must be in [0, 1), got {self.gain}")
+        if self.kind is FaultKind.PHANTOM and self.gain < 0.0:
+            raise FaultError(f"fault phantom: gain must be >= 0, got {self.gain}")
+
+    @classmethod
+    def dead(cls) -> FaultSpec:
+        """No thrust and no current."""
+        return cls(FaultKind.DEAD)
+
+    @classmethod
+    def stuck(cls, thrust: float) -> FaultSpec:
+        """Delivers ``thrust`` newtons (clamped to the thruster's bounds) whatever the command."""
+        return cls(FaultKind.STUCK, thrust=thrust)
+
+    @classmethod
+    def weak(cls, gain: float) -> FaultSpec:
+        """Delivers ``gain`` times the thrust asked."""
+        return cls(FaultKind.WEAK, gain=gain)
+
+    @classmethod
+    def phantom(cls, gain: float, bias: float = 0.0) -> FaultSpec:
+        """Delivers ``gain`` × asked + ``bias`` N while energised, and reports what was asked."""
+        return cls(FaultKind.PHANTOM, gain=gain, bias=bias)
+
+    @classmethod
+    def silent(cls) -> FaultSpec:
+        """Works, but stops sending status frames."""
+        return cls(FaultKind.SILENT)
+
+    def describe(self) -> str:
+        """Short text, the same syntax :func:`parse_fault` reads (without thruster and time)."""
+        if self.kind is FaultKind.STUCK:
+            return f"stuck={self.thrust:g}"
+        if self.kind is FaultKind.WEAK:
+            return f"weak={self.gain:g}"
+        if self.kind is FaultKind.PHANTOM:
+            return f"phantom={self.gain:g},{self.bias:g}"
+        return self.kind.value
+
+
+@dataclass(frozen=True)
+class FaultEvent:
+    """A scheduled or applied change: thruster 1..8 gets ``spec`` (None = cleared) at ``time``."""
+
+    time: float
+    thruster: int
+    spec: FaultSpec | None
+
+    def describe(self) -> str:
+        """``N:kind[=args]@t``."""
+        what = self.spec.describe() if self.spec else "clear"
+        return f"{self.thruster}:{what}@{self.time:g}"
+
+
+@dataclass(frozen=True)
+class FaultArrays:
+    """Per-thruster values (index 0..7) the ESC bank applies; rebuilt only when faults change.
+
+    Plain tuples, not numpy: the ESC loop runs per thruster in Python, where numpy's per-call cost
+    on 8-element arrays is larger than the work.
+    """
+
+    dead: tuple[bool, ...]
+    stuck: tuple[bool, ...]
+    stuck_thrust: tuple[float, ...]
+    gain: tuple[float, ...]
+    bias: tuple[float, ...]
+    phantom: tuple[bool, ...]
+    silent: tuple[bool, ...]
+    codes: tuple[int, ...]
+
+
+def _check_thruster(thruster: int) -> int:
+    if isinstance(thruster, bool) or not isinstance(thruster, int | np.integer):
+        raise FaultError(f"thruster must be an integer 1..{N_THRUSTERS}, got {thruster!r}")
+    if not 1 <= int(thruster) <= N_THRUSTERS:
+        raise FaultError(f"thruster must be 1..{N_THRUSTERS}, got {thruster}")
+    return int(thruster)
+
+
+class FaultInjector:
+    """Holds the active fault of each thruster and a schedule of future changes."""
+
+    def __init__(self) -> None:
+        self._active: list[FaultSpec | None] = [None] * N_THRUSTERS
+        self._schedule: list[FaultEvent] = []
+        self._pending: list[tuple[int, FaultSpec | None]] = []  # from inject/clear, applied at next tick
+        self._lock = threading.Lock()
+        self.history: list[FaultEvent] = []  # what was applied, with the vehicle time
+        self.version = 0  # bumps on every applied change
+        self._arrays = self._build()
+
+    def inject(self, thruster: int, spec: FaultSpec) -> None:
+        """Give thruster ``thruster`` (1..8) fault ``spec`` at the next tick boundary."""
+        if not isinstance(spec, FaultSpec):
+            raise FaultError(f"expected a FaultSpec, got {spec!r}")
+        i = _check_thruster(thruster)
+        with self._lock:
+            self._pending.append((i, spec))
+
+    def clear(self, thruster: int) -> None:
+        """Heal thruster ``thruster`` (1..8) at the next tick boundary."""
+        i = _check_thruster(thruster)
+        with self._lock:
+            self._pending.append((i, None))
+
+    def schedule(self, time: float, thruster: int, spec: FaultSpec | None) -> None:
+        """At vehicle time ``time`` s, give ``thruster`` fault ``spec`` (None clears it)."""
+        if not math.isfinite(time) or time < 0:
+            raise FaultError(f"fault time must be a finite number of seconds >= 0, got {time}")
+        if spec is not None and not isinstance(spec, FaultSpec):
+            raise FaultError(f"expected a FaultSpec or None, got {spec!r}")
+        event = FaultEvent(float(time), _check_thruster(thruster), spec)
+        with self._lock:
+            self._schedule.append(event)
+            self._schedule.sort(key=lambda e: e.time)  # stable: same-time events keep their order
+
+    def add(self, event: FaultEvent) -> None:
+        """Schedule a parsed :class:`FaultEvent`."""
+        self.schedule(event.time, event.thruster, event.spec)
+
+    def active(self, thruster: int) -> FaultSpec | None:
+        """The fault thruster ``thruster`` (1..8) has now (None when healthy)."""
+        return self._active[_check_thruster(thruster) - 1]
+
+    def update(self, time: float) -> FaultArrays:
+        """Apply everything due at vehicle time ``time`` (called by the simulator at each tick)."""
+        with self._lock:
+            if not self._pending and not (self._schedule and self._schedule[0].time <= time + 1e-9):
+                return self._arrays
+            changes = [FaultEvent(time, i, s) for i, s in self._pending]
+            self._pending.clear()
+            while self._schedule and self._schedule[0].time <= time + 1e-9:
+                due = self._schedule.pop(0)
+                changes.append(FaultEvent(time, due.thruster, due.spec))
+            for event in changes:
+                self._active[event.thruster - 1] = event.spec
+                self.history.append(event)
+            self.version += 1
+            self._arrays = self._build()
+            return self._arrays
+
+    def _build(self) -> FaultArrays:
+        kinds = [s.kind if s else None for s in self._active]
+        return FaultArrays(
+            dead=tuple(k is FaultKind.DEAD for k in kinds),
+            stuck=tuple(k is FaultKind.STUCK for k in kinds),
+            stuck_thrust=tuple(s.thrust if s and s.kind is FaultKind.STUCK else 0.0 for s in self._active),
+            gain=tuple(s.gain if s and s.kind in (FaultKind.WEAK, FaultKind.PHANTOM) else 1.0
+                       for s in self._active),
+            bias=tuple(s.bias if s and s.kind is FaultKind.PHANTOM else 0.0 for s in self._active),
+            phantom=tuple(k is FaultKind.PHANTOM for k in kinds),
+            silent=tuple(k is FaultKind.SILENT for k in kinds),
+            codes=tuple(FAULT_CODES[k] for k in kinds),
+        )
+
+
+def parse_fault(text: str) -> FaultEvent:
+    """Parse ``N:KIND[=ARGS][@T]``, e.g. ``6:dead@12``, ``3:stuck=2.5@10``, ``2:weak=0.5``,
+    ``4:phantom=0.8,0.3@0`` (gain, bias N), ``5:silent@20``, ``6:clear@30``. No ``@T`` means t = 0."""
+    raw = text.strip()
+    head, at, when = raw.partition("@")
+    try:
+        time = float(when) if at else 0.0
+    except ValueError:
+        raise FaultError(f"fault {text!r}: time after '@' must be seconds, got {when!r}") from None
+    num, colon, rest = head.partition(":")
+    if not colon:
+        raise FaultError(f"fault {text!r}: expected THRUSTER:KIND[=ARGS][@SECONDS], e.g. 6:dead@12")
+    try:
+        thruster = int(num)
+    except ValueError:
+        raise FaultError(f"fault {text!r}: thruster must be 1..{N_THRUSTERS}, got {num!r}") from None
+    kind_text, eq, args_text = rest.partition("=")
+    kind_text = kind_text.strip().lower()
+    try:
+        args = [float(a) for a in args_text.split(",")] if eq else []
+    except ValueError:
+        raise FaultError(f"fault {text!r}: arguments must be numbers, got {args_text!r}") from None
+    expected = {"dead": 0, "silent": 0, "clear": 0, "stuck": 1, "weak": 1, "phantom": (1, 2)}
+    if kind_text not in expected:
+        raise FaultError(f"fault {text!r}: unknown kind {kind_text!r} (use {', '.join(expected)})")
+    n_ok = expected[kind_text]
+    if (len(args) not in n_ok) if isinstance(n_ok, tuple) else len(args) != n_ok:
+        raise FaultError(f"fault {text!r}: {kind_text} takes {n_ok} argument(s), got {len(args)}")
+    spec: FaultSpec | None
+    if kind_text == "clear":
+        spec = None
+    elif kind_text == "stuck":
+        spec = FaultSpec.stuck(args[0])
+    elif kind_text == "weak":
+        spec = FaultSpec.weak(args[0])
+    elif kind_text == "phantom":
+        spec = FaultSpec.phantom(args[0], args[1] if len(args) > 1 else 0.0)
+    else:
+        spec = FaultSpec(FaultKind(kind_text))
+    if not math.isfinite(time) or time < 0:
+        raise FaultError(f"fault {text!r}: time must be >= 0 s")
+    return FaultEvent(time, _check_thruster(thruster), spec)

@@ -1,0 +1,281 @@
+"""The SITL vehicle: physics + ESCs + sensors on a CAN bus, in lockstep with the flight controller.
+
+Per control tick k (vehicle time t_k = k·period), see docs/sitl.md:
+
+1. apply the faults due at t_k; wait for the wall clock if paced;
+2. send the sensor frames sampled during the last period, the ESC status frames (when due) and
+   ``SITL_SYNC(Tick=k)``;
+3. read the bus until ``FC_SYNC(Tick=k)``, feeding every ``THRUSTER_CMD_i`` to its ESC;
+4. integrate one period (RK4 substeps, thrust from the ESCs), sample the sensors, record the truth.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from odin_fc.model.params import N_STATES, N_THRUSTERS, VehicleParams, default_params
+from odin_fc.protocol.can.codec import (
+    FC_SYNC_ID,
+    THRUSTER_CMD_BASE_ID,
+    decode,
+    encode,
+)
+from odin_fc.protocol.can.logger import CandumpLogger
+from sim_bridge.clock import Pacer, SimClock
+from sim_bridge.esc import EscBank, EscConfig
+from sim_bridge.faults import FaultInjector
+from sim_bridge.physics import Physics
+from sim_bridge.sensors import SensorConfig, SensorSuite
+from sim_bridge.truth import TruthRecorder
+
+_CMD_INDEX = {THRUSTER_CMD_BASE_ID + i: i - 1 for i in range(1, N_THRUSTERS + 1)}
+
+
+class SimError(RuntimeError):
+    """The run cannot go on (the flight controller stopped answering, bad configuration...)."""
+
+
+class _StoppedError(Exception):
+    """The stop event was set while waiting for the flight controller."""
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """What to simulate and how fast."""
+
+    duration: float | None = 60.0  # s of vehicle time; None: until stopped
+    period: float = 0.02  # s, control tick (50 Hz)
+    physics_dt: float = 0.005  # s, RK4 substep (200 Hz)
+    seed: int = 0
+    speedup: float | None = None  # None: as fast as possible; 1.0: real time; X: X times real time
+    lockstep: bool = True  # wait for FC_SYNC each tick (False: free-running FC, commands taken as they come)
+    sync_timeout: float = 10.0  # wall seconds to wait for FC_SYNC before giving up
+    esc: EscConfig = field(default_factory=EscConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    initial_state: tuple[float, ...] = (0.0,) * N_STATES  # floating at the origin
+
+    def __post_init__(self) -> None:
+        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"duration must be > 0 s (or None: until stopped), got {self.duration}")
+        if len(self.initial_state) != N_STATES or not all(math.isfinite(v) for v in self.initial_state):
+            raise ValueError(f"initial_state must be {N_STATES} finite numbers")
+        if not (math.isfinite(self.sync_timeout) and self.sync_timeout > 0):
+            raise ValueError(f"sync_timeout must be > 0 s, got {self.sync_timeout}")
+
+
+@dataclass
+class SimResult:
+    """What a run produced: truth, counters and timing."""
+
+    truth: TruthRecorder
+    summary: dict[str, Any]
+
+
+class Simulator:
+    """One simulated ODIN on ``bus``; :meth:`run` drives the lockstep loop in the calling thread."""
+
+    def __init__(
+        self,
+        config: SimConfig,
+        bus: can.BusABC,
+        *,
+        params: VehicleParams | None = None,
+        faults: FaultInjector | None = None,
+        log: CandumpLogger | None = None,
+        fc_alive: Callable[[], bool] | None = None,
+        announce: bool = False,
+    ) -> None:
+        self.config = config
+        self.bus = bus
+        self.params = params or default_params()
+        self.faults = faults or FaultInjector()
+        self.log = log
+        self.fc_alive = fc_alive
+        # A flight controller in another process may join the bus after tick 0 went out (frames sent
+        # before a python-can-remote client connects are lost): repeat tick 0 until it answers.
+        self.announce = announce
+        self.clock = SimClock(config.period)
+        self.physics = Physics(self.params, self.clock.period, config.physics_dt)
+        self.substeps = self.physics.substeps
+        self.esc = EscBank(self.params, config.esc, self.clock.period, self.substeps,
+                           water_temperature=config.sensors.water_temperature)
+        ratio = (1.0 / self.clock.period) / config.esc.status_rate
+        self.status_every = round(ratio)
+        if self.status_every < 1 or abs(ratio - self.status_every) > 1e-6:
+            raise ValueError(
+                f"ESC status_rate={config.esc.status_rate:g} Hz must divide the control rate "
+                f"{1.0 / self.clock.period:g} Hz"
+            )
+        self.rng = np.random.default_rng(config.seed)
+        self.sensors = SensorSuite(self.params, config.sensors, self.physics.h, self.rng)
+        self.ticks = self.clock.ticks(config.duration) if config.duration is not None else None
+        if self.ticks is not None and self.ticks < 1:
+            raise ValueError(f"duration {config.duration} s is shorter than one control period")
+        self.truth = TruthRecorder(self.ticks, self.clock.period)
+        self.pacer = Pacer(self.clock.period, config.speedup)
+        self.state = np.array(config.initial_state, dtype=float)
+        self.truth.state[0] = self.state
+        self.frames_sent = 0
+        self.frames_received = 0
+        self.wait_time = 0.0  # wall s spent waiting for the FC
+        self.fc_response: list[float] = []  # wall s from SITL_SYNC to FC_SYNC, per tick
+        self._stop: threading.Event | None = None
+        self.startup = 0.0  # wall s until the FC answered tick 0
+        self._startup_cpu = 0.0
+        self._cpu_at_start = 0.0
+
+    # -- bus -----------------------------------------------------------------------------------
+    def _send(self, frames: list[can.Message]) -> None:
+        bus, log = self.bus, self.log
+        for msg in frames:
+            bus.send(msg)
+            if log is not None:
+                log.log(msg, msg.timestamp, received=False)
+        self.frames_sent += len(frames)
+
+    def _handle(self, msg: can.Message, t: float) -> int | None:
+        """Feed one received frame to the ESCs; returns the Tick of an FC_SYNC, else None."""
+        self.frames_received += 1
+        if self.log is not None:
+            self.log.log(msg, t, received=True)
+        decoded = decode(msg)
+        if decoded is None:
+            return None
+        sig = decoded[1]
+        index = _CMD_INDEX.get(msg.arbitration_id)
+        if index is not None:
+            self.esc.command(index, sig["Setpoint"], sig["Arm"], sig["Counter"], t)
+            return None
+        if msg.arbitration_id == FC_SYNC_ID:
+            return int(sig["Tick"])
+        return None
+
+    def _await_fc(self, tick: int, t: float, resend: list[can.Message] | None = None) -> None:
+        """Read the bus until FC_SYNC(tick) (lockstep) or until it is empty (free-running FC)."""
+        bus = self.bus
+        if not self.config.lockstep:
+            while (msg := bus.recv(0.0)) is not None:
+                self._handle(msg, t)
+            return
+        want = tick & 0xFFFFFFFF
+        start = time.perf_counter()
+        deadline = start + self.config.sync_timeout
+        while True:
+            msg = bus.recv(0.5)
+            if msg is not None:
+                if self._handle(msg, t) == want:
+                    now = time.perf_counter()
+                    if tick == 0:
+                        self.startup = now - start  # the FC joining, not a control-loop cost
+                        self._startup_cpu = time.process_time() - self._cpu_at_start
+                    else:
+                        self.fc_response.append(now - start)
+                        self.wait_time += now - start
+                    return
+                if time.perf_counter() <= deadline:
+                    continue  # other traffic: keep reading (the deadline still applies)
+            if self._stop is not None and self._stop.is_set():
+                raise _StoppedError
+            if resend and msg is None:
+                self._send(resend)
+            if self.fc_alive is not None and not self.fc_alive():
+                raise SimError(f"the flight controller stopped before answering tick {tick} (t = {t:.3f} s)")
+            if time.perf_counter() > deadline:
+                raise SimError(
+                    f"no FC_SYNC(Tick={tick}) within {self.config.sync_timeout:g} s: the flight controller "
+                    f"is not answering SITL_SYNC (t = {t:.3f} s)"
+                )
+
+    # -- the loop ------------------------------------------------------------------------------
+    def run(self, stop: threading.Event | None = None) -> SimResult:
+        """Simulate ``config.duration`` s (or until ``stop`` is set); returns the truth and a summary."""
+        self._stop = stop
+        wall_start = time.perf_counter()
+        cpu_start = self._cpu_at_start = time.process_time()
+        h_sub = self.substeps
+        x = self.state
+        pending = self.sensors.sample(0, x, x)
+        period_us = self.clock.period_us
+        stopped_early = False
+        for k in range(self.ticks) if self.ticks is not None else itertools.count():
+            if stop is not None and stop.is_set():
+                stopped_early = True
+                break
+            t = self.clock.time(k)
+            fa = self.faults.update(t)
+            self.pacer.wait_for_tick(k)
+            if k % self.status_every == 0:
+                pending.extend(self.esc.status_frames(t, fa))
+            pending.append(encode("SITL_SYNC", timestamp=t, Tick=k, PeriodUs=period_us))
+            self._send(pending)
+            try:
+                self._await_fc(k, t, resend=pending if (k == 0 and self.announce) else None)
+            except _StoppedError:
+                stopped_early = True
+                break
+            if k == 0:
+                self.pacer.rebase(1)
+            gammas = self.esc.advance(t, fa)
+            states = self.physics.advance(x, gammas)
+            pending = []
+            prev = x
+            s0 = k * h_sub
+            for j in range(h_sub):
+                pending.extend(self.sensors.sample(s0 + j + 1, states[j], prev))
+                prev = states[j]
+            x = states[-1]
+            esc = self.esc
+            self.truth.record(k + 1, self.clock.time(k + 1), x, esc.mean_true_thrust, esc.mean_current,
+                              esc.target, esc.energized, fa.codes, esc.fault_flags())
+        self.state = x
+        wall = time.perf_counter() - wall_start - self.startup
+        cpu = time.process_time() - cpu_start - self._startup_cpu
+        return SimResult(self.truth, self._summary(wall, cpu, stopped_early))
+
+    def _summary(self, wall: float, cpu: float, stopped_early: bool) -> dict[str, Any]:
+        truth = self.truth
+        ticks_run = truth.rows - 1
+        vehicle_time = ticks_run * self.clock.period
+        pace = self.pacer.stats()
+        response = np.asarray(self.fc_response) * 1e3
+        sim_cost = max(0.0, wall - self.wait_time - self.pacer.idle)
+        return {
+            "vehicle_time_s": vehicle_time,
+            "ticks": ticks_run,
+            "stopped_early": stopped_early,
+            "period_s": self.clock.period,
+            "physics_dt_s": self.physics.h,
+            "seed": self.config.seed,
+            "speedup_requested": self.config.speedup,
+            "wall_s": wall,  # from the FC's first answer to the end (startup_s excluded)
+            "startup_s": self.startup,
+            # CPU seconds of this whole process (simulator and an in-process FC): on a shared
+            # machine, vehicle time / CPU time is the speed an unloaded core would give.
+            "cpu_s": cpu,
+            "realtime_multiple_cpu": vehicle_time / cpu if cpu > 0 else math.inf,
+            "realtime_multiple": vehicle_time / wall if wall > 0 else math.inf,
+            # Wall time of the simulator's own work: excludes pacing and the wait for FC_SYNC (during
+            # which it also decodes the FC's frames), so it slightly underestimates.
+            "sim_cost_per_tick_us": (sim_cost / ticks_run * 1e6) if ticks_run else 0.0,
+            "fc_response_p50_ms": float(np.percentile(response, 50)) if len(response) else None,
+            "fc_response_p99_ms": float(np.percentile(response, 99)) if len(response) else None,
+            "pacing": pace,
+            "frames_sent": self.frames_sent,
+            "frames_received": self.frames_received,
+            "commands_received": self.esc.commands_received,
+            "stale_commands": self.esc.stale_commands,
+            "final_state": [float(v) for v in truth.state[truth.rows - 1]],
+            "max_depth_m": float(truth.state[: truth.rows, 2].max()),
+            "consumption_As": truth.consumption(),
+            "faults": [e.describe() for e in self.faults.history],
+        }
+

@@ -1,0 +1,66 @@
+"""`odin-sim` end to end with the real flight controller: in a thread and as a separate process."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sim_bridge.cli import main
+from sim_bridge.truth import load_truth
+
+
+def test_vehicle_with_fc_in_a_thread(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(["vehicle", "--can", "local:cli-test", "--duration", "2", "--seed", "3", "--out", str(out),
+                 "--fault", "6:dead@1"])
+    assert code == 0, capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["ticks"] == 100 and summary["fc_mode"] == "thread"
+    assert summary["commands_received"] == 8 * 100  # the FC sent its 8 commands every tick
+    assert summary["faults"] == ["6:dead@1"]
+    truth = load_truth(out / "truth.npz")
+    assert (truth["fault"][truth["time"] > 1.0, 5] == 1).all()
+    assert "fc_cost_per_tick" in summary
+    assert "run folder" in capsys.readouterr().out
+
+
+def test_vehicle_with_fc_as_a_separate_process(tmp_path, capsys):
+    out = tmp_path / "proc"
+    code = main(["vehicle", "--fc", "process", "--duration", "1", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["can"].startswith("remote:ws://127.0.0.1:")
+    assert summary["ticks"] == 50 and summary["commands_received"] >= 8 * 50
+    assert (out / "fc.log").exists() and (out / "can_server.log").exists()
+    truth = load_truth(out / "truth.npz")
+    assert np.isfinite(truth["state"]).all()
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["vehicle", "--fault", "9:dead"], "1..8"),
+        (["vehicle", "--fault", "1:melted@3"], "unknown kind"),
+        (["vehicle", "--speedup", "-2"], "must be > 0"),
+    ],
+)
+def test_bad_arguments_exit_2_with_the_reason(argv, words, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert words in capsys.readouterr().err
+
+
+def test_bad_bus_exits_2_with_the_reason(tmp_path, capsys):
+    code = main(["vehicle", "--can", "serial:/dev/ttyS0", "--duration", "1", "--out", str(tmp_path / "x")])
+    assert code == 2
+    assert "unknown kind 'serial'" in capsys.readouterr().err
+
+
+def test_bad_rates_exit_2_with_the_reason(tmp_path, capsys):
+    code = main(["vehicle", "--can", "local:rates", "--imu-rate", "70", "--duration", "1",
+                 "--out", str(tmp_path / "x")])
+    assert code == 2
+    assert "imu_rate=70 Hz must divide the physics rate 200 Hz" in capsys.readouterr().err
