@@ -80,6 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--depth-rate", type=_positive, default=SensorConfig.depth_rate, help="Hz (default 25)")
     v.add_argument("--mavlink", default=None, help="the FC's ground link, e.g. udpin:127.0.0.1:14550")
     v.add_argument("--plan", type=Path, default=None, help="plan file the FC loads at start")
+    v.add_argument("--state-dir", type=Path, default=None,
+                   help="the FC's plan store and parameters (default: none, nothing kept)")
+    v.add_argument("--fault-endpoint", default=None, metavar="HOST:PORT",
+                   help="serve MAV_CMD_INJECT_FAILURE on this UDP address (e.g. 127.0.0.1:14560)")
     v.add_argument("--sync-timeout", type=_positive, default=10.0,
                    help="wall s to wait for the FC each tick before giving up (default 10)")
 
@@ -103,7 +107,8 @@ def _vehicle(args: argparse.Namespace) -> int:
             sensors=SensorConfig(imu_rate=args.imu_rate, depth_rate=args.depth_rate),
         )
         config = LaunchConfig(sim=sim, can=args.can, fc=args.fc, out=out, faults=args.fault,
-                              mavlink=args.mavlink, plan=args.plan)
+                              mavlink=args.mavlink, plan=args.plan, state_dir=args.state_dir,
+                              fault_endpoint=args.fault_endpoint)
         vehicle = SitlVehicle(config)
     except (ValueError, BusSpecError, FaultError) as exc:
         print(f"odin-sim: {exc}", file=sys.stderr)

@@ -32,6 +32,7 @@ import can
 from odin_fc.protocol.can.bus import open_bus, parse_spec
 from odin_fc.protocol.can.logger import CandumpLogger
 from sim_bridge.can_server import RemoteCanServer
+from sim_bridge.fault_endpoint import FaultEndpoint
 from sim_bridge.faults import FaultEvent, FaultInjector
 from sim_bridge.simulator import SimConfig, SimError, SimResult, Simulator
 
@@ -59,6 +60,8 @@ class LaunchConfig:
     faults: Sequence[FaultEvent] = ()
     mavlink: str | None = None  # the FC's ground link URL (passed to the FC), e.g. udpin:127.0.0.1:14550
     plan: Path | None = None  # a plan file the FC loads at start
+    state_dir: Path | None = None  # the FC's plan store and tuned parameters (survive a restart)
+    fault_endpoint: str | None = None  # HOST:PORT of the simulator's MAVLink fault-injection component
     fc_args: Sequence[str] = ()  # extra `odin-fc run` arguments (process mode)
     fc_start_timeout: float = 30.0  # wall s for a separate FC process to answer the first tick
 
@@ -70,11 +73,13 @@ class LaunchConfig:
             self.out = Path(self.out)
 
 
-def _default_fc_factory(spec: str, mavlink: str | None, plan: Path | None) -> FcFactory:
+def _default_fc_factory(spec: str, mavlink: str | None, plan: Path | None,
+                        state_dir: Path | None = None) -> FcFactory:
     def make(bus: can.BusABC) -> LockstepFC:
         from odin_fc.app import FcConfig, FlightController  # sim_bridge may import odin_fc
 
-        return FlightController(FcConfig(can=spec, mavlink=mavlink, plan_file=plan), bus)
+        config = FcConfig(can=spec, mavlink=mavlink, plan_file=plan, state_dir=state_dir)
+        return FlightController(config, bus)
 
     return make
 
@@ -146,7 +151,10 @@ class SitlVehicle:
         fc_alive: Callable[[], bool] | None = None
         fc_bus: can.BusABC | None = None
         fc_error: list[BaseException] = []
+        endpoint: FaultEndpoint | None = None
         try:
+            if cfg.fault_endpoint:
+                endpoint = FaultEndpoint(self.faults, cfg.fault_endpoint).start()
             sim_cfg = cfg.sim
             if cfg.fc == "process":
                 # A fresh process imports numpy/casadi first: allow for it (tick 0 waits for the FC).
@@ -155,7 +163,7 @@ class SitlVehicle:
             sim = Simulator(sim_cfg, bus, faults=self.faults, log=log, announce=cfg.fc != "thread")
             if cfg.fc == "thread":
                 fc_bus = open_bus(spec)
-                factory = self.fc_factory or _default_fc_factory(spec, cfg.mavlink, cfg.plan)
+                factory = self.fc_factory or _default_fc_factory(spec, cfg.mavlink, cfg.plan, cfg.state_dir)
                 self.fc = factory(fc_bus)
                 fc = self.fc
 
@@ -174,6 +182,8 @@ class SitlVehicle:
                     cmd += ["--mavlink", cfg.mavlink]
                 if cfg.plan:
                     cmd += ["--plan", str(cfg.plan)]
+                if cfg.state_dir:
+                    cmd += ["--state-dir", str(cfg.state_dir)]
                 cmd += list(cfg.fc_args)
                 fc_log = open(out / "fc.log", "wb") if out else None  # noqa: SIM115 - closed below
                 sink = fc_log if fc_log is not None else subprocess.DEVNULL
@@ -183,6 +193,8 @@ class SitlVehicle:
             sim.fc_alive = fc_alive
             self.result = sim.run(self.stop_event)
         finally:
+            if endpoint is not None:
+                endpoint.stop()
             fc_stop.set()
             if fc_thread is not None:
                 fc_thread.join(10)

@@ -1,0 +1,116 @@
+"""``odin-gs mission run PLAN``: a whole SITL mission with live progress, faults and a report."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from ground_station.mission.monitor import TelemetryMonitor, mode_name
+from ground_station.mission.runner import EXIT_BAD_INPUT, MissionOptions, MissionRunner, default_run_folder
+from odin_fc.plan import PlanError, load_plan
+from odin_fc.protocol.mavlink.signing import key_from_passphrase
+from sim_bridge.faults import FaultError, FaultEvent, parse_fault
+
+
+def _fault(text: str) -> FaultEvent:
+    try:
+        return parse_fault(text)
+    except FaultError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _speedup(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
+def register(sub: Any) -> None:
+    """Add ``mission run``."""
+    mission = sub.add_parser("mission", help="run SITL missions")
+    msub = mission.add_subparsers(dest="mission_command", required=True, metavar="ACTION")
+    run = msub.add_parser(
+        "run", help="fly a plan on a SITL vehicle end to end and write a run folder with a report",
+        description="Starts a SITL vehicle (simulator + flight controller) on the embedded defaults, "
+                    "uploads PLAN over MAVLink, arms, dives, settles, plays the plan back, injects the "
+                    "requested thruster faults and writes telemetry, CAN log, ground truth and a report.")
+    run.add_argument("plan", type=Path, help="plan file (see plans/)")
+    run.add_argument("--fault", type=_fault, action="append", default=[],
+                     metavar="N:KIND[=ARGS]@SECONDS",
+                     help="inject a thruster fault SECONDS after playback starts, e.g. 6:dead@12, "
+                          "3:stuck=2.5@5, 2:weak=0.5@8, 4:phantom=0.8,0.3@0, 5:silent@10 (repeatable)")
+    pace = run.add_mutually_exclusive_group()
+    pace.add_argument("--speedup", type=_speedup, default=None, metavar="X",
+                      help="run the vehicle clock X times faster than real time "
+                           "(default: as fast as possible)")
+    pace.add_argument("--realtime", action="store_true", help="run at real time")
+    run.add_argument("--signing-key", default=None, metavar="PASSPHRASE",
+                     help="MAVLink 2 signing passphrase (key = SHA-256 of it, as MAVProxy)")
+    run.add_argument("--out", type=Path, default=None, help="run folder (default runs/<time>-<plan>)")
+    run.add_argument("--seed", type=int, default=0, help="sensor noise seed (default 0)")
+    run.add_argument("--fc", choices=("thread", "process"), default="thread",
+                     help="flight controller in the simulator's process or in its own (default thread)")
+    run.add_argument("--can", default="virtual:odin", help="CAN bus spec (default virtual:odin)")
+    run.add_argument("--end-hold", type=float, default=5.0,
+                     help="seconds recorded after plan end (default 5)")
+    run.set_defaults(func=_run)
+
+
+def _table(mon: TelemetryMonitor, status: str) -> Table:
+    table = Table(title="ODIN SITL mission", show_header=False, min_width=60)
+    roll, pitch, yaw = (math.degrees(a) for a in mon.attitude)
+    table.add_row("status", status)
+    mode = "—" if mon.mode is None else mode_name(mon.mode) + (" (armed)" if mon.armed else "")
+    table.add_row("mode", mode)
+    table.add_row("vehicle time", f"{mon.vehicle_time:8.2f} s")
+    table.add_row("depth", f"{mon.depth:6.3f} m")
+    table.add_row("attitude", f"roll {roll:6.2f}°  pitch {pitch:6.2f}°  yaw {yaw:7.2f}°")
+    table.add_row("consumed", f"{mon.consumed:8.2f} A·s   ({mon.current:5.2f} A now)")
+    if mon.knots:
+        table.add_row("plan", f"knot {mon.knot}/{mon.knots}")
+    for when, text in mon.events[-6:]:
+        table.add_row(f"{when:8.2f} s", text)
+    return table
+
+
+def _run(args: argparse.Namespace) -> int:
+    console = Console(stderr=True)
+    try:
+        plan = load_plan(args.plan)
+    except PlanError as exc:
+        console.print(f"[red]odin-gs mission run: {exc}[/red]")
+        return EXIT_BAD_INPUT
+    options = MissionOptions(
+        plan_path=args.plan, plan=plan, out=args.out or default_run_folder(args.plan), faults=args.fault,
+        speedup=1.0 if args.realtime else args.speedup, seed=args.seed,
+        signing_key=key_from_passphrase(args.signing_key) if args.signing_key else None,
+        can=args.can, fc=args.fc, end_hold=args.end_hold,
+    )
+    with Live(_table(TelemetryMonitor(), "starting"), console=console, refresh_per_second=4,
+              transient=False) as live:
+        runner = MissionRunner(options, on_update=lambda mon, status: live.update(_table(mon, status)))
+        outcome = runner.run()
+    summary = outcome.summary
+    out = Table(title="Mission summary", show_header=False)
+    out.add_row("outcome", outcome.outcome)
+    for key, label in (("position_error_m", "final position error [m]"),
+                       ("attitude_error_deg", "final attitude error [deg]"),
+                       ("consumption_planned_As", "consumption planned [A·s]"),
+                       ("consumption_actual_As", "consumption actual [A·s]")):
+        if key in summary:
+            out.add_row(label, f"{summary[key]:.3f}")
+    out.add_row("run folder", str(outcome.out))
+    console.print(out)
+    print(outcome.out / "report" / "report.html", file=sys.stdout)
+    return outcome.exit_code

@@ -1,0 +1,145 @@
+"""Follow a vehicle's telemetry: mode changes, vehicle time, depth, attitude, charge, events.
+
+It reads only common.xml messages, so it follows any vehicle that speaks them, and it keeps
+the series the mission report plots.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from odin_fc.messages import Mode
+
+#: "[12.34] ..." : the vehicle stamps its event texts with its own clock (seconds).
+_STAMP = re.compile(r"^\[(?P<t>-?\d+(?:\.\d+)?)\]\s*(?P<text>.*)$", re.S)
+
+
+def mode_name(value: int) -> str:
+    """Executor mode name for a HEARTBEAT custom_mode value."""
+    try:
+        return Mode(value).name
+    except ValueError:
+        return f"MODE_{value}"
+
+
+@dataclass
+class TelemetryMonitor:
+    """State of the vehicle as seen from the ground, updated message by message."""
+
+    vehicle_time: float = 0.0  # s, newest time_boot_ms seen
+    mode: int | None = None
+    armed: bool = False
+    depth: float = math.nan
+    attitude: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    consumed: float = 0.0  # A·s
+    current: float = 0.0  # A
+    plan_id: int | None = None
+    knot: int = 0
+    knots: int = 0
+    phases: list[tuple[float, str]] = field(default_factory=list)
+    events: list[tuple[float, str]] = field(default_factory=list)
+    esc_failure_flags: list[int] = field(default_factory=lambda: [0] * 8)
+    _series_t: list[float] = field(default_factory=list)
+    _series_depth: list[float] = field(default_factory=list)
+    _series_att: list[tuple[float, float, float]] = field(default_factory=list)
+    _chunks: dict[int, list[str]] = field(default_factory=dict)
+    vehicle_system: int = 1
+    vehicle_component: int = 1
+
+    def handle(self, msg: Any) -> None:
+        """Take one received message into account."""
+        kind = msg.get_type()
+        if msg.get_srcSystem() != self.vehicle_system:
+            return
+        stamp = getattr(msg, "time_boot_ms", None)
+        if stamp is not None:
+            self.vehicle_time = max(self.vehicle_time, stamp / 1000.0)
+        handler = getattr(self, f"_on_{kind.lower()}", None)
+        if handler is not None:
+            handler(msg)
+
+    # --- per message ----------------------------------------------------------------------------
+
+    def _on_heartbeat(self, msg: Any) -> None:
+        if msg.get_srcComponent() != self.vehicle_component or msg.type == 6:  # 6: MAV_TYPE_GCS
+            return
+        self.armed = bool(msg.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
+        if msg.custom_mode != self.mode:
+            self.mode = int(msg.custom_mode)
+            self.phases.append((self.vehicle_time, mode_name(self.mode)))
+
+    def _on_attitude(self, msg: Any) -> None:
+        self.attitude = (float(msg.roll), float(msg.pitch), float(msg.yaw))
+        self._sample()
+
+    def _on_local_position_ned(self, msg: Any) -> None:
+        self.depth = float(msg.z)
+
+    def _on_named_value_float(self, msg: Any) -> None:
+        name = msg.name.decode() if isinstance(msg.name, bytes) else str(msg.name)
+        if name.rstrip("\x00") == "consumed":
+            self.consumed = float(msg.value)
+
+    def _on_battery_status(self, msg: Any) -> None:
+        if msg.current_battery >= 0:
+            self.current = msg.current_battery / 100.0
+
+    def _on_mission_current(self, msg: Any) -> None:
+        self.knot = int(msg.seq)
+        self.knots = int(getattr(msg, "total", 0))
+        mission_id = getattr(msg, "mission_id", 0)
+        self.plan_id = int(mission_id) if mission_id else self.plan_id
+
+    def _on_esc_info(self, msg: Any) -> None:
+        base = int(msg.index)
+        for i, flags in enumerate(msg.failure_flags):
+            if 0 <= base + i < 8:
+                self.esc_failure_flags[base + i] = int(flags)
+
+    def _on_statustext(self, msg: Any) -> None:
+        text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else str(msg.text)
+        text = text.rstrip("\x00")
+        ident = int(getattr(msg, "id", 0) or 0)
+        if ident == 0:
+            self._event(text)
+            return
+        parts = self._chunks.setdefault(ident, [])
+        parts.append(text)
+        if len(text) < 50:  # a short chunk ends a chunked text
+            self._event("".join(self._chunks.pop(ident)))
+
+    def _event(self, text: str) -> None:
+        match = _STAMP.match(text)
+        when = float(match.group("t")) if match else self.vehicle_time
+        self.events.append((when, match.group("text") if match else text))
+
+    def _sample(self) -> None:
+        self._series_t.append(self.vehicle_time)
+        self._series_depth.append(self.depth)
+        self._series_att.append(self.attitude)
+
+    # --- queries --------------------------------------------------------------------------------
+
+    def mode_is(self, *modes: Mode) -> bool:
+        """True when the vehicle's current mode is one of ``modes``."""
+        return self.mode is not None and self.mode in {int(m) for m in modes}
+
+    def first_time_in(self, mode: Mode) -> float | None:
+        """Vehicle time of the first switch into ``mode`` (from the stamped event when there is one)."""
+        for when, text in self.events:
+            if f"-> {mode.name}" in text:
+                return when
+        for when, name in self.phases:
+            if name == mode.name:
+                return when
+        return None
+
+    def series(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(time, depth, attitude[n, 3]) sampled at the ATTITUDE rate."""
+        return (np.array(self._series_t), np.array(self._series_depth),
+                np.array(self._series_att).reshape(-1, 3))
