@@ -13,8 +13,9 @@ Equations (``shared/docs/odin-model.md``):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import lru_cache
-from typing import Any, Callable
+from typing import Any
 
 import casadi as ca
 import numpy as np

@@ -1,0 +1,373 @@
+"""The flight controller application: wires the five stages and runs one control step per tick.
+
+::
+
+    CAN frames ─► sensors ─► estimator ─► executor ─► allocator ─► driver ─► CAN frames
+                                  ▲            ▲  │                    │
+                                  └ thrust ────┼──┴── ESC status ◄─────┘ (charge, faults)
+                        ground link (MAVLink): commands in, telemetry out
+
+Two ways to be clocked:
+
+- **lockstep** (SITL): the simulator sends its sensor and ESC frames of tick k, then
+  ``SITL_SYNC(k)``; on it the FC runs one step at vehicle time k·PeriodUs·1e-6, sends the eight
+  ``THRUSTER_CMD`` frames and then ``FC_SYNC(k)``. Nothing depends on the wall clock, so a run is
+  reproducible and as fast as the two programs allow.
+- **free-running** (hardware): a fixed-rate timer at ``rate_hz``; vehicle time is monotonic seconds.
+
+The per-tick cost is measured (``FlightController.cost``: CPU time of the FC thread for decoding
+the tick's frames and running the pipeline; ``stage_cost()`` splits it by stage) and logged at exit.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import numpy as np
+
+from odin_fc.allocator import Allocator
+from odin_fc.driver import ThrusterDriver
+from odin_fc.estimator import StateEstimator
+from odin_fc.executor import Executor, ExecutorOutput
+from odin_fc.ground_link import GroundLink, PlanSource, VehicleTelemetry
+from odin_fc.messages import CommandResult, ExecutorStatus, OperatorCommand, StateEstimate, ThrustCommand
+from odin_fc.model import VehicleModel, VehicleParams, default_params
+from odin_fc.model.params import N_THRUSTERS
+from odin_fc.parameters import Parameters
+from odin_fc.plan import load_plan
+from odin_fc.protocol.can.bus import open_bus
+from odin_fc.protocol.can.codec import decode, encode
+from odin_fc.protocol.can.logger import CandumpLogger
+from odin_fc.sensors import SensorInput
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class FcConfig:
+    """How to run the flight controller (the ``odin-fc run`` options)."""
+
+    can: str = "virtual:odin"  # bus spec, see odin_fc.protocol.can.bus
+    mavlink: str | None = None  # ground link URL (e.g. udpin:127.0.0.1:14550); None: no link
+    rate_hz: float = 50.0  # control rate in free-running mode
+    lockstep: bool = True  # clocked by SITL_SYNC (simulator) instead of a timer
+    state_dir: Path | None = None  # plan store (plan.json) and tuned parameters (params.json)
+    log_dir: Path | None = None  # candump log of every frame (can.log)
+    params_file: Path | None = None  # overrides state_dir/params.json
+    plan_file: Path | None = None  # a plan to load into the store at start (instead of an upload)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 1000.0):
+            raise ValueError(f"rate_hz: must be between 1 and 1000 Hz, got {self.rate_hz}")
+        for name in ("state_dir", "log_dir", "params_file", "plan_file"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, Path):
+                setattr(self, name, Path(value))
+
+
+class TickCost:
+    """Running statistics of a per-tick time (µs)."""
+
+    def __init__(self, window: int = 5000) -> None:
+        self._samples = np.zeros(window)
+        self._n = 0
+        self.total = 0.0
+
+    def add(self, seconds: float) -> None:
+        """Record one tick."""
+        self._samples[self._n % self._samples.size] = seconds * 1e6
+        self._n += 1
+        self.total += seconds
+
+    @property
+    def ticks(self) -> int:
+        """Ticks measured."""
+        return self._n
+
+    def summary(self) -> dict[str, float]:
+        """mean, p50, p99 and max (µs) over the last window of ticks, plus the tick count."""
+        s = self._samples[: min(self._n, self._samples.size)]
+        if s.size == 0:
+            return {"ticks": 0.0}
+        return {
+            "ticks": float(self._n),
+            "mean_us": float(s.mean()),
+            "p50_us": float(np.percentile(s, 50)),
+            "p99_us": float(np.percentile(s, 99)),
+            "max_us": float(s.max()),
+        }
+
+
+class FlightController:
+    """The onboard program: one object per vehicle; :meth:`step` is one control tick."""
+
+    def __init__(
+        self,
+        config: FcConfig | None = None,
+        bus: can.BusABC | None = None,
+        link: GroundLink | None = None,
+        plans: PlanSource | None = None,
+        vehicle: VehicleParams | None = None,
+    ) -> None:
+        self.config = config or FcConfig()
+        cfg = self.config
+        self.vehicle = vehicle or default_params()
+        params_path = cfg.params_file or (cfg.state_dir / "params.json" if cfg.state_dir else None)
+        self.params = Parameters(params_path)
+        self.plans = plans if plans is not None else self._plan_store()
+        self._own_bus = bus is None
+        self.bus = bus if bus is not None else open_bus(cfg.can)
+        try:
+            self.link = link if link is not None else self._open_link()
+        except BaseException:
+            if self._own_bus:
+                self.bus.shutdown()
+            raise
+        model = VehicleModel(self.vehicle)
+        self.sensors = SensorInput(self.vehicle)
+        self.estimator = StateEstimator(self.params, model)
+        self.executor = Executor(self.params, self.plans, self.vehicle)
+        self.allocator = Allocator(self.vehicle)
+        self.driver = ThrusterDriver(self.params)
+        self.can_log = CandumpLogger(cfg.log_dir / "can.log") if cfg.log_dir else None
+        self.cost = TickCost()  # CPU µs per tick (frames decoded + pipeline)
+        self.latency = TickCost()  # wall µs per tick of the pipeline (SITL_SYNC to commands sent)
+        self.now = 0.0
+        self.tick = -1  # last SITL tick served (lockstep)
+        self.estimate: StateEstimate | None = None
+        self.command: ThrustCommand | None = None
+        self.output: ExecutorOutput | None = None
+        self.unknown_frames = 0
+        self.link_errors = 0
+        self._lock = threading.RLock()
+        self._pending_sync: tuple[int, int] | None = None
+        self._rx_time = 0.0  # s spent decoding frames since the last tick (part of the tick's cost)
+        self.stage_time = dict.fromkeys(("rx", "estimator", "executor", "allocator", "driver", "link"), 0.0)
+
+    def _open_link(self) -> GroundLink | None:
+        if not self.config.mavlink:
+            return None
+        from odin_fc.link import LinkConfig, MavlinkLink, PlanStore
+
+        if not isinstance(self.plans, PlanStore):
+            raise ValueError("mavlink: the MAVLink link needs the plan store (pass plans=None)")
+        return MavlinkLink(self.plans, self.params, LinkConfig(endpoint=self.config.mavlink))
+
+    def _plan_store(self) -> PlanSource:
+        # The link's plan store keeps the one validated plan (atomically, across restarts).
+        from odin_fc.link.plan_store import PlanStore
+
+        cfg = self.config
+        store = PlanStore(cfg.state_dir / "plan.json" if cfg.state_dir else None, self.vehicle)
+        if cfg.plan_file is not None:
+            plan = load_plan(cfg.plan_file, self.vehicle)
+            store.replace(plan)
+            log.info("plan %#010x loaded from %s", plan.plan_id, cfg.plan_file)
+        return store
+
+    # --- frames -------------------------------------------------------------------------------
+
+    def handle_frame(self, msg: can.Message) -> None:
+        """Route one received frame to its stage (sensor, ESC status) or note a SITL_SYNC."""
+        if self.can_log is not None:
+            self.can_log.log(msg, self.now, received=True)
+        decoded = decode(msg)
+        if decoded is None:
+            self.unknown_frames += 1  # not in odin.dbc, or malformed: counted, never fatal
+            return
+        name, signals = decoded
+        if self.sensors.handle(name, signals, self.now) or self.driver.handle(name, signals, self.now):
+            return
+        if name == "SITL_SYNC":
+            self._pending_sync = (int(signals["Tick"]), int(signals["PeriodUs"]))
+
+    def _drain(self) -> None:
+        t0 = time.thread_time()
+        while True:
+            msg = self.bus.recv(timeout=0.0)
+            if msg is None:
+                break
+            self.handle_frame(msg)
+        self._rx_time += time.thread_time() - t0
+
+    def _send(self, msg: can.Message) -> None:
+        self.bus.send(msg)
+        if self.can_log is not None:
+            self.can_log.log(msg, self.now, received=False)
+
+    # --- the tick -----------------------------------------------------------------------------
+
+    def step(self, now: float) -> None:
+        """One control tick at vehicle time ``now``: drain CAN, run the five stages, talk to the link."""
+        with self._lock:
+            self._drain()
+            self._run(now)
+
+    def _run(self, now: float) -> None:
+        # The cost is CPU time of this thread: what the FC itself uses, not the GIL waits when the
+        # simulator shares the process (in-process SITL). Stage splits use the cheaper wall clock
+        # (thread_time is a system call, ~3 µs here); the wall time per tick is kept (self.latency).
+        cpu0 = time.thread_time()
+        clock = time.perf_counter
+        t0 = clock()
+        self.now = now
+        sample = self.sensors.sample(now)
+        est = self.estimator.step(sample)
+        if est is not None:
+            self.estimate = est
+        t1 = clock()
+        if self.link is not None:
+            self._poll_link(now)
+        t2 = clock()
+        self.executor.report_faults(self.driver.faults(now), now)
+        out = self.executor.step(now, est)
+        t3 = clock()
+        cmd = self.allocator.allocate(out.request, now, out.armed, out.unusable)
+        self.estimator.set_thrust(cmd.thrust)
+        t4 = clock()
+        for frame in self.driver.frames(cmd):
+            self._send(frame)
+        self.driver.update(now, out.armed)
+        self.output, self.command = out, cmd
+        t5 = clock()
+        if self.link is not None:
+            try:
+                self.link.publish(self.telemetry())
+            except Exception as exc:
+                self._link_failed("publish", exc)
+        t6 = clock()
+        st = self.stage_time
+        st["rx"] += self._rx_time
+        st["estimator"] += t1 - t0
+        st["link"] += (t2 - t1) + (t6 - t5)
+        st["executor"] += t3 - t2
+        st["allocator"] += t4 - t3
+        st["driver"] += t5 - t4
+        self.cost.add(time.thread_time() - cpu0 + self._rx_time)
+        self.latency.add(t6 - t0)
+        self._rx_time = 0.0
+
+    def _poll_link(self, now: float) -> None:
+        assert self.link is not None
+        try:
+            commands = self.link.poll(now)
+        except Exception as exc:
+            self._link_failed("poll", exc)
+            return
+        for op in commands:
+            result = self.executor.command(op, now)
+            try:
+                self.link.reply(op, result)
+            except Exception as exc:
+                self._link_failed("reply", exc)
+
+    def _link_failed(self, what: str, exc: Exception) -> None:
+        # The ground link must never stop the control loop: log (the first few, then every 100th).
+        self.link_errors += 1
+        if self.link_errors <= 5 or self.link_errors % 100 == 0:
+            log.error("ground link %s failed (%d so far): %r", what, self.link_errors, exc)
+
+    def stage_cost(self) -> dict[str, float]:
+        """Mean wall time per tick (µs) of each stage since start: rx = decoding and routing frames."""
+        n = max(1, self.cost.ticks)
+        return {k: v / n * 1e6 for k, v in self.stage_time.items()}
+
+    def telemetry(self) -> VehicleTelemetry:
+        """Everything the ground link may report, as of the last tick (drains the executor's events)."""
+        out = self.output
+        ex = self.executor
+        status = out.status if out is not None else ExecutorStatus(self.now, ex.mode, None, 0.0, ex.reason)
+        return VehicleTelemetry(
+            time=self.now,
+            status=status,
+            estimate=self.estimate,
+            sensors=self.sensors.last_known,
+            command=self.command,
+            thrusters=tuple(self.driver.status),
+            consumed_charge=self.driver.consumed_charge,
+            current=self.driver.total_current(),
+            unusable_thrusters=tuple(sorted(out.unusable)) if out is not None else (),
+            events=tuple(self.executor.drain_events()),
+        )
+
+    def submit(self, cmd: OperatorCommand) -> CommandResult:
+        """Hand one operator command to the executor (in-process use, tests); returns its answer."""
+        with self._lock:
+            return self.executor.command(cmd, self.now)
+
+    # --- clocks -------------------------------------------------------------------------------
+
+    def run_lockstep(self, stop: threading.Event, timeout_s: float = 10.0) -> int:
+        """Serve SITL ticks until ``stop`` is set or no SITL_SYNC arrives for ``timeout_s``.
+
+        Returns the number of ticks served.
+        """
+        served = 0
+        last = time.monotonic()
+        # CPU time between two ticks is all frame reception (a blocked recv uses none): the rx cost.
+        rx_start = time.thread_time()
+        while not stop.is_set():
+            msg = self.bus.recv(timeout=0.05)
+            if msg is None:
+                if time.monotonic() - last > timeout_s:
+                    log.warning("lockstep: no SITL_SYNC for %.1f s, stopping", timeout_s)
+                    break
+                continue
+            with self._lock:
+                self.handle_frame(msg)
+                if self._pending_sync is None:
+                    continue
+                tick, period_us = self._pending_sync
+                self._pending_sync = None
+                last = time.monotonic()
+                self.tick = tick
+                self._rx_time = time.thread_time() - rx_start
+                self._run(tick * period_us * 1e-6)
+                self._send(encode("FC_SYNC", timestamp=self.now, Tick=tick))
+                served += 1
+                rx_start = time.thread_time()
+        return served
+
+    def run_free(self, stop: threading.Event) -> int:
+        """Run at ``rate_hz`` on the monotonic clock until ``stop`` is set; returns ticks run."""
+        period = 1.0 / self.config.rate_hz
+        next_t = time.monotonic()
+        ticks = 0
+        while not stop.is_set():
+            now = time.monotonic()
+            if now < next_t:
+                stop.wait(next_t - now)
+                continue
+            self.step(now)
+            ticks += 1
+            next_t += period
+            if time.monotonic() - next_t > 10 * period:  # far behind (suspended?): do not burst
+                log.warning("free-running loop late by %.3f s, skipping ticks", time.monotonic() - next_t)
+                next_t = time.monotonic()
+        return ticks
+
+    def close(self) -> None:
+        """Zero the thrusters, release the bus, the link and the log."""
+        with self._lock:
+            s = self.cost.summary()
+            if s.get("ticks"):
+                log.info("FC cost per tick over %d ticks: mean %.0f µs, p50 %.0f, p99 %.0f, max %.0f",
+                         s["ticks"], s["mean_us"], s["p50_us"], s["p99_us"], s["max_us"])
+                log.info("FC cost per stage (mean µs/tick): %s",
+                         ", ".join(f"{k} {v:.0f}" for k, v in self.stage_cost().items()))
+            try:
+                for frame in self.driver.frames(ThrustCommand(self.now, np.zeros(N_THRUSTERS), False)):
+                    self._send(frame)
+            except can.CanError as exc:  # the bus may already be gone at shutdown
+                log.warning("could not send the final zero-thrust frames: %s", exc)
+            if self.link is not None:
+                self.link.close()
+            if self.can_log is not None:
+                self.can_log.close()
+            if self._own_bus:
+                self.bus.shutdown()

@@ -1,0 +1,106 @@
+"""Stage 5: the thruster driver, ThrustCommand -> eight THRUSTER_CMD frames; ESC status -> ThrusterStatus.
+
+- Each command frame carries the setpoint (N), the arm flag and a rolling 8-bit counter per
+  thruster (+1 a frame; the ESC drops a frame that repeats the counter as stale).
+- Status frames become :class:`ThrusterStatus` messages (latest per thruster).
+- The consumed charge (A·s, the paper's criterion) is integrated from the ESC-reported currents
+  (zero-order hold between status frames) while armed; it restarts at each arming.
+- The watchdog reports a thruster faulty when its ESC raises a hardware fault bit (overcurrent,
+  overtemperature, thrust mismatch, internal) in several consecutive status frames, or stops
+  sending status for longer than ESC_TIMEOUT_S while armed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import can
+import numpy as np
+
+from odin_fc.ground_link import ParameterSource
+from odin_fc.messages import ThrustCommand, ThrusterStatus
+from odin_fc.model.params import N_THRUSTERS
+from odin_fc.protocol.can.codec import EscFault, encode_thruster_command, thruster_of
+
+#: ESC fault bits that mean the thruster cannot be trusted (the others are states, not failures).
+HARD_FAULTS = EscFault.OVERCURRENT | EscFault.OVERTEMP | EscFault.MISMATCH | EscFault.INTERNAL
+#: Consecutive status frames with a hard fault before the thruster is reported faulty.
+FAULT_PERSISTENCE = 3
+#: After arming, give the ESCs this long (s) to answer before the status watchdog applies.
+ARM_GRACE = 0.5
+
+
+class ThrusterDriver:
+    """Owns the command counters, the latest ESC statuses and the charge integral."""
+
+    def __init__(self, tunables: ParameterSource) -> None:
+        self.tunables = tunables
+        self._counter = [0] * N_THRUSTERS
+        self.status: list[ThrusterStatus | None] = [None] * N_THRUSTERS
+        self._fault_streak = [0] * N_THRUSTERS
+        self._last_status_time = [-np.inf] * N_THRUSTERS
+        self.consumed_charge = 0.0  # A·s since arming
+        self._charge_time: float | None = None
+        self._armed_since: float | None = None
+        self.frames_sent = 0
+
+    # --- commands -----------------------------------------------------------------------------
+
+    def frames(self, cmd: ThrustCommand) -> list[can.Message]:
+        """The eight command frames for ``cmd`` (thrusters 1..8), counters advanced."""
+        out = []
+        arm = bool(cmd.armed)
+        for i in range(N_THRUSTERS):
+            c = self._counter[i]
+            self._counter[i] = (c + 1) & 0xFF
+            setpoint = float(cmd.thrust[i]) if arm else 0.0
+            out.append(encode_thruster_command(i + 1, setpoint, arm, c, timestamp=cmd.time))
+        self.frames_sent += len(out)
+        return out
+
+    # --- status -------------------------------------------------------------------------------
+
+    def handle(self, name: str, signals: Mapping[str, float], now: float) -> bool:
+        """Take one decoded frame; False when it is not an ESC status frame."""
+        i = thruster_of(name)
+        if i is None or not name.startswith("THRUSTER_STATUS_"):
+            return False
+        flags = int(signals["FaultFlags"])
+        self.status[i - 1] = ThrusterStatus(
+            time=now, thruster=i, thrust=float(signals["Thrust"]), rpm=float(signals["Rpm"]),
+            current=float(signals["Current"]), temperature=float(signals["Temperature"]),
+            fault_flags=flags, counter=int(signals["Counter"]),
+        )
+        self._last_status_time[i - 1] = now
+        self._fault_streak[i - 1] = self._fault_streak[i - 1] + 1 if flags & HARD_FAULTS else 0
+        return True
+
+    def total_current(self) -> float:
+        """Sum of the latest ESC currents (A)."""
+        return float(sum(s.current for s in self.status if s is not None))
+
+    def update(self, now: float, armed: bool) -> None:
+        """Once per tick: integrate the charge (while armed) and track the arming time."""
+        if armed and self._armed_since is None:
+            self._armed_since = now
+            self.consumed_charge = 0.0
+            self._charge_time = now
+        elif not armed:
+            self._armed_since = None
+        if self._charge_time is not None:
+            self.consumed_charge += self.total_current() * max(0.0, now - self._charge_time)
+        self._charge_time = now if armed else None
+
+    def faults(self, now: float) -> dict[int, str]:
+        """Thrusters (1..8) that look faulty now, with the reason."""
+        out: dict[int, str] = {}
+        timeout = self.tunables.get("ESC_TIMEOUT_S")
+        watching = self._armed_since is not None and now - self._armed_since > ARM_GRACE
+        for k in range(N_THRUSTERS):
+            st = self.status[k]
+            if self._fault_streak[k] >= FAULT_PERSISTENCE and st is not None:
+                names = [f.name or "" for f in EscFault if st.fault_flags & f & HARD_FAULTS]
+                out[k + 1] = f"ESC reports {'+'.join(names).lower()} (flags 0x{st.fault_flags:02X})"
+            elif watching and now - self._last_status_time[k] > timeout:
+                out[k + 1] = f"no ESC status for more than {timeout:.2f} s"
+        return out

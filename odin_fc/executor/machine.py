@@ -1,0 +1,389 @@
+"""Stage 3: the executor, ODIN's mode state machine.
+
+::
+
+    DISARMED --ARM--> ARMED --START_MISSION--> DIVE --in tolerance--> SETTLE --held SETTLE_HOLD_S-->
+    PLAYBACK --plan end--> PLAN_END_HOLD (PLAN_END_ACTION 0) | SURFACE (1) --at the surface--> DISARMED
+
+    any state --ABORT--> ABORT (thrusters to zero, disarmed: ODIN is positively buoyant and rises)
+    any state --DISARM--> DISARMED
+    DIVE/SETTLE/PLAYBACK --thruster fault--> FAULT_HOLD --RESUME_PLAYBACK (a plan that avoids it)--> PLAYBACK
+
+Closed-loop modes (DIVE, SETTLE, the holds, SURFACE) send a :class:`WrenchRequest`; PLAYBACK sends
+the plan's thrusts (:class:`ThrustRequest`, open loop, ``Plan.thrust_at``). ARM and START_MISSION
+are refused, with a reason, when there is no valid plan, no state estimate, or the plan needs a
+thruster that is unusable. Every transition is logged (python logging) and queued as a
+:class:`VehicleEvent` for the ground link.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from odin_fc.executor.control import PoseController, Setpoint, wrap
+from odin_fc.executor.playback import PlaybackRecord, start_record
+from odin_fc.ground_link import PlanSource
+from odin_fc.messages import (
+    CommandKind,
+    CommandResult,
+    ExecutorStatus,
+    Mode,
+    OperatorCommand,
+    StateEstimate,
+    ThrustRequest,
+    VehicleEvent,
+    WrenchRequest,
+)
+from odin_fc.model import VehicleParams, default_params
+from odin_fc.parameters import Parameters
+from odin_fc.plan import Plan
+
+log = logging.getLogger(__name__)
+
+# MAV_SEVERITY levels used for events.
+SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
+#: An estimate older than this (s) is no estimate: closed-loop modes abort.
+ESTIMATE_TIMEOUT = 1.0
+
+CLOSED_LOOP = frozenset({Mode.DIVE, Mode.SETTLE, Mode.PLAN_END_HOLD, Mode.FAULT_HOLD, Mode.SURFACE})
+ARMED_MODES = CLOSED_LOOP | {Mode.ARMED, Mode.PLAYBACK}
+
+
+@dataclass(frozen=True)
+class ExecutorOutput:
+    """What the executor hands to the allocator each tick."""
+
+    request: WrenchRequest | ThrustRequest | None
+    armed: bool
+    unusable: frozenset[int]
+    status: ExecutorStatus
+
+
+@dataclass
+class _Mission:
+    plan: Plan
+    started: float  # START_MISSION time
+    playback_start: float | None = None
+    records: list[PlaybackRecord] = field(default_factory=list)
+
+
+class Executor:
+    """The mode state machine; call :meth:`command` for operator commands, :meth:`step` once a tick."""
+
+    def __init__(self, tunables: Parameters, plans: PlanSource, vehicle: VehicleParams | None = None) -> None:
+        self.tunables = tunables
+        self.plans = plans
+        self.vehicle = vehicle or default_params()
+        self.controller = PoseController(tunables, self.vehicle)
+        self.mode = Mode.DISARMED
+        self.reason = ""
+        self.mode_since = 0.0
+        self.setpoint: Setpoint | None = None
+        self.mission: _Mission | None = None
+        self.faulted: set[int] = set()  # thrusters found faulty in flight (1..8)
+        self.last_record: PlaybackRecord | None = None
+        self._settle_since: float | None = None
+        self._estimate: StateEstimate | None = None
+        self._events: list[VehicleEvent] = []
+        self._now = 0.0
+        self._id_cache: tuple[Plan, int] | None = None
+
+    # --- public -------------------------------------------------------------------------------
+
+    @property
+    def armed(self) -> bool:
+        """True in the modes where the ESCs are armed."""
+        return self.mode in ARMED_MODES
+
+    def unusable(self) -> frozenset[int]:
+        """Thrusters the allocator must leave at zero: THR_UNUSABLE, in-flight faults, the plan's failed."""
+        s = set(self.tunables.unusable_mask()) | self.faulted
+        if self.mission is not None:
+            s |= set(self.mission.plan.failed)
+        return frozenset(s)
+
+    def drain_events(self) -> list[VehicleEvent]:
+        """Events since the last call (for the ground link)."""
+        ev, self._events = self._events, []
+        return ev
+
+    def command(self, cmd: OperatorCommand, now: float | None = None) -> CommandResult:
+        """Handle one operator command; the result says whether it was accepted, and if not, why."""
+        now = self._now if now is None else now
+        handler = {
+            CommandKind.ARM: self._cmd_arm,
+            CommandKind.DISARM: self._cmd_disarm,
+            CommandKind.START_MISSION: self._cmd_start,
+            CommandKind.ABORT: self._cmd_abort,
+            CommandKind.RESUME_PLAYBACK: self._cmd_resume,
+        }.get(cmd.kind)
+        result = CommandResult(False, f"unknown command {cmd.kind!r}") if handler is None else handler(now)
+        log.info("command %s from %s at t=%.2f: %s%s", cmd.kind.name, cmd.source, now,
+                 "accepted" if result.accepted else "refused",
+                 f" ({result.reason})" if result.reason else "")
+        if not result.accepted:
+            self._event(now, SEV_WARNING, f"{cmd.kind.name} refused: {result.reason}")
+        return result
+
+    def report_faults(self, faults: dict[int, str], now: float) -> None:
+        """Thrusters (1..8) the driver found faulty, with a reason; new ones become unusable."""
+        if not self.armed or self.tunables.get("FAULT_DETECT") < 0.5:
+            return
+        new = {i: r for i, r in faults.items() if i not in self.faulted}
+        if not new:
+            return
+        plan_failed = set(self.mission.plan.failed) if self.mission else set()
+        self.faulted |= set(new)
+        for i, r in sorted(new.items()):
+            self._event(now, SEV_CRITICAL, f"thruster {i} unusable: {r}")
+        # A thruster the running plan relies on: the open-loop plan is now wrong, hold instead.
+        relevant = set(new) - plan_failed
+        if relevant and self.mode in (Mode.PLAYBACK, Mode.SETTLE, Mode.DIVE):
+            self._finish_playback(now, completed=False)
+            self._enter_hold(Mode.FAULT_HOLD, now, f"thruster(s) {sorted(relevant)} failed; "
+                             "upload a plan without them and RESUME_PLAYBACK, or ABORT")
+
+    def step(self, now: float, est: StateEstimate | None) -> ExecutorOutput:
+        """Advance the state machine to ``now`` and produce this tick's request."""
+        self._now = now
+        if est is not None:
+            self._estimate = est
+        est = self._estimate
+        stale = est is None or now - est.time > ESTIMATE_TIMEOUT
+        if self.mode in CLOSED_LOOP and stale:
+            self._abort(now, "no state estimate (sensors silent)")
+        request: WrenchRequest | ThrustRequest | None = None
+        if self.mode in (Mode.DIVE, Mode.SETTLE) and est is not None:
+            self._check_settle(now, est)
+        if self.mode == Mode.PLAYBACK and est is not None:
+            request = self._playback(now, est)
+        surfaced = est is not None and est.state[2] <= self.tunables.get("SURFACE_DEPTH")
+        if self.mode == Mode.SURFACE and surfaced:
+            assert est is not None
+            self._set_mode(Mode.DISARMED, now, f"surfaced (depth {est.state[2]:.2f} m)")
+        if self.mode in CLOSED_LOOP and est is not None and self.setpoint is not None:
+            request = self.controller.update(est, self.setpoint)
+        else:
+            self.controller.freeze()  # open loop or idle: integrators wait, no dt jump on return
+        status = ExecutorStatus(
+            time=now,
+            mode=self.mode,
+            plan_id=self._plan_id(self.mission.plan if self.mission else self.plans.current()),
+            plan_progress=self._progress(now),
+            reason=self.reason,
+        )
+        return ExecutorOutput(request, self.armed, self.unusable(), status)
+
+    # --- commands -----------------------------------------------------------------------------
+
+    def _plan_problem(self) -> tuple[Plan | None, str]:
+        plan = self.plans.current()
+        if plan is None:
+            return None, "no valid plan stored (upload one first)"
+        needed = (set(self.tunables.unusable_mask()) | self.faulted) - set(plan.failed)
+        if needed:
+            return None, (f"the plan uses thruster(s) {sorted(needed)} which are unusable "
+                          f"(plan assumes failed: {list(plan.failed) or 'none'})")
+        return plan, ""
+
+    def _cmd_arm(self, now: float) -> CommandResult:
+        if self.mode == Mode.ARMED:
+            return CommandResult(True, "already armed")
+        if self.mode != Mode.DISARMED:
+            return CommandResult(False, f"cannot arm in {self.mode.name} (disarm first)")
+        plan, why = self._plan_problem()
+        if plan is None:
+            return CommandResult(False, why)
+        if self._estimate is None or now - self._estimate.time > ESTIMATE_TIMEOUT:
+            return CommandResult(False, "no state estimate (are the depth and attitude sensors on the bus?)")
+        self._set_mode(Mode.ARMED, now, f"armed with plan {plan.plan_id:#010x}")
+        return CommandResult(True)
+
+    def _cmd_disarm(self, now: float) -> CommandResult:
+        if self.mode == Mode.DISARMED:
+            return CommandResult(True, "already disarmed")
+        self._finish_playback(now, completed=False)
+        self._set_mode(Mode.DISARMED, now, "disarmed by the operator")
+        return CommandResult(True)
+
+    def _cmd_start(self, now: float) -> CommandResult:
+        if self.mode != Mode.ARMED:
+            return CommandResult(False, f"START_MISSION needs ARMED, the vehicle is {self.mode.name}")
+        plan, why = self._plan_problem()
+        if plan is None:
+            return CommandResult(False, why)
+        est = self._estimate
+        if est is None or now - est.time > ESTIMATE_TIMEOUT:
+            return CommandResult(False, "no state estimate (sensors silent)")
+        self.mission = _Mission(plan=plan, started=now)
+        self.controller.reset()
+        self.setpoint = Setpoint(depth=self.tunables.get("DIVE_DEPTH"), yaw=float(est.state[5]))
+        self._settle_since = None
+        self._set_mode(Mode.DIVE, now, f"diving to {self.setpoint.depth:.2f} m, heading "
+                       f"{math.degrees(self.setpoint.yaw):.1f} deg, plan {plan.plan_id:#010x}")
+        return CommandResult(True)
+
+    def _cmd_abort(self, now: float) -> CommandResult:
+        if self.mode == Mode.DISARMED:
+            return CommandResult(True, "already disarmed: thrusters are at zero")
+        self._abort(now, "aborted by the operator")
+        return CommandResult(True)
+
+    def _cmd_resume(self, now: float) -> CommandResult:
+        if self.mode != Mode.FAULT_HOLD:
+            return CommandResult(False, f"RESUME_PLAYBACK needs FAULT_HOLD, the vehicle is {self.mode.name}")
+        plan, why = self._plan_problem()
+        if plan is None:
+            return CommandResult(False, why)
+        est = self._estimate
+        if est is None:
+            return CommandResult(False, "no state estimate")
+        old = self.mission
+        self.mission = _Mission(plan=plan, started=old.started if old else now,
+                                records=old.records if old else [])
+        self._start_playback(now, est)
+        return CommandResult(True)
+
+    # --- mission logic ------------------------------------------------------------------------
+
+    def _in_tolerance(self, est: StateEstimate, sp: Setpoint) -> bool:
+        """Inside every settle tolerance, with 2σ of the estimate's own uncertainty as margin.
+
+        The margin makes "inside" mean "confidently inside": the vehicle, not only its estimate,
+        is within ±SETTLE_TOL_Z and ±SETTLE_TOL_ANG when the hold timer runs.
+        """
+        g = self.tunables.get
+        x, sig = est.state, est.sigma
+        tol_ang = math.radians(g("SETTLE_TOL_ANG"))
+        tol_vel = g("SETTLE_TOL_VEL")
+        return bool(
+            abs(x[2] - sp.depth) + 2.0 * sig[2] <= g("SETTLE_TOL_Z")
+            and abs(wrap(x[3] - sp.roll)) + 2.0 * sig[3] <= tol_ang
+            and abs(wrap(x[4] - sp.pitch)) + 2.0 * sig[4] <= tol_ang
+            and abs(wrap(x[5] - sp.yaw)) + 2.0 * sig[5] <= tol_ang
+            and float(np.linalg.norm(x[6:9])) <= tol_vel
+            and float(np.linalg.norm(x[9:12])) <= tol_vel
+        )
+
+    def _check_settle(self, now: float, est: StateEstimate) -> None:
+        assert self.setpoint is not None and self.mission is not None
+        if now - self.mission.started > self.tunables.get("DIVE_TIMEOUT_S"):
+            self._abort(now, f"dive/settle not done after {self.tunables.get('DIVE_TIMEOUT_S'):.0f} s")
+            return
+        inside = self._in_tolerance(est, self.setpoint)
+        if self.mode == Mode.DIVE:
+            if inside:
+                self._settle_since = now
+                self._set_mode(Mode.SETTLE, now, f"at {est.state[2]:.3f} m: settling for "
+                               f"{self.tunables.get('SETTLE_HOLD_S'):.1f} s")
+            return
+        if not inside:
+            if self._settle_since is not None:
+                log.debug("settle: out of tolerance at t=%.2f, hold timer restarted", now)
+            self._settle_since = None
+            return
+        if self._settle_since is None:
+            self._settle_since = now
+        if now - self._settle_since >= self.tunables.get("SETTLE_HOLD_S"):
+            _, why = self._plan_problem()
+            if why:
+                self._enter_hold(Mode.FAULT_HOLD, now, f"cannot start playback: {why}")
+                return
+            self._start_playback(now, est)
+
+    def _start_playback(self, now: float, est: StateEstimate) -> None:
+        assert self.mission is not None
+        self.mission.playback_start = now
+        record = start_record(self.mission.plan, est)
+        self.mission.records.append(record)
+        self.last_record = record
+        x = est.state
+        self._set_mode(Mode.PLAYBACK, now, (
+            f"playback of plan {self.mission.plan.plan_id:#010x} ({self.mission.plan.duration:.1f} s) from "
+            f"depth {x[2]:.3f} m, roll {math.degrees(x[3]):.2f}, pitch {math.degrees(x[4]):.2f}, "
+            f"yaw {math.degrees(x[5]):.2f} deg"))
+
+    def _playback(self, now: float, est: StateEstimate) -> ThrustRequest | None:
+        assert self.mission is not None and self.mission.playback_start is not None
+        t = now - self.mission.playback_start
+        plan = self.mission.plan
+        if t < plan.duration:
+            return ThrustRequest(now, plan.thrust_at(t))
+        self._finish_playback(now, completed=True, est=est)
+        if self.tunables.get("PLAN_END_ACTION") >= 0.5:
+            self.setpoint = Setpoint(depth=0.0, yaw=float(est.state[5]))
+            self._set_mode(Mode.SURFACE, now, "plan finished: surfacing")
+        else:
+            self._enter_hold(Mode.PLAN_END_HOLD, now, "plan finished: holding depth and attitude")
+        return None
+
+    def _finish_playback(self, now: float, completed: bool, est: StateEstimate | None = None) -> None:
+        if self.mode != Mode.PLAYBACK or self.mission is None or not self.mission.records:
+            return
+        est = est or self._estimate
+        rec = self.mission.records[-1]
+        rec = replace(rec, end_time=now, end_state=None if est is None else np.array(est.state),
+                      completed=completed)
+        self.mission.records[-1] = rec
+        self.last_record = rec
+        rel = rec.relative_final
+        pred = rec.predicted_end(self.mission.plan)
+        text = f"playback {'done' if completed else 'interrupted'} after {now - rec.start_time:.1f} s"
+        if rel is not None:
+            text += (f": relative pose x {rel[0]:.2f} y {rel[1]:.2f} (dead-reckoned) z {rel[2]:.3f} m, "
+                     f"yaw {math.degrees(rel[5]):.1f} deg")
+        if rel is not None and pred is not None:
+            text += (f"; plan predicted x {pred[0]:.2f} y {pred[1]:.2f} z {pred[2]:.3f} "
+                     f"yaw {math.degrees(pred[5]):.1f}; depth error {rel[2] - pred[2]:+.3f} m")
+        self._event(now, SEV_INFO, text)
+
+    def _enter_hold(self, mode: Mode, now: float, reason: str) -> None:
+        est = self._estimate
+        if est is not None:
+            self.setpoint = Setpoint(depth=float(est.state[2]), yaw=float(est.state[5]))
+        self._set_mode(mode, now, reason)
+
+    def _abort(self, now: float, reason: str) -> None:
+        self._finish_playback(now, completed=False)
+        self._set_mode(Mode.ABORT, now, f"ABORT: {reason}; thrusters at zero, rising by buoyancy")
+
+    def _set_mode(self, mode: Mode, now: float, reason: str) -> None:
+        old = self.mode
+        self.mode = mode
+        self.reason = reason
+        self.mode_since = now
+        if mode in (Mode.DISARMED, Mode.ABORT):
+            self.setpoint = None
+            if mode == Mode.DISARMED:
+                self.mission = None
+                if self.faulted:
+                    # Disarmed at the surface the operator can inspect; a persisting fault is found again.
+                    self._event(now, SEV_WARNING, f"thruster fault marks cleared: {sorted(self.faulted)}")
+                    self.faulted.clear()
+        sev = SEV_CRITICAL if mode == Mode.ABORT else (SEV_WARNING if mode == Mode.FAULT_HOLD else SEV_NOTICE)
+        self._event(now, sev, f"{old.name} -> {mode.name}: {reason}")
+
+    def _event(self, now: float, severity: int, text: str) -> None:
+        log.log(logging.WARNING if severity <= SEV_WARNING else logging.INFO, "t=%.2f %s", now, text)
+        self._events.append(VehicleEvent(now, severity, text))
+
+    def _progress(self, now: float) -> float:
+        m = self.mission
+        if m is None or m.playback_start is None:
+            return 0.0
+        if self.mode == Mode.PLAYBACK:
+            return max(0.0, now - m.playback_start)
+        return m.plan.duration if self.last_record and self.last_record.completed else 0.0
+
+    def _plan_id(self, plan: Plan | None) -> int | None:
+        """``plan.plan_id`` (a SHA-256 over the knots), computed once per plan, not every tick."""
+        if plan is None:
+            return None
+        cached = self._id_cache
+        if cached is None or cached[0] is not plan:
+            cached = self._id_cache = (plan, plan.plan_id)
+        return cached[1]

@@ -1,0 +1,211 @@
+"""The flight controller's tunables: named float parameters with defaults, bounds and descriptions.
+
+This is the store behind MAVLink PARAM_* (it implements :class:`odin_fc.ground_link.ParameterSource`).
+Names are at most 16 characters (the MAVLink param_id field). Values outside a parameter's bounds
+are rejected with a message naming the parameter, never silently changed; integer-valued
+parameters (modes, masks) are rounded. Stages read their values each tick through
+:meth:`Parameters.get`, so a change applies at the next tick.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+MAX_NAME_LENGTH = 16
+
+
+class ParameterValueError(ValueError):
+    """A parameter value is not a number or is outside its bounds; the message names the parameter."""
+
+
+class UnknownParameterError(KeyError, ParameterValueError):
+    """No parameter has this name (a KeyError, as ParameterSource.get promises, and a ValueError)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else "unknown parameter"
+
+
+@dataclass(frozen=True)
+class ParamDef:
+    """Definition of one tunable."""
+
+    name: str
+    default: float
+    minimum: float
+    maximum: float
+    description: str
+    integer: bool = False  # modes, masks: stored as whole numbers
+
+    def check(self, value: float) -> float:
+        """The value to store for ``value``, or :class:`ParameterValueError` naming the parameter."""
+        try:
+            v = float(value)
+        except (TypeError, ValueError) as exc:
+            raise ParameterValueError(f"{self.name}: {value!r} is not a number") from exc
+        if not math.isfinite(v):
+            raise ParameterValueError(f"{self.name}: {value!r} is not finite")
+        if self.integer:
+            v = float(round(v))
+        if not self.minimum <= v <= self.maximum:
+            raise ParameterValueError(
+                f"{self.name}: {v:g} is outside its bounds [{self.minimum:g}, {self.maximum:g}]"
+            )
+        return v
+
+
+def _p(name: str, default: float, lo: float, hi: float, text: str, integer: bool = False) -> ParamDef:
+    return ParamDef(name, float(default), float(lo), float(hi), text, integer)
+
+
+#: Every tunable, in MAVLink param_index order. Gains are tuned for the SITL of the Table I model at
+#: 50 Hz (docs/flight-controller.md explains the choices).
+DEFINITIONS: tuple[ParamDef, ...] = (
+    # mission
+    _p("DIVE_DEPTH", 1.5, 0.2, 5.0, "Depth (m, positive down) of the closed-loop dive before playback"),
+    _p("SETTLE_TOL_Z", 0.05, 0.005, 1.0, "Settle: allowed depth error (m)"),
+    _p("SETTLE_TOL_ANG", 2.0, 0.1, 30.0, "Settle: allowed roll/pitch/yaw error (deg)"),
+    _p("SETTLE_TOL_VEL", 0.05, 0.005, 1.0, "Settle: allowed linear speed (m/s) and angular rate (rad/s)"),
+    _p("SETTLE_HOLD_S", 5.0, 0.0, 600.0, "Settle: time (s) all tolerances must hold before playback"),
+    _p("DIVE_TIMEOUT_S", 180.0, 5.0, 3600.0, "Abort the mission if dive+settle take longer (s)"),
+    _p("PLAN_END_ACTION", 0, 0, 1, "At plan end: 0 hold depth and attitude, 1 surface", integer=True),
+    _p("SURFACE_DEPTH", 0.15, 0.0, 2.0, "Surface mode: depth (m) at which the vehicle disarms"),
+    _p("THR_UNUSABLE", 0, 0, 255, "Bitmask of thrusters the allocator must not use (bit0 = thruster 1)",
+       integer=True),
+    # depth controller (earth z, force in N)
+    _p("DEPTH_KP", 80.0, 0.0, 1000.0, "Depth PID proportional gain (N/m)"),
+    _p("DEPTH_KI", 4.0, 0.0, 500.0, "Depth PID integral gain (N/(m s))"),
+    _p("DEPTH_KD", 220.0, 0.0, 2000.0, "Depth PID derivative gain on depth rate (N/(m/s))"),
+    _p("DEPTH_P_MAX", 45.0, 1.0, 200.0, "Limit of the depth P term (N): sets the dive speed"),
+    _p("DEPTH_I_MAX", 10.0, 0.0, 100.0, "Limit of the depth integral term (N)"),
+    _p("DEPTH_I_ZONE", 0.1, 0.0, 5.0, "Depth error (m) below which the integrator runs"),
+    # attitude controllers (torque in N m)
+    _p("ROLL_KP", 20.0, 0.0, 500.0, "Roll PID proportional gain (N m/rad)"),
+    _p("ROLL_KI", 2.0, 0.0, 200.0, "Roll PID integral gain (N m/(rad s))"),
+    _p("ROLL_KD", 10.0, 0.0, 200.0, "Roll PID derivative gain on roll rate (N m/(rad/s))"),
+    _p("PITCH_KP", 20.0, 0.0, 500.0, "Pitch PID proportional gain (N m/rad)"),
+    _p("PITCH_KI", 2.0, 0.0, 200.0, "Pitch PID integral gain (N m/(rad s))"),
+    _p("PITCH_KD", 10.0, 0.0, 200.0, "Pitch PID derivative gain on pitch rate (N m/(rad/s))"),
+    _p("YAW_KP", 15.0, 0.0, 500.0, "Yaw PID proportional gain (N m/rad)"),
+    _p("YAW_KI", 1.0, 0.0, 200.0, "Yaw PID integral gain (N m/(rad s))"),
+    _p("YAW_KD", 10.0, 0.0, 200.0, "Yaw PID derivative gain on yaw rate (N m/(rad/s))"),
+    _p("ATT_I_MAX", 2.0, 0.0, 20.0, "Limit of each attitude integral term (N m)"),
+    _p("ATT_TORQUE_MAX", 6.0, 0.1, 50.0, "Limit of each attitude P term (N m)"),
+    _p("VEL_XY_KD", 60.0, 0.0, 1000.0, "Horizontal velocity damping (N/(m/s)), on the dead-reckoned speed"),
+    # estimator (extended Kalman filter)
+    _p("EKF_Q_POS", 1e-6, 0.0, 1.0, "Process noise density of x, y, z (m²/s)"),
+    _p("EKF_Q_ANG", 1e-6, 0.0, 1.0, "Process noise density of roll, pitch, yaw (rad²/s)"),
+    _p("EKF_Q_VEL", 1e-4, 0.0, 1.0, "Process noise density of u, v, w: model error ((m/s)²/s)"),
+    _p("EKF_Q_RATE", 1e-3, 0.0, 1.0, "Process noise density of p, q, r: model error ((rad/s)²/s)"),
+    _p("EKF_R_DEPTH", 0.01, 1e-5, 10.0, "Depth sensor noise, 1 sigma (m)"),
+    _p("EKF_R_ATT", 0.005, 1e-5, 1.0, "Attitude reference noise, 1 sigma (rad)"),
+    _p("EKF_R_GYRO", 0.005, 1e-5, 1.0, "Gyro noise, 1 sigma (rad/s)"),
+    _p("EKF_R_ACCEL", 0.05, 1e-4, 10.0, "Accelerometer noise, 1 sigma (m/s²)"),
+    _p("EKF_USE_ACCEL", 1, 0, 1, "Fuse the accelerometer (1) or not (0)", integer=True),
+    _p("SENSOR_TIMEOUT_S", 0.5, 0.05, 10.0, "No estimate when depth or attitude are silent this long (s)"),
+    # thruster watchdog
+    _p("ESC_TIMEOUT_S", 0.5, 0.05, 10.0, "A thruster with no status frame for this long (s) is faulty"),
+    _p("FAULT_DETECT", 1, 0, 1, "Hold position and mark a thruster unusable when its ESC reports a fault",
+       integer=True),
+)
+
+
+class Parameters:
+    """The tunables store (:class:`odin_fc.ground_link.ParameterSource`), optionally backed by a file.
+
+    With a ``path``, values that differ from the defaults are loaded from that JSON file at start
+    and every accepted :meth:`set` rewrites it atomically, so tuning survives a restart.
+    """
+
+    def __init__(self, path: str | Path | None = None, definitions: Iterable[ParamDef] = DEFINITIONS) -> None:
+        self._defs = {d.name: d for d in definitions}
+        for d in self._defs.values():
+            if len(d.name) > MAX_NAME_LENGTH:
+                raise ValueError(f"parameter name '{d.name}' is longer than {MAX_NAME_LENGTH} characters")
+            d.check(d.default)
+        self._order = list(self._defs)
+        self._values = {d.name: d.default for d in self._defs.values()}
+        self._listeners: list[Callable[[str, float], None]] = []
+        self.path = Path(path) if path is not None else None
+        if self.path is not None and self.path.exists():
+            self._load(self.path)
+
+    # --- ParameterSource --------------------------------------------------------------------
+
+    def names(self) -> list[str]:
+        """All parameter names in a fixed order (the MAVLink param_index)."""
+        return list(self._order)
+
+    def get(self, name: str) -> float:
+        """Current value; KeyError naming the parameter if unknown."""
+        try:
+            return self._values[name]
+        except KeyError:
+            raise UnknownParameterError(f"unknown parameter '{name}'") from None
+
+    def set(self, name: str, value: float) -> float:
+        """Set a parameter; :class:`ParameterValueError` when out of bounds. Returns the value in force."""
+        d = self.definition(name)
+        v = d.check(value)
+        self._values[name] = v
+        if self.path is not None:
+            self.save(self.path)
+        for listener in self._listeners:
+            listener(name, v)
+        return v
+
+    # --- extras ---------------------------------------------------------------------------
+
+    def definition(self, name: str) -> ParamDef:
+        """The definition of ``name`` (bounds, description)."""
+        try:
+            return self._defs[name]
+        except KeyError:
+            raise UnknownParameterError(f"unknown parameter '{name}'") from None
+
+    def subscribe(self, listener: Callable[[str, float], None]) -> None:
+        """Call ``listener(name, value)`` after every accepted change."""
+        self._listeners.append(listener)
+
+    def as_dict(self) -> dict[str, float]:
+        """All current values."""
+        return {n: self._values[n] for n in self._order}
+
+    def save(self, path: str | Path) -> None:
+        """Write the values that differ from their defaults, atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        changed = {n: v for n, v in self.as_dict().items() if v != self._defs[n].default}
+        text = json.dumps({"format": "odin-fc-params", "version": 1, "values": changed}, indent=1)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(text)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    def _load(self, path: Path) -> None:
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ParameterValueError(f"{path}: cannot read the parameter file ({exc})") from exc
+        values = doc.get("values") if isinstance(doc, dict) else None
+        if doc.get("format") != "odin-fc-params" or not isinstance(values, dict):
+            raise ParameterValueError(f"{path}: not an odin-fc-params file")
+        for name, value in values.items():
+            try:
+                self._values[name] = self.definition(name).check(value)
+            except ParameterValueError as exc:
+                raise ParameterValueError(f"{path}: {exc}") from exc
+
+    def unusable_mask(self) -> frozenset[int]:
+        """Thrusters (1..8) marked unusable by THR_UNUSABLE."""
+        mask = int(self.get("THR_UNUSABLE"))
+        return frozenset(i + 1 for i in range(8) if mask >> i & 1)
