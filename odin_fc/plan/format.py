@@ -56,7 +56,7 @@ class Plan:
     knot_thrusts: FloatArray  # (K, 8) newtons, thruster 1..8 order
     criterion: str
     x0: FloatArray  # 12, initial state the plan was computed from
-    xT: FloatArray  # 12, target state
+    xT: FloatArray  # 12, target state  # noqa: N815 (the paper's χT)
     failed: tuple[int, ...] = ()  # 1-based
     params_sha256: str = ""
     c_t: float | None = None
@@ -97,7 +97,7 @@ class Plan:
 
     @property
     def plan_id(self) -> int:
-        """32-bit identity of what the vehicle executes (knots and failed set), for MAVLink opaque_id."""
+        """32-bit identity of what the vehicle executes (knots and failed set), carried in the MAVLink plan items."""
         return plan_identity(self.knot_times, self.knot_thrusts, self.failed)
 
 
@@ -173,11 +173,33 @@ def validate_plan(plan: Plan, params: VehicleParams | None = None, check_params_
             raise PlanError(f"{name}: expected {N_STATES} finite numbers")
     if plan.c_t is not None and not (math.isfinite(plan.c_t) and plan.c_t >= 1.0):
         raise PlanError(f"c_t: must be a finite number >= 1, got {plan.c_t}")
+    if plan.junction is not None and not (math.isfinite(plan.junction) and plan.junction >= 0.0):
+        raise PlanError(f"junction: must be a finite number of seconds >= 0, got {plan.junction}")
+    if plan.p is not None and (isinstance(plan.p, bool) or not isinstance(plan.p, int) or plan.p < 0):
+        raise PlanError(f"p: expected a non-negative integer or null, got {plan.p!r}")
+    for name, value in (("predicted.consumption", plan.predicted_consumption),
+                        ("predicted.final_state_error", plan.predicted_final_error)):
+        if value is not None and not math.isfinite(value):
+            raise PlanError(f"{name}: expected a finite number or null, got {value}")
+    _validate_trajectory(plan.predicted_times, plan.predicted_states)
     if check_params_hash and plan.params_sha256 and plan.params_sha256 != params.sha256:
         raise PlanError(
             "vehicle.params_sha256: the plan was computed for other vehicle parameters "
             f"({plan.params_sha256[:12]}…, this vehicle has {params.sha256[:12]}…)"
         )
+
+
+def _validate_trajectory(times: FloatArray, states: FloatArray) -> None:
+    """The predicted trajectory: matching shapes, finite, times never decreasing."""
+    if times.ndim != 1 or states.shape != (times.shape[0], N_STATES):
+        raise PlanError(
+            f"predicted.trajectory.state: expected {times.shape[0]} x {N_STATES}, got {states.shape}"
+        )
+    if not (np.all(np.isfinite(times)) and np.all(np.isfinite(states))):
+        raise PlanError("predicted.trajectory: non-finite time or state")
+    if times.size > 1 and np.any(np.diff(times) < 0):
+        i = int(np.argmax(np.diff(times) < 0)) + 1
+        raise PlanError(f"predicted.trajectory.t[{i}]: times must not decrease")
 
 
 # --- JSON ---------------------------------------------------------------------------------------
@@ -245,13 +267,38 @@ def _optional_float(doc: dict[str, Any], path: str) -> float | None:
     return float(value)
 
 
+def _solver_info(doc: dict[str, Any]) -> SolverInfo:
+    """The ``solver`` object, type-checked field by field (a wrong type names the field)."""
+    success = doc.get("success", False)
+    if not isinstance(success, bool):
+        raise PlanError(f"solver.success: expected true or false, got {success!r}")
+    ints: dict[str, int] = {}
+    for key in ("iterations", "n_variables"):
+        value = doc.get(key, 0)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise PlanError(f"solver.{key}: expected a non-negative integer, got {value!r}")
+        ints[key] = value
+    solve_time = doc.get("solve_time", 0.0)
+    if (isinstance(solve_time, bool) or not isinstance(solve_time, (int, float))
+            or not math.isfinite(solve_time) or solve_time < 0):
+        raise PlanError(f"solver.solve_time: expected a non-negative number, got {solve_time!r}")
+    return SolverInfo(
+        name=str(doc.get("name", "unknown")),
+        status=str(doc.get("status", "unknown")),
+        success=success,
+        iterations=ints["iterations"],
+        solve_time=float(solve_time),
+        n_variables=ints["n_variables"],
+    )
+
+
 def plan_from_dict(doc: Any, params: VehicleParams | None = None, check_params_hash: bool = True) -> Plan:
     """Parse and validate a plan document; raise :class:`PlanError` naming the bad field."""
     if not isinstance(doc, dict):
         raise PlanError("plan: the document must be a JSON object")
     if doc.get("format") != PLAN_FORMAT:
         raise PlanError(f"format: expected '{PLAN_FORMAT}', got {doc.get('format')!r}")
-    if doc.get("version") != PLAN_VERSION:
+    if isinstance(doc.get("version"), bool) or doc.get("version") != PLAN_VERSION:
         raise PlanError(f"version: this software reads version {PLAN_VERSION}, got {doc.get('version')!r}")
     if "checksum" in doc and doc["checksum"] != _checksum(doc):
         raise PlanError("checksum: the file does not match its checksum (corrupt or edited by hand)")
@@ -271,7 +318,7 @@ def plan_from_dict(doc: Any, params: VehicleParams | None = None, check_params_h
     if not isinstance(solver_doc, dict):
         raise PlanError("solver: expected an object")
     p_value = doc.get("p")
-    if p_value is not None and (not isinstance(p_value, int) or p_value < 0):
+    if p_value is not None and (isinstance(p_value, bool) or not isinstance(p_value, int) or p_value < 0):
         raise PlanError(f"p: expected a non-negative integer or null, got {p_value!r}")
     plan = Plan(
         knot_times=times,
@@ -288,16 +335,9 @@ def plan_from_dict(doc: Any, params: VehicleParams | None = None, check_params_h
         predicted_final_error=_optional_float(doc, "predicted.final_state_error"),
         predicted_times=traj_t,
         predicted_states=traj_x,
-        solver=SolverInfo(
-            name=str(solver_doc.get("name", "unknown")),
-            status=str(solver_doc.get("status", "unknown")),
-            success=bool(solver_doc.get("success", False)),
-            iterations=int(solver_doc.get("iterations", 0)),
-            solve_time=float(solver_doc.get("solve_time", 0.0)),
-            n_variables=int(solver_doc.get("n_variables", 0)),
-        ),
-        created=str(doc.get("created", "")),
-        note=str(doc.get("note", "")),
+        solver=_solver_info(solver_doc),
+        created=str(doc.get("created") or ""),
+        note=str(doc.get("note") or ""),
     )
     validate_plan(plan, params, check_params_hash)
     duration = _optional_float(doc, "duration")
@@ -313,6 +353,8 @@ def load_plan(path: str | Path, params: VehicleParams | None = None, check_param
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise PlanError(f"{path}: cannot read ({exc.strerror})") from exc
+    except UnicodeDecodeError as exc:
+        raise PlanError(f"{path}: not a plan file (not UTF-8 text at byte {exc.start})") from exc
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -323,14 +365,22 @@ def load_plan(path: str | Path, params: VehicleParams | None = None, check_param
         raise PlanError(f"{path}: {exc}") from exc
 
 
+def _file_mode() -> int:
+    """0666 minus the process umask: the mode ``open()`` would have given a new file."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def save_plan(plan: Plan, path: str | Path, params: VehicleParams | None = None) -> Path:
     """Validate, then write atomically (temp file, fsync, rename): a crash never leaves half a plan."""
     validate_plan(plan, params)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(plan_to_dict(plan), indent=1)
+    text = json.dumps(plan_to_dict(plan), indent=1, allow_nan=False)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
+        os.fchmod(fd, _file_mode())  # mkstemp makes 0600; a plan file is an ordinary shared file
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
             fh.flush()

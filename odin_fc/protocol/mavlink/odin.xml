@@ -1,0 +1,181 @@
+<?xml version="1.0"?>
+<!--
+  ODIN MAVLink dialect: what the ODIN link needs beyond common.xml.
+
+  common.xml, standard.xml and minimal.xml beside this file are verbatim copies of the files shipped
+  with pymavlink 2.4.50 (PyPI, pymavlink/dialects/v20/). That common.xml predates ESC_INFO and
+  ESC_STATUS, so they are declared here with the ids, field names, types and order of the
+  published MAVLink message set (mavlink.io/en/messages/common.html), which gives the same wire
+  format and CRC_EXTRA (tests/test_mavlink_dialect.py checks 251 and 10). It also predates
+  MISSION_COUNT/MISSION_ACK.opaque_id and MISSION_CURRENT.mission_id: the plan identity travels in
+  ODIN_PLAN_ITEM.plan_id and ODIN_PLAN_STATUS instead.
+
+  Regenerate the Python module with:  python -m odin_fc.protocol.mavlink.regenerate
+  See docs/mavlink.md.
+-->
+<mavlink>
+  <include>common.xml</include>
+  <version>3</version>
+  <dialect>0</dialect>
+  <enums>
+    <enum name="ESC_CONNECTION_TYPE">
+      <description>How the ESCs are connected (standard MAVLink values).</description>
+      <entry value="0" name="ESC_CONNECTION_TYPE_PPM">
+        <description>PPM pulses.</description>
+      </entry>
+      <entry value="1" name="ESC_CONNECTION_TYPE_SERIAL">
+        <description>Serial bus.</description>
+      </entry>
+      <entry value="2" name="ESC_CONNECTION_TYPE_ONESHOT">
+        <description>OneShot pulses.</description>
+      </entry>
+      <entry value="3" name="ESC_CONNECTION_TYPE_I2C">
+        <description>I2C bus.</description>
+      </entry>
+      <entry value="4" name="ESC_CONNECTION_TYPE_CAN">
+        <description>CAN bus (ODIN's thrusters).</description>
+      </entry>
+      <entry value="5" name="ESC_CONNECTION_TYPE_DSHOT">
+        <description>DShot.</description>
+      </entry>
+    </enum>
+    <enum name="ESC_FAILURE_FLAGS" bitmask="true">
+      <description>ESC fault bits of ESC_INFO.failure_flags (standard MAVLink values).</description>
+      <entry value="0" name="ESC_FAILURE_NONE">
+        <description>No fault.</description>
+      </entry>
+      <entry value="1" name="ESC_FAILURE_OVER_CURRENT">
+        <description>Current above the limit.</description>
+      </entry>
+      <entry value="2" name="ESC_FAILURE_OVER_VOLTAGE">
+        <description>Voltage above the limit.</description>
+      </entry>
+      <entry value="4" name="ESC_FAILURE_OVER_TEMPERATURE">
+        <description>Temperature above the limit.</description>
+      </entry>
+      <entry value="8" name="ESC_FAILURE_OVER_RPM">
+        <description>Speed above the limit.</description>
+      </entry>
+      <entry value="16" name="ESC_FAILURE_INCONSISTENT_CMD">
+        <description>The ESC got a command it could not use (out of range, timed out, stale).</description>
+      </entry>
+      <entry value="32" name="ESC_FAILURE_MOTOR_STUCK">
+        <description>The motor does not turn as commanded.</description>
+      </entry>
+      <entry value="64" name="ESC_FAILURE_GENERIC">
+        <description>Any other ESC fault.</description>
+      </entry>
+    </enum>
+    <enum name="ODIN_PLAN_STATUS_TRIGGER">
+      <description>Why an ODIN_PLAN_STATUS was sent.</description>
+      <entry value="0" name="ODIN_PLAN_STATUS_TRIGGER_PERIODIC">
+        <description>The 1 Hz stream (sent together with MISSION_CURRENT).</description>
+      </entry>
+      <entry value="1" name="ODIN_PLAN_STATUS_TRIGGER_MISSION_ACK">
+        <description>Right after a MISSION_ACK of mission_type MAV_MISSION_TYPE_ODIN_THRUST_PLAN sent by the vehicle (end of an upload, or a refused request).</description>
+      </entry>
+      <entry value="2" name="ODIN_PLAN_STATUS_TRIGGER_MISSION_COUNT">
+        <description>Right after the MISSION_COUNT answering a download request (MISSION_REQUEST_LIST).</description>
+      </entry>
+    </enum>
+    <enum name="MAV_MISSION_TYPE">
+      <entry value="200" name="MAV_MISSION_TYPE_ODIN_THRUST_PLAN">
+        <description>ODIN thrust plan: the items are ODIN_PLAN_ITEM messages (timed thrust knots), not MISSION_ITEM_INT. Upload, download and acks use the ordinary mission protocol messages with this mission_type.</description>
+      </entry>
+    </enum>
+    <enum name="ODIN_MODE">
+      <description>Executor modes of the ODIN flight controller: HEARTBEAT.custom_mode (odin_fc.messages.Mode). MAV_MODE_FLAG_CUSTOM_MODE_ENABLED is always set; MAV_MODE_FLAG_SAFETY_ARMED in every mode but DISARMED.</description>
+      <entry value="0" name="ODIN_MODE_DISARMED">
+        <description>Thrusters off, not armed.</description>
+      </entry>
+      <entry value="1" name="ODIN_MODE_ARMED">
+        <description>Armed at the surface, waiting for the mission start.</description>
+      </entry>
+      <entry value="2" name="ODIN_MODE_DIVE">
+        <description>Closed-loop dive to the start depth.</description>
+      </entry>
+      <entry value="3" name="ODIN_MODE_SETTLE">
+        <description>Holding depth and attitude until the settle tolerances hold.</description>
+      </entry>
+      <entry value="4" name="ODIN_MODE_PLAYBACK">
+        <description>Open-loop playback of the stored thrust plan.</description>
+      </entry>
+      <entry value="5" name="ODIN_MODE_PLAN_END_HOLD">
+        <description>Plan finished: holding (or surfacing, per PLAN_END_ACTION).</description>
+      </entry>
+      <entry value="6" name="ODIN_MODE_SURFACE">
+        <description>Surfacing.</description>
+      </entry>
+      <entry value="7" name="ODIN_MODE_ABORT">
+        <description>Aborted: thrusters at zero, the vehicle surfaces by buoyancy.</description>
+      </entry>
+      <entry value="8" name="ODIN_MODE_FAULT_HOLD">
+        <description>A thruster fault was detected: holding depth and attitude, waiting for a replan.</description>
+      </entry>
+    </enum>
+    <enum name="ODIN_PLAN_CRITERION">
+      <description>The optimality criterion a thrust plan was computed for (odin_fc.plan.CRITERIA).</description>
+      <entry value="0" name="ODIN_PLAN_CRITERION_MIN_TIME">
+        <description>Minimum time.</description>
+      </entry>
+      <entry value="1" name="ODIN_PLAN_CRITERION_MIN_CONSUMPTION">
+        <description>Minimum consumption at fixed duration.</description>
+      </entry>
+      <entry value="2" name="ODIN_PLAN_CRITERION_STPP_MIN_CONSUMPTION">
+        <description>Switching time parameterization, minimum consumption.</description>
+      </entry>
+      <entry value="3" name="ODIN_PLAN_CRITERION_STPP_MIN_TIME">
+        <description>Switching time parameterization, minimum time.</description>
+      </entry>
+      <entry value="4" name="ODIN_PLAN_CRITERION_MANUAL">
+        <description>Written by hand.</description>
+      </entry>
+    </enum>
+  </enums>
+  <messages>
+    <message id="290" name="ESC_INFO">
+      <description>Slowly changing ESC data, meant for about 1 Hz: online bits, faults, error counts, temperatures. Four ESCs per message; ESC_STATUS has the fast data. (Standard MAVLink message, declared here because pymavlink 2.4.50's common.xml lacks it.)</description>
+      <field type="uint8_t" name="index">Index of the first ESC in this message (0, 4, 8, ...).</field>
+      <field type="uint64_t" name="time_usec" units="us">Time stamp (since boot or UNIX epoch).</field>
+      <field type="uint16_t" name="counter">Counter of ESC data packets received.</field>
+      <field type="uint8_t" name="count">Number of ESCs in all ESC_INFO messages; entries past it are unused.</field>
+      <field type="uint8_t" name="connection_type" enum="ESC_CONNECTION_TYPE">How the ESCs are connected.</field>
+      <field type="uint8_t" name="info" display="bitmask">Online bits: bit i set means ESC index+i is online.</field>
+      <field type="uint16_t[4]" name="failure_flags" enum="ESC_FAILURE_FLAGS" display="bitmask">Fault bits of each ESC.</field>
+      <field type="uint32_t[4]" name="error_count">Errors each ESC reported since boot.</field>
+      <field type="int16_t[4]" name="temperature" units="cdegC" invalid="[INT16_MAX]">Temperature of each ESC; INT16_MAX if not known.</field>
+    </message>
+    <message id="291" name="ESC_STATUS">
+      <description>Fast ESC data, meant for about 10 Hz: speed, voltage and current of four ESCs. (Standard MAVLink message, declared here because pymavlink 2.4.50's common.xml lacks it.)</description>
+      <field type="uint8_t" name="index">Index of the first ESC in this message (0, 4, 8, ...).</field>
+      <field type="uint64_t" name="time_usec" units="us">Time stamp (since boot or UNIX epoch).</field>
+      <field type="int32_t[4]" name="rpm" units="rpm">Motor speed of each ESC, negative when reversing.</field>
+      <field type="float[4]" name="voltage" units="V">Voltage at each ESC; NaN if not measured.</field>
+      <field type="float[4]" name="current" units="A">Current through each ESC.</field>
+    </message>
+    <message id="50200" name="ODIN_PLAN_ITEM">
+      <description>One knot of an ODIN thrust plan, sent in answer to MISSION_REQUEST_INT (mission_type MAV_MISSION_TYPE_ODIN_THRUST_PLAN) on upload and download. Thrust is linear between knots; two knots at the same time make a step. The per-plan fields (plan_id, failed_mask, criterion, params_hash) are the same in every item of a plan; the receiver rejects a plan whose items disagree.</description>
+      <field type="uint8_t" name="target_system">System ID</field>
+      <field type="uint8_t" name="target_component">Component ID</field>
+      <field type="uint16_t" name="seq">Knot index, 0 .. count-1.</field>
+      <field type="uint8_t" name="mission_type" enum="MAV_MISSION_TYPE">Always MAV_MISSION_TYPE_ODIN_THRUST_PLAN.</field>
+      <field type="uint32_t" name="plan_id">Plan identity (odin_fc.plan.plan_identity over the float32 knots and the failed set), the same in every item of a transfer: the receiver keeps to the plan_id of the first item it gets and ignores items of another plan.</field>
+      <field type="float" name="time" units="s">Knot time from the start of playback.</field>
+      <field type="float[8]" name="thrust" units="N">Thrust of thrusters 1..8 at this knot.</field>
+      <field type="uint8_t" name="failed_mask">Failed thrusters of the plan: bit i-1 set means thruster i is failed (held at 0 N).</field>
+      <field type="uint8_t" name="criterion" enum="ODIN_PLAN_CRITERION">Criterion the plan was computed for.</field>
+      <field type="uint32_t" name="params_hash">First 4 bytes (little-endian) of the SHA-256 of the vehicle parameter file the plan was computed for; 0 if unknown. The vehicle rejects a plan computed for other parameters.</field>
+    </message>
+    <message id="50201" name="ODIN_PLAN_STATUS">
+      <description>The thrust plan on board. Carries the plan identity that newer common.xml versions put in MISSION_ACK.opaque_id and MISSION_CURRENT.mission_id (absent from the common.xml this dialect builds on). Sent right after every MISSION_ACK the vehicle sends for mission_type MAV_MISSION_TYPE_ODIN_THRUST_PLAN, right after the MISSION_COUNT of a download, and at 1 Hz with MISSION_CURRENT.</description>
+      <field type="uint8_t" name="target_system">System the preceding MISSION_ACK/MISSION_COUNT was addressed to; 0 in the periodic stream.</field>
+      <field type="uint8_t" name="target_component">Component the preceding MISSION_ACK/MISSION_COUNT was addressed to; 0 in the periodic stream.</field>
+      <field type="uint8_t" name="trigger" enum="ODIN_PLAN_STATUS_TRIGGER">Why this message was sent.</field>
+      <field type="uint8_t" name="mission_type" enum="MAV_MISSION_TYPE">Always MAV_MISSION_TYPE_ODIN_THRUST_PLAN.</field>
+      <field type="uint32_t" name="plan_id">Identity of the plan in force on board (odin_fc.plan.plan_identity); 0: no plan.</field>
+      <field type="uint16_t" name="n_knots">Knots of that plan; 0: no plan.</field>
+      <field type="uint8_t" name="result" enum="MAV_MISSION_RESULT" invalid="UINT8_MAX">Trigger MISSION_ACK: the result of that ack. Otherwise: the result of the last upload since boot, UINT8_MAX if none.</field>
+      <field type="uint8_t" name="mission_state" enum="MISSION_STATE">Playback state, as in MISSION_CURRENT.mission_state.</field>
+    </message>
+  </messages>
+</mavlink>

@@ -1,0 +1,101 @@
+"""``odin-gs connect/upload/download/arm/start/abort/fault/param/monitor`` against a running link."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from test_mavlink_fixtures import free_port, make_plan, running_vehicle, vehicle_url
+
+from ground_station.cli import main
+from odin_fc.messages import CommandKind, Mode
+from odin_fc.parameters import Parameters
+from odin_fc.plan import load_plan, save_plan
+from odin_fc.protocol.mavlink.plan_items import wire_plan
+from sim_bridge.fault_endpoint import FaultEndpoint
+from sim_bridge.faults import FaultInjector, FaultKind
+
+
+def test_step_by_step_session(tmp_path, capsys):
+    plan = make_plan(120)
+    plan_file = save_plan(plan, tmp_path / "plan.json")
+    tlog = tmp_path / "cli.tlog"
+    with running_vehicle(tmp_path / "vehicle", parameters=Parameters()) as vehicle:
+        url = ["--url", vehicle_url(vehicle)]
+        assert main(["connect", *url]) == 0
+        out = capsys.readouterr().out
+        assert "MAV_TYPE_SUBMARINE" in out and "DISARMED" in out and "no plan stored" in out
+
+        assert main(["upload", str(plan_file), *url, "--tlog", str(tlog)]) == 0
+        assert f"plan {plan.plan_id:08x} stored" in capsys.readouterr().out
+        assert tlog.stat().st_size > 0
+
+        back = tmp_path / "back.json"
+        assert main(["download", *url, "--out", str(back)]) == 0
+        assert "failed thrusters 3" in capsys.readouterr().out
+        got = load_plan(back)
+        assert got.plan_id == plan.plan_id
+        assert np.array_equal(got.knot_thrusts, wire_plan(plan).thrusts)
+
+        assert main(["arm", *url]) == 0
+        assert main(["start", *url]) == 0
+        assert main(["abort", *url]) == 0
+        assert vehicle.executor.mode == Mode.ABORT
+        assert main(["resume", *url]) == 1  # the fake executor refuses: not in FAULT_HOLD
+        err = capsys.readouterr().err
+        assert "MAV_RESULT_DENIED" in err and "not in FAULT_HOLD" in err
+        assert vehicle.executor.handled == [CommandKind.ARM, CommandKind.START_MISSION, CommandKind.ABORT,
+                                            CommandKind.RESUME_PLAYBACK]
+
+        assert main(["param", "set", "DIVE_DEPTH", "2", *url]) == 0
+        assert main(["param", "get", "DIVE_DEPTH", *url]) == 0
+        assert "DIVE_DEPTH 2" in capsys.readouterr().out
+        assert main(["param", "set", "DIVE_DEPTH", "1e6", *url]) == 1
+        assert "outside its bounds" in capsys.readouterr().err
+        assert main(["param", "list", *url]) == 0
+        assert "SETTLE_TOL_Z" in capsys.readouterr().out
+
+        assert main(["monitor", *url, "--duration", "1.2", "--period", "0.5"]) == 0
+        out = capsys.readouterr().out
+        assert "ABORT armed" in out and "depth 1.50 m" in out
+
+
+def test_signed_session_with_a_key_file(tmp_path, capsys, monkeypatch):
+    from odin_fc.protocol.mavlink.signing import key_from_passphrase
+
+    key_file = tmp_path / "key.txt"
+    key_file.write_text("lab-secret\n")
+    with running_vehicle(tmp_path, signing_key=key_from_passphrase("lab-secret")) as vehicle:
+        url = ["--url", vehicle_url(vehicle)]
+        assert main(["arm", *url, "--key-file", str(key_file)]) == 0
+        monkeypatch.setenv("ODIN_MAVLINK_KEY", "lab-secret")
+        assert main(["disarm", *url]) == 0
+        monkeypatch.delenv("ODIN_MAVLINK_KEY")
+        assert main(["arm", *url, "--timeout", "1"]) == 1  # unsigned: ignored, no ack
+        assert "no COMMAND_ACK" in capsys.readouterr().err
+        assert vehicle.link.counters.rejected_unsigned > 0
+
+
+def test_fault_command_reaches_the_simulator(tmp_path, capsys):
+    injector = FaultInjector()
+    with FaultEndpoint(injector, f"udpin:127.0.0.1:{free_port()}") as ep:
+        url = ["--url", f"udpout:127.0.0.1:{ep.address[1]}"]
+        assert main(["fault", "2", "slow", "--value", "0.3", *url]) == 0
+        assert "accepted" in capsys.readouterr().out
+        assert ep.applied[-1][1].kind is FaultKind.WEAK and ep.applied[-1][1].gain == pytest.approx(0.3)
+        assert main(["fault", "2", "garbage", *url]) == 1
+        assert "UNSUPPORTED" in capsys.readouterr().err
+
+
+def test_user_errors_are_one_line_messages(tmp_path, capsys):
+    nobody = ["--url", f"udpout:127.0.0.1:{free_port()}", "--timeout", "0.5"]
+    assert main(["connect", *nobody]) == 1
+    err = capsys.readouterr().err
+    assert "no heartbeat" in err and "Traceback" not in err
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"format": "nope"}))
+    assert main(["upload", str(bad), *nobody]) == 1
+    assert "format" in capsys.readouterr().err
+    assert main(["param", "set", "DIVE_DEPTH", *nobody]) == 1
+    assert "give a value" in capsys.readouterr().err
