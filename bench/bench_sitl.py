@@ -1,7 +1,8 @@
 """SITL speed and real-time jitter.
 
-    python bench/bench_sitl.py            # full (60 s runs, 20 s real-time run), ~2-3 min
-    python bench/bench_sitl.py --quick    # short runs, for CI
+    python bench/bench_sitl.py              # full: 60 s runs x3 (median), 20 s real-time run, ~5 min
+    python bench/bench_sitl.py --quick      # short runs, once each, for CI
+    python bench/bench_sitl.py --repeat 5   # more repetitions (the machine may be shared: noisy)
 
 Cases (all on one machine, the numbers go to bench/results/sitl.json):
 
@@ -11,6 +12,12 @@ Cases (all on one machine, the numbers go to bench/results/sitl.json):
 3. ``fc-thread/<bus>``: the simulator and the real flight controller (odin_fc.app) in a thread.
 4. ``fc-process``: the real flight controller as a separate process over python-can-remote.
 5. ``realtime``: real FC in a thread, paced at real time: control-loop jitter at 50 Hz.
+6. ``pacer-only``: the same pacer with no work at all, for as long: the jitter this machine gives
+   any 50 Hz sleep loop right now (the floor under case 5).
+
+Each speed case runs ``--repeat`` times, the cases interleaved (round-robin, so that a change in
+the machine's load hits every case alike); a row reports the median run (and the min/max of the
+speed). The load average is recorded before and after.
 """
 
 from __future__ import annotations
@@ -19,9 +26,11 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import sys
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -81,8 +90,8 @@ def breakdown() -> dict[str, float]:
     """Microbenchmarks of the simulator's per-tick pieces (µs per call, best of 5)."""
     import timeit
 
-    from odin_fc.protocol.can import open_bus
-    from odin_fc.protocol.can.codec import decode
+    from odin_fc.protocol.can import load_database, open_bus
+    from odin_fc.protocol.can.codec import decode, message_codec
     from odin_fc.protocol.can.logger import CandumpLogger
 
     def best(fn: Any, n: int = 2000) -> float:
@@ -101,9 +110,19 @@ def breakdown() -> dict[str, float]:
     a, b = open_bus("virtual:bd"), open_bus("virtual:bd")
     la, lb = open_bus("local:bd"), open_bus("local:bd")
     log = CandumpLogger(Path(os.devnull))
+    status_codec = message_codec("THRUSTER_STATUS_1")
+    status_dbc = load_database().get_message_by_name("THRUSTER_STATUS_1")
+    status_values = {"Thrust": 1.0, "Rpm": 700, "Current": 0.3, "Temperature": 20, "FaultFlags": 0,
+                     "Counter": 1}
+    cmd_dbc = load_database().get_message_by_name("THRUSTER_CMD_1")
+    cmd_data = bytes(cmd.data)
     out = {
+        # What the codec replaced: cantools' own encode/decode of the same frames (reference only).
+        "cantools_encode_status": best(lambda: status_dbc.encode(status_values, strict=False)),
+        "cantools_decode_command": best(lambda: cmd_dbc.decode(cmd_data, decode_choices=False)),
         "encode_status_frame": best(lambda: encode("THRUSTER_STATUS_1", Thrust=1.0, Rpm=700, Current=0.3,
                                                    Temperature=20, FaultFlags=0, Counter=1)),
+        "encode_status_positional": best(lambda: status_codec.encode(1.0, 700, 0.3, 20, 0, 1, timestamp=1.0)),
         "decode_command_frame": best(lambda: decode(cmd)),
         "virtual_send_recv": best(lambda: (a.send(status), b.recv(0))),
         "local_send_recv": best(lambda: (la.send(status), lb.recv(0))),
@@ -111,7 +130,7 @@ def breakdown() -> dict[str, float]:
         "esc_advance": best(lambda: sim.esc.advance(0.0, faults)),
         "esc_status_frames_8": best(lambda: sim.esc.status_frames(0.0, faults), 500),
         "physics_period": best(lambda: sim.physics.advance(x, gam)),
-        "sensors_period": best(lambda: [sim.sensors.sample(j + 1, x, x) for j in range(sim.substeps)], 500),
+        "sensors_period": best(lambda: sim.sensors.sample_period(1, np.zeros((sim.substeps, 12)), x), 500),
     }
     for bus_ in (a, b, la, lb, bus):
         bus_.shutdown()
@@ -153,24 +172,65 @@ def fc_thread(duration: float, bus: str, speedup: float | None = None,
     return _summarise(case or f"fc-thread/{bus}", run_sitl(config))
 
 
+def pacer_only(duration: float) -> dict[str, Any]:
+    """The simulator's pacer alone at real time: the machine's own jitter floor for a 50 Hz loop."""
+    from sim_bridge.clock import Pacer
+
+    pacer = Pacer(0.02, 1.0)
+    ticks = round(duration / 0.02)
+    for k in range(ticks + 1):
+        pacer.wait_for_tick(k)
+    stats = pacer.stats()
+    return {"case": "pacer-only", "vehicle_s": duration, "wall_s": stats["wall_s"],
+            "realtime_multiple": stats["speedup"], "realtime_multiple_cpu": None, "sim_us_per_tick": None,
+            **{k: stats[k] for k in ("jitter_p50_ms", "jitter_p99_ms", "jitter_max_ms", "lateness_p99_ms")}}
+
+
 def fc_process(duration: float) -> dict[str, Any]:
     config = LaunchConfig(sim=SimConfig(duration=duration, seed=1), can="virtual:bench", fc="process")
     return _summarise("fc-process/remote", run_sitl(config))
 
 
+def _median_row(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The run with the median speed, plus the spread of the speed over all runs."""
+    ordered = sorted(runs, key=lambda r: r["realtime_multiple"])
+    row = dict(ordered[(len(ordered) - 1) // 2])
+    speeds = [r["realtime_multiple"] for r in runs]
+    row.update(runs=len(runs), realtime_multiple_median=statistics.median(speeds),
+               realtime_multiple_min=min(speeds), realtime_multiple_max=max(speeds),
+               realtime_multiple_cpu_median=statistics.median(r["realtime_multiple_cpu"] for r in runs),
+               sim_us_per_tick_median=statistics.median(r["sim_us_per_tick"] for r in runs))
+    return row
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="short runs (CI)")
+    parser.add_argument("--quick", action="store_true", help="short runs, once each (CI)")
+    parser.add_argument("--repeat", type=int, default=None, help="runs per speed case (default 3, quick 1)")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "sitl.json")
     args = parser.parse_args()
     d = 10.0 if args.quick else 60.0
     rt = 5.0 if args.quick else 20.0
+    repeat = args.repeat if args.repeat is not None else (1 if args.quick else 3)
+    if repeat < 1:
+        parser.error(f"--repeat must be >= 1, got {repeat}")
+    load_before = os.getloadavg()
     parts = breakdown()
     print("per-call costs, µs: " + ", ".join(f"{k} {v:.1f}" for k, v in parts.items()))
-    rows = [sim_only(d), stub_thread(d, "local"), stub_thread(d, "virtual"), fc_thread(d, "local"),
-            fc_thread(d, "virtual"), fc_process(d / 2),
-            fc_thread(rt, "virtual", speedup=1.0, case="realtime")]
+    cases: list[Callable[[], dict[str, Any]]] = [
+        lambda: sim_only(d), lambda: stub_thread(d, "local"), lambda: stub_thread(d, "virtual"),
+        lambda: fc_thread(d, "local"), lambda: fc_thread(d, "virtual"), lambda: fc_process(d / 2)]
+    samples: list[list[dict[str, Any]]] = [[] for _ in cases]
+    for _ in range(repeat):  # round-robin: load changes hit every case alike
+        for runs, case in zip(samples, cases, strict=True):
+            runs.append(case())
+    rows = [_median_row(runs) for runs in samples]
+    rows.append(fc_thread(rt, "virtual", speedup=1.0, case="realtime"))
+    rows.append(pacer_only(rt))
+    load_after = os.getloadavg()
+    print(f"{repeat} run(s) per case, median shown; load average {load_before[0]:.2f} before, "
+          f"{load_after[0]:.2f} after ({os.cpu_count()} CPUs)")
     print(f"{'case':22s} {'x realtime':>10s} {'x rt (CPU)':>10s} {'sim µs/tick':>11s} {'FC µs/tick':>10s} "
           f"{'jitter p99 ms':>13s}")
     for r in rows:
@@ -178,11 +238,15 @@ def main() -> int:
         jit = r.get("jitter_p99_ms")
         fc_text = f"{fc_cost:.0f}" if fc_cost else "-"
         jit_text = f"{jit:.3f}" if jit is not None else "-"
-        print(f"{r['case']:22s} {r['realtime_multiple']:10.1f} {r['realtime_multiple_cpu']:10.1f} "
-              f"{r['sim_us_per_tick']:11.0f} {fc_text:>10s} {jit_text:>13s}")
+        cpu_x, sim_us = r["realtime_multiple_cpu"], r["sim_us_per_tick"]
+        cpu_text = f"{cpu_x:.1f}" if cpu_x is not None else "-"
+        sim_text = f"{sim_us:.0f}" if sim_us is not None else "-"
+        print(f"{r['case']:22s} {r['realtime_multiple']:10.1f} {cpu_text:>10s} "
+              f"{sim_text:>11s} {fc_text:>10s} {jit_text:>13s}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     meta = {"machine": platform.platform(), "python": platform.python_version(), "cpu_count": os.cpu_count(),
-            "load_average": os.getloadavg(), "breakdown_us": parts, "rows": rows}
+            "load_average": load_after, "load_average_before": load_before, "repeat": repeat,
+            "breakdown_us": parts, "rows": rows, "runs": samples}
     args.out.write_text(json.dumps(meta, indent=2) + "\n")
     print(f"written {args.out}")
     return 0

@@ -41,6 +41,16 @@ def _positive(text: str) -> float:
     return value
 
 
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be a probability in [0, 1), got {text}")
+    return value
+
+
 def _fault(text: str) -> FaultEvent:
     try:
         return parse_fault(text)
@@ -78,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ESC command timeout, s (default 0.2)")
     v.add_argument("--imu-rate", type=_positive, default=SensorConfig.imu_rate, help="Hz (default 100)")
     v.add_argument("--depth-rate", type=_positive, default=SensorConfig.depth_rate, help="Hz (default 25)")
+    v.add_argument("--frame-drop", type=_probability, default=0.0, metavar="P",
+                   help="lose each CAN frame with probability P (seeded; never the lockstep clock frames)")
     v.add_argument("--mavlink", default=None, help="the FC's ground link, e.g. udpin:127.0.0.1:14550")
     v.add_argument("--plan", type=Path, default=None, help="plan file the FC loads at start")
     v.add_argument("--state-dir", type=Path, default=None,
@@ -105,6 +117,7 @@ def _vehicle(args: argparse.Namespace) -> int:
             sync_timeout=args.sync_timeout,
             esc=EscConfig(timeout=args.esc_timeout),
             sensors=SensorConfig(imu_rate=args.imu_rate, depth_rate=args.depth_rate),
+            frame_drop=args.frame_drop,
         )
         config = LaunchConfig(sim=sim, can=args.can, fc=args.fc, out=out, faults=args.fault,
                               mavlink=args.mavlink, plan=args.plan, state_dir=args.state_dir,

@@ -24,10 +24,11 @@ import can
 import numpy as np
 
 from odin_fc.model.params import N_THRUSTERS, FloatArray, VehicleParams
-from odin_fc.protocol.can.codec import EscFault, encode, thruster_status_name
+from odin_fc.protocol.can.codec import EscFault, message_codec, thruster_status_name
 from sim_bridge.faults import FaultArrays
 
 _STATUS_NAMES = tuple(thruster_status_name(i) for i in range(1, N_THRUSTERS + 1))
+_STATUS_SIGNALS = ("Thrust", "Rpm", "Current", "Temperature", "FaultFlags", "Counter")
 # Plain ints: IntFlag arithmetic is slow in a per-tick loop.
 _OVERCURRENT, _OVERTEMP, _CMD_TIMEOUT, _DISARMED = (int(EscFault.OVERCURRENT), int(EscFault.OVERTEMP),
                                                      int(EscFault.CMD_TIMEOUT), int(EscFault.DISARMED))
@@ -110,6 +111,11 @@ class EscBank:
         self.delivered = np.zeros((substeps, n))  # thrust per substep, N (handed to the physics)
         self.commands_received = 0
         self.stale_commands = 0
+        self._status_codecs = tuple(message_codec(name) for name in _STATUS_NAMES)
+        for codec in self._status_codecs:
+            if codec.signal_names != _STATUS_SIGNALS:  # the DBC is the authority on the order
+                raise RuntimeError(f"{codec.name} signals in the DBC are {codec.signal_names}, "
+                                   f"the ESC sends {_STATUS_SIGNALS}")
 
     def command(self, index: int, setpoint: float, arm: int, counter: int, time: float) -> None:
         """Apply a decoded ``THRUSTER_CMD`` frame to ESC ``index`` (0..7) received at vehicle ``time``."""
@@ -138,48 +144,57 @@ class EscBank:
         phantom (calibration) error, where the motor load is the one asked.
         """
         cfg = self.config
-        mid, end, amps = self._mid, self._end, self._amps
+        mid, end = self._mid, self._end
         mid_first, mid_last, mid_mean = mid[0], mid[-1], self._mid_mean
+        k_pos, nk_neg = self._k_pos, -self._k_neg  # the current law, inlined (see _amps)
+        timeout = cfg.timeout + 1e-9
+        water, rise_per_amp, temp_decay = self.water_temperature, cfg.temp_rise_per_amp, self._temp_decay
+        # Plain-list locals: this loop runs 8 times a tick and attribute look-ups were a third of it.
+        last_cmd, armed, setpoint, output = self.last_command_time, self.armed, self.setpoint, self.output
+        timed_out_l, energized_l, target_l = self.timed_out, self.energized, self.target
+        mean_true, mean_current, true_l = self.mean_true_thrust, self.mean_current, self.true_thrust
+        current_l, reported_l, temperature = self.current, self.reported_thrust, self.temperature
         offset = [0.0] * N_THRUSTERS  # delivered thrust over the period = offset + slope · mid[j]
         slope = [0.0] * N_THRUSTERS
-        for i in range(N_THRUSTERS):
-            timed_out = (time - self.last_command_time[i]) > cfg.timeout + 1e-9
-            energized = self.armed[i] and not timed_out
-            self.timed_out[i] = timed_out
-            self.energized[i] = energized
-            lo, hi = self.lo[i], self.hi[i]
-            sp = self.setpoint[i]
+        for i, lo, hi, dead, stuck, stuck_thrust, gain, bias, phantom in zip(
+                range(N_THRUSTERS), self.lo, self.hi, faults.dead, faults.stuck, faults.stuck_thrust,
+                faults.gain, faults.bias, faults.phantom, strict=True):
+            timed_out = (time - last_cmd[i]) > timeout
+            energized = armed[i] and not timed_out
+            timed_out_l[i] = timed_out
+            energized_l[i] = energized
+            sp = setpoint[i]
             target = (lo if sp < lo else hi if sp > hi else sp) if energized else 0.0
-            self.target[i] = target
-            gap = self.output[i] - target
-            phantom = faults.phantom[i]
-            if faults.dead[i]:
+            target_l[i] = target
+            gap = output[i] - target
+            if dead:
                 a0 = a1 = 0.0
-            elif faults.stuck[i]:
-                a0, a1 = min(max(faults.stuck_thrust[i], lo), hi), 0.0
+            elif stuck:
+                a0, a1 = min(max(stuck_thrust, lo), hi), 0.0
             else:
-                gain = faults.gain[i]
-                a0 = gain * target + (faults.bias[i] if energized else 0.0)
+                a0 = gain * target + (bias if energized else 0.0)
                 a1 = gain * gap
             offset[i], slope[i] = a0, a1
-            self.mean_true_thrust[i] = a0 + a1 * mid_mean
+            mean_true[i] = a0 + a1 * mid_mean
             # The motor load: what was asked for a phantom (calibration) error, else what is delivered.
             c0, c1 = (target, gap) if phantom else (a0, a1)
             first, last = c0 + c1 * mid_first, c0 + c1 * mid_last
             if first * last >= 0.0:  # one side of zero all period: the current law is linear there
-                mean_amps = amps(c0 + c1 * mid_mean)
+                c = c0 + c1 * mid_mean
+                mean_amps = nk_neg * c if c <= 0.0 else k_pos * c
             else:
-                mean_amps = sum(amps(c0 + c1 * m) for m in mid) / len(mid)
-            self.mean_current[i] = mean_amps
+                mean_amps = sum(self._amps(c0 + c1 * m) for m in mid) / len(mid)
+            mean_current[i] = mean_amps
             out = target + gap * end
-            self.output[i] = out
+            output[i] = out
             true = a0 + a1 * end
-            self.true_thrust[i] = true
-            self.current[i] = amps(c0 + c1 * end)
+            true_l[i] = true
+            c = c0 + c1 * end
+            current_l[i] = nk_neg * c if c <= 0.0 else k_pos * c
             # Phantom: the ESC believes it delivers what was asked.
-            self.reported_thrust[i] = out if phantom else true
-            rise = self.water_temperature + cfg.temp_rise_per_amp * mean_amps
-            self.temperature[i] = rise + (self.temperature[i] - rise) * self._temp_decay
+            reported_l[i] = out if phantom else true
+            rise = water + rise_per_amp * mean_amps
+            temperature[i] = rise + (temperature[i] - rise) * temp_decay
         np.multiply(self._mid_column, slope, out=self.delivered)
         self.delivered += offset
         return self.delivered
@@ -187,23 +202,26 @@ class EscBank:
     def fault_flags(self) -> list[int]:
         """FaultFlags of each ESC now (bits of :class:`EscFault`)."""
         cfg = self.config
+        over_amps, over_temp = cfg.overcurrent_limit, cfg.overtemp_limit
+        mismatch_abs, mismatch_rel = cfg.mismatch_abs, cfg.mismatch_rel
         flags = []
-        for i in range(N_THRUSTERS):
-            expected = self.output[i]
+        for expected, current, temperature, timed_out, armed, reported, stale, clamped in zip(
+                self.output, self.current, self.temperature, self.timed_out, self.armed,
+                self.reported_thrust, self.stale, self.clamped, strict=True):
             f = 0
-            if self.current[i] > cfg.overcurrent_limit:
+            if current > over_amps:
                 f |= _OVERCURRENT
-            if self.temperature[i] > cfg.overtemp_limit:
+            if temperature > over_temp:
                 f |= _OVERTEMP
-            if self.timed_out[i]:
+            if timed_out:
                 f |= _CMD_TIMEOUT
-            if not self.armed[i]:
+            if not armed:
                 f |= _DISARMED
-            if abs(self.reported_thrust[i] - expected) > cfg.mismatch_abs + cfg.mismatch_rel * abs(expected):
+            if abs(reported - expected) > mismatch_abs + mismatch_rel * abs(expected):
                 f |= _MISMATCH
-            if self.stale[i]:
+            if stale:
                 f |= _STALE
-            if self.clamped[i]:
+            if clamped:
                 f |= _CLAMPED
             flags.append(f)
         return flags
@@ -215,20 +233,13 @@ class EscBank:
         k = self.config.rpm_per_sqrt_newton
         flags = self.fault_flags()
         frames = []
+        silent, codecs = faults.silent, self._status_codecs
+        copysign, sqrt = math.copysign, math.sqrt
         for i in range(N_THRUSTERS):
-            if faults.silent[i]:
+            if silent[i]:
                 continue
             thrust = self.reported_thrust[i]
-            frames.append(
-                encode(
-                    _STATUS_NAMES[i],
-                    timestamp=time,
-                    Thrust=thrust,
-                    Rpm=math.copysign(k * math.sqrt(abs(thrust)), thrust),
-                    Current=self.current[i],
-                    Temperature=self.temperature[i],
-                    FaultFlags=flags[i],
-                    Counter=counter,
-                )
-            )
+            # Positional, in DBC order: Thrust, Rpm, Current, Temperature, FaultFlags, Counter.
+            frames.append(codecs[i].encode(thrust, copysign(k * sqrt(abs(thrust)), thrust), self.current[i],
+                                           self.temperature[i], flags[i], counter, timestamp=time))
         return frames

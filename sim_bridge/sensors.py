@@ -19,8 +19,9 @@ import can
 import numpy as np
 
 from odin_fc.model.params import FloatArray, VehicleParams
-from odin_fc.protocol.can.codec import encode
+from odin_fc.protocol.can.codec import MessageCodec, message_codec
 
+_PI = math.pi
 _TWO_PI = 2.0 * math.pi
 
 
@@ -103,8 +104,14 @@ class SensorSuite:
         self.accel_bias = [float(v) for v in _vec3(config.accel_bias, "accel_bias")]
         self.att_noise = [float(v) for v in _vec3(config.attitude_noise, "attitude_noise")]
         self.att_bias = [float(v) for v in _vec3(config.attitude_bias, "attitude_bias")]
-        self._counters = {"SENSOR_GYRO": 0, "SENSOR_ACCEL": 0, "SENSOR_ATTITUDE": 0, "SENSOR_DEPTH": 0}
+        self._n_gyro = self._n_accel = self._n_att = self._n_depth = 0  # rolling 8-bit frame counters
         self._g = float(params.gravity)
+        self._m_min = math.gcd(self.m_imu, self.m_att, self.m_depth)  # every due substep is a multiple
+        # Per-message codecs: the values go in positionally, in DBC signal order.
+        self._gyro = _codec("SENSOR_GYRO", ("P", "Q", "R", "Counter"))
+        self._accel = _codec("SENSOR_ACCEL", ("Ax", "Ay", "Az", "Counter"))
+        self._attitude = _codec("SENSOR_ATTITUDE", ("Roll", "Pitch", "Yaw", "Counter"))
+        self._depth = _codec("SENSOR_DEPTH", ("Pressure", "Temperature", "Counter"))
 
     def _noise(self) -> float:
         if self._next >= len(self._normals):
@@ -114,10 +121,14 @@ class SensorSuite:
         self._next += 1
         return v
 
-    def _count(self, name: str) -> int:
-        c = self._counters[name]
-        self._counters[name] = (c + 1) & 0xFF
-        return c
+    def _noise3(self) -> tuple[float, float, float]:
+        """Three draws at once (the same values, in the same order, as three :meth:`_noise` calls)."""
+        i = self._next
+        if i + 3 <= len(self._normals):
+            self._next = i + 3
+            n = self._normals
+            return n[i], n[i + 1], n[i + 2]
+        return self._noise(), self._noise(), self._noise()
 
     def sample(self, substep: int, x: FloatArray, x_prev: FloatArray) -> list[can.Message]:
         """Frames of the sensors due at global substep index ``substep`` (vehicle time substep·h).
@@ -125,24 +136,45 @@ class SensorSuite:
         ``x`` is the true state then, ``x_prev`` one substep earlier (for the accelerometer).
         """
         frames: list[can.Message] = []
+        self._sample(frames, substep, x.tolist(), x_prev.tolist())
+        return frames
+
+    def sample_period(self, first: int, states: FloatArray, x_prev: FloatArray) -> list[can.Message]:
+        """Frames of the substeps ``first``, ``first + 1``, ... (one per row of ``states``, the true
+        state after each substep; ``x_prev`` is the state before the first one), in time order.
+
+        The same frames as calling :meth:`sample` substep by substep, with one call per period.
+        """
+        frames: list[can.Message] = []
+        prev = x_prev.tolist()
+        sample = self._sample
+        m = self._m_min
+        for j, xs in enumerate(states.tolist()):
+            substep = first + j
+            if substep % m == 0:  # skip substeps where no sensor is due without a call
+                sample(frames, substep, xs, prev)
+            prev = xs
+        return frames
+
+    def _sample(self, frames: list[can.Message], substep: int, xs: list[float], xp: list[float]) -> None:
         imu = substep % self.m_imu == 0
         att = substep % self.m_att == 0
         depth = substep % self.m_depth == 0
         if not (imu or att or depth):
-            return frames
+            return
         t = substep * self.h
         cfg = self.config
-        noise = self._noise
-        xs = x.tolist()
         if imu:
             p, q, r = xs[9], xs[10], xs[11]
             b = self.gyro_bias
             sg = cfg.gyro_noise
-            frames.append(encode("SENSOR_GYRO", timestamp=t, P=p + b[0] + sg * noise(),
-                                 Q=q + b[1] + sg * noise(), R=r + b[2] + sg * noise(),
-                                 Counter=self._count("SENSOR_GYRO")))
+            n0, n1, n2 = self._noise3()
+            c = self._n_gyro
+            self._n_gyro = (c + 1) & 0xFF
+            frames.append(self._gyro.encode(p + b[0] + sg * n0, q + b[1] + sg * n1, r + b[2] + sg * n2, c,
+                                            timestamp=t))
             u, v, w = xs[6], xs[7], xs[8]
-            up, vp, wp = float(x_prev[6]), float(x_prev[7]), float(x_prev[8])
+            up, vp, wp = xp[6], xp[7], xp[8]
             phi, theta = xs[3], xs[4]
             ct = math.cos(theta)
             g = self._g
@@ -153,24 +185,33 @@ class SensorSuite:
             az = (w - wp) * inv_h + (p * v - q * u) - g * math.cos(phi) * ct
             b = self.accel_bias
             sa = cfg.accel_noise
-            frames.append(encode("SENSOR_ACCEL", timestamp=t, Ax=ax + b[0] + sa * noise(),
-                                 Ay=ay + b[1] + sa * noise(), Az=az + b[2] + sa * noise(),
-                                 Counter=self._count("SENSOR_ACCEL")))
+            n0, n1, n2 = self._noise3()
+            c = self._n_accel
+            self._n_accel = (c + 1) & 0xFF
+            frames.append(self._accel.encode(ax + b[0] + sa * n0, ay + b[1] + sa * n1, az + b[2] + sa * n2, c,
+                                             timestamp=t))
         if att:
             b, s = self.att_bias, self.att_noise
-            roll = _wrap(xs[3] + b[0] + s[0] * noise())
-            pitch = _wrap(xs[4] + b[1] + s[1] * noise())
-            yaw = _wrap(xs[5] + b[2] + s[2] * noise())
-            frames.append(encode("SENSOR_ATTITUDE", timestamp=t, Roll=roll, Pitch=pitch, Yaw=yaw,
-                                 Counter=self._count("SENSOR_ATTITUDE")))
+            n0, n1, n2 = self._noise3()
+            roll = (xs[3] + b[0] + s[0] * n0 + _PI) % _TWO_PI - _PI  # wrapped to [-π, π)
+            pitch = (xs[4] + b[1] + s[1] * n1 + _PI) % _TWO_PI - _PI
+            yaw = (xs[5] + b[2] + s[2] * n2 + _PI) % _TWO_PI - _PI
+            c = self._n_att
+            self._n_att = (c + 1) & 0xFF
+            frames.append(self._attitude.encode(roll, pitch, yaw, c, timestamp=t))
         if depth:
+            noise = self._noise
             pressure = self.params.pressure_at_depth(xs[2]) + cfg.pressure_bias + cfg.pressure_noise * noise()
             temp = cfg.water_temperature + cfg.temperature_noise * noise()
-            frames.append(encode("SENSOR_DEPTH", timestamp=t, Pressure=pressure, Temperature=temp,
-                                 Counter=self._count("SENSOR_DEPTH")))
-        return frames
+            c = self._n_depth
+            self._n_depth = (c + 1) & 0xFF
+            frames.append(self._depth.encode(pressure, temp, c, timestamp=t))
 
 
-def _wrap(angle: float) -> float:
-    """Wrap one angle to [-π, π)."""
-    return (angle + math.pi) % _TWO_PI - math.pi
+def _codec(name: str, signals: tuple[str, ...]) -> MessageCodec:
+    """The codec of ``name``, checked to take ``signals`` in this order (the DBC is the authority)."""
+    codec = message_codec(name)
+    if codec.signal_names != signals:
+        raise RuntimeError(f"{name} signals in the DBC are {codec.signal_names}, "
+                           f"the simulator sends {signals}")
+    return codec

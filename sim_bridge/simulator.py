@@ -25,9 +25,10 @@ import numpy as np
 from odin_fc.model.params import N_STATES, N_THRUSTERS, VehicleParams, default_params
 from odin_fc.protocol.can.codec import (
     FC_SYNC_ID,
+    SITL_SYNC_ID,
     THRUSTER_CMD_BASE_ID,
     decode,
-    encode,
+    message_codec,
 )
 from odin_fc.protocol.can.logger import CandumpLogger
 from sim_bridge.clock import Pacer, SimClock
@@ -37,6 +38,7 @@ from sim_bridge.physics import Physics
 from sim_bridge.sensors import SensorConfig, SensorSuite
 from sim_bridge.truth import TruthRecorder
 
+_CLOCK_IDS = frozenset({SITL_SYNC_ID, FC_SYNC_ID})
 _CMD_INDEX = {THRUSTER_CMD_BASE_ID + i: i - 1 for i in range(1, N_THRUSTERS + 1)}
 
 
@@ -62,6 +64,10 @@ class SimConfig:
     esc: EscConfig = field(default_factory=EscConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
     initial_state: tuple[float, ...] = (0.0,) * N_STATES  # floating at the origin
+    # Probability that a CAN frame is lost on the bus (each direction, each frame independently;
+    # never the SITL_SYNC/FC_SYNC clock frames). Seeded from ``seed`` but on its own generator, so
+    # turning it on does not change the sensor noise.
+    frame_drop: float = 0.0
 
     def __post_init__(self) -> None:
         if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
@@ -70,6 +76,8 @@ class SimConfig:
             raise ValueError(f"initial_state must be {N_STATES} finite numbers")
         if not (math.isfinite(self.sync_timeout) and self.sync_timeout > 0):
             raise ValueError(f"sync_timeout must be > 0 s, got {self.sync_timeout}")
+        if not (math.isfinite(self.frame_drop) and 0.0 <= self.frame_drop < 1.0):
+            raise ValueError(f"frame_drop must be a probability in [0, 1), got {self.frame_drop}")
 
 
 @dataclass
@@ -126,6 +134,9 @@ class Simulator:
         self.truth.state[0] = self.state
         self.frames_sent = 0
         self.frames_received = 0
+        self.frames_dropped = 0
+        self._drop_rng = np.random.default_rng([config.seed, 0x0D120])  # independent of sensor noise
+        self._drop_on = config.frame_drop > 0.0  # checked per frame: a bool, not a call
         self.wait_time = 0.0  # wall s spent waiting for the FC
         self.fc_response: list[float] = []  # wall s from SITL_SYNC to FC_SYNC, per tick
         self._stop: threading.Event | None = None
@@ -136,15 +147,30 @@ class Simulator:
     # -- bus -----------------------------------------------------------------------------------
     def _send(self, frames: list[can.Message]) -> None:
         bus, log = self.bus, self.log
+        drop = self._drop_on
         for msg in frames:
+            if drop and self._dropped(msg):
+                continue
             bus.send(msg)
             if log is not None:
                 log.log(msg, msg.timestamp, received=False)
         self.frames_sent += len(frames)
 
+    def _dropped(self, msg: can.Message) -> bool:
+        """Bus loss (``frame_drop``): True when this frame is lost; the lockstep clock frames never are."""
+        p = self.config.frame_drop
+        if p <= 0.0 or msg.arbitration_id in _CLOCK_IDS:
+            return False
+        if self._drop_rng.random() < p:
+            self.frames_dropped += 1
+            return True
+        return False
+
     def _handle(self, msg: can.Message, t: float) -> int | None:
         """Feed one received frame to the ESCs; returns the Tick of an FC_SYNC, else None."""
         self.frames_received += 1
+        if self._drop_on and self._dropped(msg):
+            return None
         if self.log is not None:
             self.log.log(msg, t, received=True)
         decoded = decode(msg)
@@ -205,6 +231,9 @@ class Simulator:
         x = self.state
         pending = self.sensors.sample(0, x, x)
         period_us = self.clock.period_us
+        sync = message_codec("SITL_SYNC")
+        if sync.signal_names != ("Tick", "PeriodUs"):  # positional below: the DBC is the authority
+            raise SimError(f"SITL_SYNC signals in the DBC are {sync.signal_names}, expected Tick, PeriodUs")
         stopped_early = False
         for k in range(self.ticks) if self.ticks is not None else itertools.count():
             if stop is not None and stop.is_set():
@@ -215,7 +244,7 @@ class Simulator:
             self.pacer.wait_for_tick(k)
             if k % self.status_every == 0:
                 pending.extend(self.esc.status_frames(t, fa))
-            pending.append(encode("SITL_SYNC", timestamp=t, Tick=k, PeriodUs=period_us))
+            pending.append(sync.encode(k, period_us, timestamp=t))
             self._send(pending)
             try:
                 self._await_fc(k, t, resend=pending if (k == 0 and self.announce) else None)
@@ -226,12 +255,7 @@ class Simulator:
                 self.pacer.rebase(1)
             gammas = self.esc.advance(t, fa)
             states = self.physics.advance(x, gammas)
-            pending = []
-            prev = x
-            s0 = k * h_sub
-            for j in range(h_sub):
-                pending.extend(self.sensors.sample(s0 + j + 1, states[j], prev))
-                prev = states[j]
+            pending = self.sensors.sample_period(k * h_sub + 1, states, x)
             x = states[-1]
             esc = self.esc
             self.truth.record(k + 1, self.clock.time(k + 1), x, esc.mean_true_thrust, esc.mean_current,
@@ -271,6 +295,7 @@ class Simulator:
             "pacing": pace,
             "frames_sent": self.frames_sent,
             "frames_received": self.frames_received,
+            "frames_dropped": self.frames_dropped,
             "commands_received": self.esc.commands_received,
             "stale_commands": self.esc.stale_commands,
             "final_state": [float(v) for v in truth.state[truth.rows - 1]],
