@@ -97,7 +97,7 @@ class Plan:
 
     @property
     def plan_id(self) -> int:
-        """32-bit identity of what the vehicle executes (knots and failed set), carried in the MAVLink plan items."""
+        """32-bit identity of what the vehicle executes (knots, failed set), sent in MAVLink plan items."""
         return plan_identity(self.knot_times, self.knot_thrusts, self.failed)
 
 
@@ -377,7 +377,8 @@ def save_plan(plan: Plan, path: str | Path, params: VehicleParams | None = None)
     validate_plan(plan, params)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(plan_to_dict(plan), indent=1, allow_nan=False)
+    # Compact: a full-grid plan has thousands of knots and samples; `odin-gs plan show` is the reader.
+    text = json.dumps(plan_to_dict(plan), separators=(",", ":"), allow_nan=False)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
         os.fchmod(fd, _file_mode())  # mkstemp makes 0600; a plan file is an ordinary shared file

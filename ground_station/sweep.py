@@ -1,0 +1,484 @@
+"""Sweeps over failure sets and time factors: the paper's Tables III/IV, computed in parallel.
+
+A sweep is a list of independent *cells* (failure set, criterion, cT). Each cell is one planner
+solve, run through any executor with the ``concurrent.futures`` interface: a local
+:class:`~concurrent.futures.ProcessPoolExecutor` by default, or a Dask cluster through
+``distributed.Client(address).get_executor()`` — one code path (:func:`run_sweep`) for both.
+
+Results are appended to a journal (``cells.jsonl``, one JSON line per finished cell, flushed and
+fsynced) by the parent process as each cell completes, so a crash loses at most the cells that
+were still running; a rerun with the same settings skips every journalled cell. A cell that did
+not solve is reported by its status (``infeasible``, ``failed``, ``uncontrollable``, ``error``) and
+never carries a number.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import importlib
+import io
+import itertools
+import json
+import math
+import os
+import tempfile
+import time
+import traceback
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.table import Table
+
+from odin_fc.model import controllability
+from odin_fc.model.params import N_STATES, N_THRUSTERS, VehicleParams, default_params
+
+SWEEP_FORMAT = "odin-sweep"
+SWEEP_VERSION = 1
+JOURNAL_NAME = "cells.jsonl"
+DEFAULT_PLANNER = "ground_station.planner"
+
+#: Statuses of a finished cell. Only "ok" carries numbers.
+OK, INFEASIBLE, FAILED, UNCONTROLLABLE, ERROR = "ok", "infeasible", "failed", "uncontrollable", "error"
+#: Statuses a rerun keeps (deterministic outcomes); "error" (a crash, a bug) is always retried.
+FINAL_STATUSES = (OK, INFEASIBLE, FAILED, UNCONTROLLABLE)
+
+SWEEP_CRITERIA = ("min-time", "min-consumption", "stpp-min-consumption", "stpp-min-time")
+
+
+class SweepError(ValueError):
+    """Bad sweep settings (the message names the option)."""
+
+
+# --- cells ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One solve of the sweep: a failure set, a criterion and (for consumption) the time factor."""
+
+    failed: tuple[int, ...]
+    criterion: str
+    c_t: float | None = None
+
+    @property
+    def key(self) -> str:
+        """Stable text key, e.g. ``failed=2,3|min-consumption|ct=2``."""
+        ct = "-" if self.c_t is None else f"{self.c_t:g}"
+        return f"failed={','.join(map(str, self.failed)) or 'none'}|{self.criterion}|ct={ct}"
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """Everything besides the cell that changes a result; its fingerprint guards resumption."""
+
+    x0: tuple[float, ...] = (0.0,) * N_STATES
+    xT: tuple[float, ...] = (5.0, 4.0, 1.0) + (0.0,) * (N_STATES - 3)  # noqa: N815 (the paper's χT)
+    grid: int = 1000
+    p: int = 2
+    junction: float | None = None
+    params_sha256: str = ""
+    params_path: str | None = None  # None: the vehicle's own parameter file
+    planner: str = DEFAULT_PLANNER  # module with the planner API: PlanRequest, PlanningError, solve
+
+    @property
+    def fingerprint(self) -> str:
+        """Hash of the settings; journal lines from other settings are never reused."""
+        doc = asdict(self)
+        doc.pop("params_path")  # the hash of the file's content is what matters, not its path
+        text = json.dumps(doc, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@dataclass
+class CellResult:
+    """The outcome of one cell; numbers only when ``status == "ok"``."""
+
+    cell: Cell
+    status: str
+    duration: float | None = None
+    consumption: float | None = None
+    final_state_error: float | None = None
+    iterations: int | None = None
+    solve_time: float | None = None
+    solver_status: str = ""
+    message: str = ""
+    fingerprint: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready dict (the cell flattened in)."""
+        doc = asdict(self)
+        doc.pop("cell")
+        return {"key": self.cell.key, "failed": list(self.cell.failed), "criterion": self.cell.criterion,
+                "c_t": self.cell.c_t, **doc}
+
+    @classmethod
+    def from_json(cls, doc: dict[str, Any]) -> CellResult:
+        """Inverse of :meth:`to_json`; raises KeyError/TypeError/ValueError on a malformed line."""
+        cell = Cell(tuple(int(i) for i in doc["failed"]), str(doc["criterion"]),
+                    None if doc["c_t"] is None else float(doc["c_t"]))
+        fields = {k: doc.get(k) for k in ("duration", "consumption", "final_state_error",
+                                           "iterations", "solve_time")}
+        return cls(cell=cell, status=str(doc["status"]), solver_status=str(doc.get("solver_status", "")),
+                   message=str(doc.get("message", "")), fingerprint=str(doc.get("fingerprint", "")), **fields)
+
+
+def parse_failure_sets(spec: str, params: VehicleParams | None = None) -> list[tuple[int, ...]]:
+    """Failure sets from ``"none;singles;pairs;2,3"`` (';'-separated, order kept, duplicates dropped).
+
+    ``none`` is the fully actuated vehicle, ``singles`` all eight single failures, ``pairs`` all 28
+    pairs (uncontrollable ones become ``uncontrollable`` cells), anything else one explicit set.
+    """
+    sets: list[tuple[int, ...]] = []
+    for token in (t.strip() for t in spec.split(";")):
+        if not token:
+            continue
+        if token == "none":
+            new: list[tuple[int, ...]] = [()]
+        elif token == "singles":
+            new = [(i,) for i in range(1, N_THRUSTERS + 1)]
+        elif token == "pairs":
+            new = list(itertools.combinations(range(1, N_THRUSTERS + 1), 2))
+        else:
+            try:
+                numbers = sorted({int(t) for t in token.replace(" ", "").split(",")})
+            except ValueError as exc:
+                raise SweepError(
+                    f"--failed-sets: '{token}' is not none/singles/pairs or a list like 2,3"
+                ) from exc
+            if any(not 1 <= n <= N_THRUSTERS for n in numbers):
+                raise SweepError(f"--failed-sets: '{token}' names a thruster outside 1..{N_THRUSTERS}")
+            new = [tuple(numbers)]
+        sets.extend(s for s in new if s not in sets)
+    if not sets:
+        raise SweepError("--failed-sets: no failure set given")
+    return sets
+
+
+def build_cells(
+    failure_sets: Sequence[tuple[int, ...]], criteria: Sequence[str], c_ts: Sequence[float]
+) -> list[Cell]:
+    """All cells: min-time criteria once per failure set, consumption criteria once per cT."""
+    for c in criteria:
+        if c not in SWEEP_CRITERIA:
+            raise SweepError(f"--criteria: '{c}' is not one of {', '.join(SWEEP_CRITERIA)}")
+    if any(c.endswith("consumption") for c in criteria) and not c_ts:
+        raise SweepError("--ct: consumption criteria need at least one cT value")
+    for ct in c_ts:
+        if not (math.isfinite(ct) and ct >= 1.0):
+            raise SweepError(f"--ct: cT must be a finite number >= 1, got {ct:g}")
+    cells: list[Cell] = []
+    for failed in failure_sets:
+        for crit in criteria:
+            if crit.endswith("consumption"):
+                cells.extend(Cell(tuple(failed), crit, float(ct)) for ct in c_ts)
+            else:
+                cells.append(Cell(tuple(failed), crit, None))
+    return cells
+
+
+# --- one cell (runs in a worker process) ----------------------------------------------------------
+
+
+def _number(value: Any) -> float | None:
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def run_cell(cell: Cell, config: SweepConfig) -> CellResult:
+    """Solve one cell; never raises (any exception becomes an ``error`` result)."""
+    fp = config.fingerprint
+    try:
+        from odin_fc.model.params import load_params
+
+        params = load_params(config.params_path)
+        check = controllability(params, cell.failed)
+        if not check.controllable:
+            return CellResult(cell, UNCONTROLLABLE, message=check.reason(), fingerprint=fp)
+        planner = importlib.import_module(config.planner)
+        request = planner.PlanRequest(
+            criterion=cell.criterion, x0=np.array(config.x0), xT=np.array(config.xT),
+            failed=cell.failed, c_t=cell.c_t, n_intervals=config.grid, p=config.p,
+            junction=config.junction,
+        )
+        started = time.monotonic()
+        try:
+            result = planner.solve(request, params=params, progress=None)
+        except planner.PlanningError as exc:
+            return CellResult(cell, INFEASIBLE, message=str(exc), solve_time=time.monotonic() - started,
+                              fingerprint=fp)
+        if not result.success:
+            # A failed solve's numbers are meaningless: keep only how it failed.
+            return CellResult(cell, FAILED, iterations=int(result.iterations),
+                              solve_time=float(result.solve_time), solver_status=str(result.status),
+                              message="solver did not converge", fingerprint=fp)
+        duration, consumption = _number(result.duration), _number(result.consumption)
+        if duration is None or consumption is None:
+            return CellResult(cell, FAILED, solver_status=str(result.status),
+                              message="solver reported success with non-finite values", fingerprint=fp)
+        return CellResult(cell, OK, duration=duration, consumption=consumption,
+                          final_state_error=_number(result.final_state_error),
+                          iterations=int(result.iterations), solve_time=float(result.solve_time),
+                          solver_status=str(result.status), fingerprint=fp)
+    except Exception as exc:  # a worker must report, not die: the sweep goes on
+        tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
+        return CellResult(cell, ERROR, message=tb, fingerprint=fp)
+
+
+# --- the journal (resumption) -------------------------------------------------------------------
+
+
+class Journal:
+    """Append-only JSON-lines record of finished cells in ``<out_dir>/cells.jsonl``."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def load(self, fingerprint: str) -> dict[str, CellResult]:
+        """Finished cells with these settings (last line per key wins); malformed lines are skipped
+        (a crash can cut the last line short)."""
+        done: dict[str, CellResult] = {}
+        if not self.path.exists():
+            return done
+        with self.path.open(encoding="utf-8") as fh:
+            for line in fh:
+                try:
+                    res = CellResult.from_json(json.loads(line))
+                except (ValueError, KeyError, TypeError):
+                    continue
+                if res.fingerprint == fingerprint and res.status in FINAL_STATUSES:
+                    done[res.cell.key] = res
+        return done
+
+    def append(self, result: CellResult) -> None:
+        """Write one line and fsync it: after this returns, a crash cannot lose the cell."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        line = json.dumps(result.to_json(), separators=(",", ":")) + "\n"
+        with self.path.open("a", encoding="utf-8") as fh:
+            if fh.tell() > 0 and not _ends_with_newline(self.path):
+                fh.write("\n")  # the previous run died mid-line: start a fresh one
+            fh.write(line)
+            fh.flush()
+            os.fsync(fh.fileno())
+
+
+def _ends_with_newline(path: Path) -> bool:
+    with path.open("rb") as fh:
+        fh.seek(-1, os.SEEK_END)
+        return fh.read(1) == b"\n"
+
+
+# --- running ------------------------------------------------------------------------------------
+
+
+@dataclass
+class SweepOutcome:
+    """All cell results of a run (resumed and new), in cell order, plus what was done this time."""
+
+    results: list[CellResult]
+    resumed: int = 0
+    computed: int = 0
+    lost: list[str] = field(default_factory=list)  # cells whose worker died (retried on rerun)
+
+
+def run_sweep(
+    cells: Sequence[Cell],
+    config: SweepConfig,
+    executor: Executor,
+    journal: Journal | None = None,
+    on_result: Callable[[CellResult], None] | None = None,
+    retry_failed: bool = False,
+) -> SweepOutcome:
+    """Run the cells not yet in the journal on ``executor``; journal each as it completes.
+
+    ``executor`` is anything with ``submit`` returning :class:`concurrent.futures.Future`: a
+    ``ProcessPoolExecutor`` or a Dask ``Client(...).get_executor()``.
+    """
+    fp = config.fingerprint
+    done = journal.load(fp) if journal is not None else {}
+    if retry_failed:
+        done = {k: v for k, v in done.items() if v.status != FAILED}
+    by_key: dict[str, CellResult] = {c.key: done[c.key] for c in cells if c.key in done}
+    outcome = SweepOutcome(results=[], resumed=len(by_key))
+    todo = [c for c in cells if c.key not in by_key]
+    futures: dict[Future[CellResult], Cell] = {executor.submit(run_cell, c, config): c for c in todo}
+    try:
+        for fut in as_completed(futures):
+            cell = futures[fut]
+            try:
+                res = fut.result()
+            except Exception as exc:  # the worker process died (BrokenProcessPool, KilledWorker, ...)
+                res = CellResult(cell, ERROR, message=f"worker lost: {type(exc).__name__}: {exc}",
+                                 fingerprint=fp)
+                outcome.lost.append(cell.key)
+            if journal is not None and res.status in FINAL_STATUSES:
+                journal.append(res)
+            by_key[cell.key] = res
+            outcome.computed += 1
+            if on_result is not None:
+                on_result(res)
+    finally:
+        for fut in futures:
+            fut.cancel()  # on Ctrl-C: do not leave queued cells running behind our back
+    outcome.results = [by_key[c.key] for c in cells if c.key in by_key]
+    return outcome
+
+
+@contextmanager
+def open_executor(
+    scheduler: str | None = None, workers: int | None = None, connect_timeout: float = 10.0
+) -> Iterator[Executor]:
+    """A local process pool (``scheduler=None``) or an executor on the Dask cluster at ``scheduler``."""
+    if scheduler is None:
+        # spawn, not fork: the parent has threads (rich's refresh, CasADi) that fork would copy badly.
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            yield pool
+        return
+    from distributed import Client  # optional at runtime: only the cluster path needs it
+
+    with Client(scheduler, timeout=f"{connect_timeout}s") as client:
+        # pure=False: each cell is a fresh task, never deduplicated by Dask's argument hashing.
+        executor = client.get_executor(pure=False)
+        try:
+            yield executor
+        finally:
+            executor.shutdown(wait=False)
+
+
+# --- outputs ------------------------------------------------------------------------------------
+
+
+CSV_FIELDS = ("failed", "criterion", "c_t", "status", "duration", "consumption", "final_state_error",
+              "iterations", "solve_time", "solver_status", "message")
+
+
+def _csv_value(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def results_csv(results: Iterable[CellResult]) -> str:
+    """Long-format CSV: one row per cell; failed cells have empty number columns."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(CSV_FIELDS)
+    for r in results:
+        doc = r.to_json()
+        doc["failed"] = " ".join(map(str, r.cell.failed)) or "none"
+        writer.writerow([_csv_value(doc[k]) for k in CSV_FIELDS])
+    return buf.getvalue()
+
+
+def _columns(results: Sequence[CellResult]) -> list[tuple[str, float | None]]:
+    cols: list[tuple[str, float | None]] = []
+    for r in results:
+        col = (r.cell.criterion, r.cell.c_t)
+        if col not in cols:
+            cols.append(col)
+    return cols
+
+
+def column_label(criterion: str, c_t: float | None) -> str:
+    """Header of a table column, e.g. ``Tmin [s]``, ``C2 [A·s]``, ``STPP C2 [A·s]``."""
+    prefix = "STPP " if criterion.startswith("stpp") else ""
+    if criterion.endswith("min-time"):
+        return f"{prefix}Tmin [s]"
+    return f"{prefix}C{c_t:g} [A·s]"
+
+
+def cell_text(r: CellResult | None) -> str:
+    """What a table cell shows: the number for ``ok`` cells, the status word otherwise."""
+    if r is None:
+        return "…"
+    if r.status != OK:
+        return r.status
+    value = r.duration if r.cell.criterion.endswith("min-time") else r.consumption
+    return "?" if value is None else f"{value:.4f}"
+
+
+def wide_table(results: Sequence[CellResult]) -> tuple[list[str], list[list[str]]]:
+    """Rows = failure sets, columns = criteria × cT (the paper's Table III/IV layout)."""
+    cols = _columns(results)
+    lookup = {(r.cell.failed, r.cell.criterion, r.cell.c_t): r for r in results}
+    sets: list[tuple[int, ...]] = []
+    for r in results:
+        if r.cell.failed not in sets:
+            sets.append(r.cell.failed)
+    header = ["failed", *(column_label(c, ct) for c, ct in cols)]
+    rows = [[",".join(map(str, s)) or "none", *(cell_text(lookup.get((s, c, ct))) for c, ct in cols)]
+            for s in sets]
+    return header, rows
+
+
+def rich_table(results: Sequence[CellResult], title: str = "Sweep") -> Table:
+    """The wide table for the terminal; non-numbers in red."""
+    header, rows = wide_table(results)
+    table = Table(title=title, header_style="bold")
+    for i, h in enumerate(header):
+        table.add_column(h, justify="left" if i == 0 else "right")
+    for row in rows:
+        table.add_row(row[0], *(v if _is_number(v) else f"[red]{v}[/]" for v in row[1:]))
+    return table
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _file_mode() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        os.fchmod(fd, _file_mode())  # mkstemp makes 0600; results are ordinary shared files
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_outputs(results: Sequence[CellResult], config: SweepConfig, out_dir: Path) -> tuple[Path, Path]:
+    """Write ``sweep.csv`` (one row per cell) and ``sweep.json`` (settings, cells, wide table)."""
+    csv_path, json_path = out_dir / "sweep.csv", out_dir / "sweep.json"
+    _atomic_write(csv_path, results_csv(results))
+    header, rows = wide_table(results)
+    doc = {
+        "format": SWEEP_FORMAT,
+        "version": SWEEP_VERSION,
+        "config": {**asdict(config), "fingerprint": config.fingerprint},
+        "cells": [r.to_json() for r in results],
+        "table": {"header": header, "rows": rows},
+    }
+    _atomic_write(json_path, json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    return csv_path, json_path
+
+
+def default_config(params: VehicleParams | None = None, **kwargs: Any) -> SweepConfig:
+    """A :class:`SweepConfig` stamped with the parameter hash."""
+    params = params or default_params()
+    return SweepConfig(params_sha256=params.sha256, **kwargs)
