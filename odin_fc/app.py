@@ -35,13 +35,14 @@ from odin_fc.driver import ThrusterDriver
 from odin_fc.estimator import StateEstimator
 from odin_fc.executor import Executor, ExecutorOutput
 from odin_fc.ground_link import GroundLink, PlanSource, VehicleTelemetry
+from odin_fc.health import HealthMonitor
 from odin_fc.messages import CommandResult, ExecutorStatus, OperatorCommand, StateEstimate, ThrustCommand
 from odin_fc.model import VehicleModel, VehicleParams, default_params
 from odin_fc.model.params import N_THRUSTERS
 from odin_fc.parameters import Parameters
 from odin_fc.plan import load_plan
 from odin_fc.protocol.can.bus import open_bus
-from odin_fc.protocol.can.codec import decode, encode
+from odin_fc.protocol.can.codec import decode, encode, thruster_of
 from odin_fc.protocol.can.logger import CandumpLogger
 from odin_fc.sensors import SensorInput
 
@@ -134,6 +135,7 @@ class FlightController:
         self.executor = Executor(self.params, self.plans, self.vehicle)
         self.allocator = Allocator(self.vehicle)
         self.driver = ThrusterDriver(self.params)
+        self.health = HealthMonitor(self.params, self.vehicle)
         self.can_log = CandumpLogger(cfg.log_dir / "can.log") if cfg.log_dir else None
         self.cost = TickCost()  # CPU µs per tick (frames decoded + pipeline)
         self.latency = TickCost()  # wall µs per tick of the pipeline (SITL_SYNC to commands sent)
@@ -181,7 +183,12 @@ class FlightController:
             self.unknown_frames += 1  # not in odin.dbc, or malformed: counted, never fatal
             return
         name, signals = decoded
-        if self.sensors.handle(name, signals, self.now) or self.driver.handle(name, signals, self.now):
+        if self.sensors.handle(name, signals, self.now):
+            return
+        if self.driver.handle(name, signals, self.now):
+            status = self.driver.status[(thruster_of(name) or 1) - 1]
+            if status is not None:
+                self.health.observe_status(status)
             return
         if name == "SITL_SYNC":
             self._pending_sync = (int(signals["Tick"]), int(signals["PeriodUs"]))
@@ -224,11 +231,15 @@ class FlightController:
         if self.link is not None:
             self._poll_link(now)
         t2 = clock()
-        self.executor.report_faults(self.driver.faults(now), now)
+        # Health: what the ESCs were told last tick decides whether the checks run.
+        self.health.update(now, self.command is not None and self.command.armed)
+        self.executor.report_faults(self.health.faults(), now)
+        self.executor.note_link(self._link_silence(), now)
         out = self.executor.step(now, est)
         t3 = clock()
         cmd = self.allocator.allocate(out.request, now, out.armed, out.unusable)
         self.estimator.set_thrust(cmd.thrust)
+        self.health.observe_command(cmd)
         t4 = clock()
         for frame in self.driver.frames(cmd):
             self._send(frame)
@@ -266,6 +277,17 @@ class FlightController:
             except Exception as exc:
                 self._link_failed("reply", exc)
 
+    def _link_silence(self) -> float | None:
+        """Seconds since a ground station was heard, when the link can tell (None: unknown)."""
+        silence = getattr(self.link, "ground_silence", None)
+        if not callable(silence):
+            return None
+        try:
+            return float(silence())
+        except Exception as exc:
+            self._link_failed("ground_silence", exc)
+            return None
+
     def _link_failed(self, what: str, exc: Exception) -> None:
         # The ground link must never stop the control loop: log (the first few, then every 100th).
         self.link_errors += 1
@@ -293,6 +315,7 @@ class FlightController:
             current=self.driver.total_current(),
             unusable_thrusters=tuple(sorted(out.unusable)) if out is not None else (),
             events=tuple(self.executor.drain_events()),
+            plan_origin=ex.plan_origin(),
         )
 
     def submit(self, cmd: OperatorCommand) -> CommandResult:

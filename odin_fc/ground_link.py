@@ -22,6 +22,7 @@ from odin_fc.messages import (
     ThrusterStatus,
     VehicleEvent,
 )
+from odin_fc.model.params import FloatArray
 from odin_fc.plan import Plan
 
 
@@ -39,6 +40,9 @@ class VehicleTelemetry:
     current: float  # A, total of the eight ESCs now
     unusable_thrusters: tuple[int, ...] = ()
     events: tuple[VehicleEvent, ...] = field(default=())  # new since the previous tick
+    # Earth-frame estimate where the mission's first playback started: the origin of the plan frame
+    # that ODOMETRY reports in (None before playback). Added for the fault recovery (replanning).
+    plan_origin: FloatArray | None = None
 
 
 class PlanSource(Protocol):

@@ -112,6 +112,27 @@ DEFINITIONS: tuple[ParamDef, ...] = (
     _p("ESC_TIMEOUT_S", 0.5, 0.05, 10.0, "A thruster with no status frame for this long (s) is faulty"),
     _p("FAULT_DETECT", 1, 0, 1, "Hold position and mark a thruster unusable when its ESC reports a fault",
        integer=True),
+    # thruster health (odin_fc/health): detection thresholds
+    _p("HLTH_GRACE_S", 1.0, 0.0, 30.0, "After arming, time (s) the ESCs get to answer before any check"),
+    _p("HLTH_SILENT_S", 0.19, 0.05, 10.0, "A thruster whose ESC sent no status for this long (s) has failed"),
+    _p("HLTH_FLAG_N", 3, 1, 50, "Consecutive status frames with an ESC hardware fault bit before a failure",
+       integer=True),
+    _p("HLTH_MIS_N", 2, 1, 50, "Consecutive status frames with thrust or current off the command",
+       integer=True),
+    _p("HLTH_THR_ABS", 0.4, 0.01, 20.0, "Thrust check: allowed |reported - expected| (N), absolute part"),
+    _p("HLTH_THR_REL", 0.15, 0.0, 2.0, "Thrust check: allowed error, fraction of the expected thrust"),
+    _p("HLTH_CUR_ABS", 0.3, 0.01, 20.0, "Current check: allowed |current - Amps(expected)| (A), absolute"),
+    _p("HLTH_CUR_REL", 0.15, 0.0, 2.0, "Current check: allowed error, fraction of the expected current"),
+    _p("HLTH_TAU", 0.1, 0.001, 5.0, "ESC lag model: time constant (s) from setpoint to thrust"),
+    _p("HLTH_STUCK_N", 4, 1, 100, "Stuck check: status frames in a row with a flat output", integer=True),
+    _p("HLTH_STUCK_EPS", 0.01, 0.0, 5.0, "Stuck check: reported thrust moves less than this (N) a frame"),
+    _p("HLTH_STUCK_DLT", 0.05, 0.001, 30.0, "Stuck check: ...while the expected moves this much (N) a frame"),
+    # failsafes of the recovery (docs/fault-recovery.md)
+    _p("FS_ACTION", 1, 0, 1, "Failsafe when no replan comes or the link is lost: 0 hold, 1 surface",
+       integer=True),
+    _p("FS_REPLAN_S", 120.0, 1.0, 3600.0, "Failsafe: FAULT_HOLD this long (s, vehicle) without a resume"),
+    _p("FS_LINK_S", 10.0, 1.0, 600.0, "Failsafe: no ground station heard for this long (s, link clock)"),
+    _p("FS_CTRL_MARGIN", 0.1, 0.0, 50.0, "Controllability: least force (N) left in each direction (sec 2.5)"),
 )
 
 

@@ -13,6 +13,7 @@ from rich.live import Live
 from rich.table import Table
 
 from ground_station.mission.monitor import TelemetryMonitor, mode_name
+from ground_station.mission.replan import REPLANNERS
 from ground_station.mission.runner import EXIT_BAD_INPUT, MissionOptions, MissionRunner, default_run_folder
 from odin_fc.plan import PlanError, load_plan
 from odin_fc.protocol.mavlink.signing import key_from_passphrase
@@ -33,6 +34,16 @@ def _speedup(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be a probability in [0, 1), got {text!r}")
     return value
 
 
@@ -64,6 +75,17 @@ def register(sub: Any) -> None:
     run.add_argument("--can", default="virtual:odin", help="CAN bus spec (default virtual:odin)")
     run.add_argument("--end-hold", type=float, default=5.0,
                      help="seconds recorded after plan end (default 5)")
+    run.add_argument("--replanner", choices=REPLANNERS, default="rollout",
+                     help="after a thruster failure, replan with the fast guidance rollout (default) or "
+                          "the STPP planner (optimal, slower)")
+    run.add_argument("--frame-drop", type=_probability, default=0.0, metavar="P",
+                     help="simulated CAN frame loss probability (default 0)")
+    run.add_argument("--tolerance", type=_speedup, default=0.5, metavar="M",
+                     help="final position error (m, truth) that counts as reaching the target (default 0.5)")
+    run.add_argument("--replan-timeout", type=_speedup, default=None, metavar="S",
+                     help="vehicle FS_REPLAN_S: seconds of vehicle time the vehicle holds for a new plan "
+                          "before its failsafe (default: the vehicle's, 120 s; SITL runs 6-10x real time, so "
+                          "--replanner stpp needs more)")
     run.set_defaults(func=_run)
 
 
@@ -95,7 +117,9 @@ def _run(args: argparse.Namespace) -> int:
         plan_path=args.plan, plan=plan, out=args.out or default_run_folder(args.plan), faults=args.fault,
         speedup=1.0 if args.realtime else args.speedup, seed=args.seed,
         signing_key=key_from_passphrase(args.signing_key) if args.signing_key else None,
-        can=args.can, fc=args.fc, end_hold=args.end_hold,
+        can=args.can, fc=args.fc, end_hold=args.end_hold, replanner=args.replanner,
+        frame_drop=args.frame_drop, target_tolerance=args.tolerance,
+        vehicle_params={} if args.replan_timeout is None else {"FS_REPLAN_S": args.replan_timeout},
     )
     with Live(_table(TelemetryMonitor(), "starting"), console=console, refresh_per_second=4,
               transient=False) as live:
@@ -104,12 +128,22 @@ def _run(args: argparse.Namespace) -> int:
     summary = outcome.summary
     out = Table(title="Mission summary", show_header=False)
     out.add_row("outcome", outcome.outcome)
-    for key, label in (("position_error_m", "final position error [m]"),
+    for key, label in (("fault_time_s", "fault injected at [s]"),
+                       ("detection_time_s", "fault detected at [s]"),
+                       ("mission_position_error_m", "mission final position error [m] (truth)"),
+                       ("position_error_m", "first plan: final position error [m]"),
                        ("attitude_error_deg", "final attitude error [deg]"),
                        ("consumption_planned_As", "consumption planned [A·s]"),
                        ("consumption_actual_As", "consumption actual [A·s]")):
         if key in summary:
             out.add_row(label, f"{summary[key]:.3f}")
+    for seg in summary.get("recovery", {}).get("replanned_segments", []):
+        out.add_row(f"replan {seg['segment']}",
+                    f"{seg['method']} without {seg['failed']}: solve {seg['replan_wall_s'] or 0:.2f} s, "
+                    f"upload {seg['upload_wall_s'] or 0:.2f} s, played {seg['plan_duration_s']:.1f} s from "
+                    f"t = {seg['start_s']:.2f} s")
+    if "verdict" in summary:
+        out.add_row("verdict", str(summary["verdict"]))
     out.add_row("run folder", str(outcome.out))
     console.print(out)
     print(outcome.out / "report" / "report.html", file=sys.stdout)

@@ -1,7 +1,7 @@
 """Follow a vehicle's telemetry: mode changes, vehicle time, depth, attitude, charge, events.
 
-It reads only common.xml messages, so it follows any vehicle that speaks them, and it keeps
-the series the mission report plots.
+It reads common.xml messages (so it follows any vehicle that speaks them) plus ODIN_PLAN_STATUS
+for the plan identity, and it keeps the series the mission report plots.
 """
 
 from __future__ import annotations
@@ -17,6 +17,12 @@ from odin_fc.messages import Mode
 
 #: "[12.34] ..." : the vehicle stamps its event texts with its own clock (seconds).
 _STAMP = re.compile(r"^\[(?P<t>-?\d+(?:\.\d+)?)\]\s*(?P<text>.*)$", re.S)
+#: The executor's detection event: "thruster 6 unusable: thrust: ..." (odin_fc/executor/machine.py).
+_UNUSABLE = re.compile(r"thruster (?P<n>[1-8]) unusable: (?P<why>.*?)(?: \(detected t=(?P<t>[\d.]+) s\))?$",
+                       re.S)
+
+
+_ESC_FAILURE_GENERIC = 64  # ESC_FAILURE_FLAGS.ESC_FAILURE_GENERIC (common.xml)
 
 
 def mode_name(value: int) -> str:
@@ -50,6 +56,9 @@ class TelemetryMonitor:
     _chunks: dict[int, list[str]] = field(default_factory=dict)
     vehicle_system: int = 1
     vehicle_component: int = 1
+    odometry: tuple[float, np.ndarray] | None = None  # (vehicle time, 12-state in the mission frame)
+    unusable: set[int] = field(default_factory=set)  # thrusters the vehicle reported unusable (1..8)
+    detections: list[tuple[float, int, str]] = field(default_factory=list)  # (time, thruster, reason)
 
     def handle(self, msg: Any) -> None:
         """Take one received message into account."""
@@ -92,14 +101,28 @@ class TelemetryMonitor:
     def _on_mission_current(self, msg: Any) -> None:
         self.knot = int(msg.seq)
         self.knots = int(getattr(msg, "total", 0))
-        mission_id = getattr(msg, "mission_id", 0)
-        self.plan_id = int(mission_id) if mission_id else self.plan_id
+
+    def _on_odin_plan_status(self, msg: Any) -> None:
+        # The plan identity (pymavlink's common.xml has no MISSION_CURRENT.mission_id).
+        self.plan_id = int(msg.plan_id) if msg.plan_id else self.plan_id
 
     def _on_esc_info(self, msg: Any) -> None:
         base = int(msg.index)
         for i, flags in enumerate(msg.failure_flags):
             if 0 <= base + i < 8:
                 self.esc_failure_flags[base + i] = int(flags)
+                if int(flags) & _ESC_FAILURE_GENERIC:  # the vehicle marks unusable thrusters GENERIC
+                    self.unusable.add(base + i + 1)
+
+    def _on_odometry(self, msg: Any) -> None:
+        w, x, y, z = (float(v) for v in msg.q)
+        # ZYX Euler from the quaternion (the project's convention, R = Rz(ψ) Ry(θ) Rx(φ)).
+        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        state = np.array([msg.x, msg.y, msg.z, roll, pitch, yaw, msg.vx, msg.vy, msg.vz,
+                          msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float)
+        self.odometry = (msg.time_usec / 1e6, state)
 
     def _on_statustext(self, msg: Any) -> None:
         text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else str(msg.text)
@@ -110,13 +133,21 @@ class TelemetryMonitor:
             return
         parts = self._chunks.setdefault(ident, [])
         parts.append(text)
-        if len(text) < 50:  # a short chunk ends a chunked text
+        if len(text) < 50:  # a short chunk ends a chunked text (ASCII-decoded: characters = bytes)
             self._event("".join(self._chunks.pop(ident)))
 
     def _event(self, text: str) -> None:
         match = _STAMP.match(text)
         when = float(match.group("t")) if match else self.vehicle_time
-        self.events.append((when, match.group("text") if match else text))
+        body = match.group("text") if match else text
+        self.events.append((when, body))
+        found = _UNUSABLE.search(body)
+        if found:
+            thruster = int(found.group("n"))
+            if thruster not in self.unusable:
+                self.unusable.add(thruster)
+                at = float(found.group("t")) if found.group("t") else when
+                self.detections.append((at, thruster, found.group("why")))
 
     def _sample(self) -> None:
         self._series_t.append(self.vehicle_time)

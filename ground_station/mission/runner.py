@@ -8,6 +8,7 @@ at plan end → disarm → stop the vehicle → write the run folder and the rep
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -24,12 +25,16 @@ from ground_station.link.operations import (
     abort,
     arm,
     command_long,
+    param_set,
     start_mission,
 )
 from ground_station.link.transfer import PlanRejectedError, upload_plan
 from ground_station.mission.monitor import TelemetryMonitor
+from ground_station.mission.recovery import Recovery, RecoveryRecord
+from ground_station.mission.replan import Replanner, make_replanner
 from ground_station.mission.vehicle_process import VehicleProcess, VehicleProcessConfig
 from ground_station.report import MissionRecord, write_report
+from ground_station.report.recovery import RecoveryInfo, ReplanSegment, fault_onsets
 from odin_fc.messages import Mode
 from odin_fc.plan import Plan
 from sim_bridge.faults import FaultEvent, FaultKind
@@ -40,8 +45,14 @@ EXIT_COMPLETED = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_REJECTED = 3
+EXIT_SURFACED = 4  # a failsafe brought the vehicle up safely (not the mission's target)
+
+#: Telemetry depth (m) at which a failsafe ascent counts as surfaced.
+SURFACED_DEPTH = 0.2
 
 _END_MODES = (Mode.PLAN_END_HOLD, Mode.SURFACE)
+#: The simulator's truth fault codes (sim_bridge/truth.py "fault" column).
+FAULT_NAMES = {1: "dead", 2: "stuck", 3: "weak", 4: "phantom", 5: "silent"}
 
 
 @dataclass
@@ -60,6 +71,11 @@ class MissionOptions:
     end_hold: float = 5.0  # vehicle s to keep recording after plan end
     dive_timeout: float = 120.0  # vehicle s from start to playback at most
     heartbeat_timeout: float = 60.0  # wall s for the vehicle to come up
+    replanner: str = "rollout"  # after a thruster failure: "rollout" (fast) or "stpp" (the planner)
+    frame_drop: float = 0.0  # CAN frame loss probability in the simulator
+    target_tolerance: float = 0.5  # m: final position error (truth) within this = target reached
+    # Vehicle parameters set over MAVLink before arming (e.g. FS_REPLAN_S for a slow replanner).
+    vehicle_params: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -104,14 +120,17 @@ class MissionRunner:
         self.on_update = on_update or (lambda _m, _s: None)
         self.monitor = TelemetryMonitor()
         self.injected: list[tuple[float, int, str]] = []
+        self.recoveries: list[RecoveryRecord] = []
+        self._replanner: Replanner | None = None
         self.status = "starting the SITL vehicle"
 
     def run(self) -> MissionOutcome:
         """Fly the mission and write the run folder; never raises for a mission that went wrong."""
         opts = self.options
         opts.out.mkdir(parents=True, exist_ok=True)
+        extra = ("--frame-drop", repr(opts.frame_drop)) if opts.frame_drop > 0 else ()
         vcfg = VehicleProcessConfig(out=opts.out / "vehicle", speedup=opts.speedup, seed=opts.seed,
-                                    can=opts.can, fc=opts.fc)
+                                    can=opts.can, fc=opts.fc, extra_args=extra)
         outcome, code = "failed", EXIT_FAILED
         vehicle = VehicleProcess(vcfg).start()
         try:
@@ -162,6 +181,12 @@ class MissionRunner:
         hb = gc.wait_heartbeat(timeout=opts.heartbeat_timeout)
         mon.vehicle_system, mon.vehicle_component = hb.get_srcSystem(), hb.get_srcComponent()
         fault_gc.target_system = mon.vehicle_system
+        for name, value in opts.vehicle_params.items():
+            self._set_status(f"setting {name} = {value:g}")
+            got = param_set(gc, name, value)
+            if abs(got - value) > 1e-6 * max(1.0, abs(value)):
+                why = f"the vehicle refused {name} = {value:g} (kept {got:g}): {gc.last_text()}"
+                return why, EXIT_REJECTED
         self._set_status(f"uploading {opts.plan.n_knots} knots")
         up = upload_plan(gc, opts.plan)
         self._set_status(f"plan {up.plan_id:#010x} on board ({up.seconds:.2f} s); arming")
@@ -172,12 +197,20 @@ class MissionRunner:
         self._set_status("mission started")
         pending = sorted(opts.faults, key=lambda e: e.time)
         started_wall = time.monotonic()
+        current_plan = opts.plan
+        plan_started: float | None = None  # vehicle time the plan being flown started
+        handled_holds = 0
         while True:
             self._pump(gc, 0.01)
             if not vehicle.alive():
                 return f"the vehicle process ended unexpectedly\n{vehicle.log_tail()}", EXIT_FAILED
+            failsafe = self._failsafe_text()
             if mon.mode_is(Mode.ABORT):
+                if failsafe:
+                    return self._wait_surfaced(gc, f"surfaced (failsafe): {failsafe}")
                 return "aborted by the vehicle: " + (mon.events[-1][1] if mon.events else ""), EXIT_FAILED
+            if mon.mode_is(Mode.SURFACE, Mode.DISARMED) and failsafe:
+                return self._wait_surfaced(gc, f"surfaced (failsafe): {failsafe}")
             if mon.mode_is(Mode.DISARMED) and time.monotonic() - started_wall > 2.0:
                 return "the vehicle disarmed during the mission", EXIT_FAILED
             play_start = mon.first_time_in(Mode.PLAYBACK)
@@ -188,23 +221,80 @@ class MissionRunner:
                             EXIT_FAILED)
                 self._set_status(f"{_mode(mon)}: diving to depth and settling")
                 continue
+            plan_started = play_start if plan_started is None else plan_started
             into = mon.vehicle_time - play_start
             while pending and into >= pending[0].time:
                 event = pending.pop(0)
                 failure, p4, p5 = _fault_params(event)
                 params = (FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPES[failure], event.thruster, p4, p5)
                 res = command_long(fault_gc, fault_gc.d.MAV_CMD_INJECT_FAILURE, params)
-                self.injected.append((mon.vehicle_time, event.thruster, event.describe()))
+                when = play_start + event.time  # the simulator applies it at its next tick
+                self.injected.append((when, event.thruster, event.describe()))
                 note = f"injected {event.describe()}: {res.result_name}"
                 mon.events.append((mon.vehicle_time, note))
-            end = mon.first_time_in(Mode.PLAN_END_HOLD) or mon.first_time_in(Mode.SURFACE)
+            holds = [t for t, text in mon.events if "-> FAULT_HOLD" in text]
+            if mon.mode_is(Mode.FAULT_HOLD) and len(holds) > handled_holds:
+                handled_holds = len(holds)
+                rec = self._recover(gc, holds[-1], current_plan)
+                self.recoveries.append(rec)
+                if rec.succeeded and rec.replan is not None:
+                    current_plan = rec.replan.plan
+                    plan_started = rec.resume_time
+                continue
+            end = self._plan_end_time()
             if end is not None and mon.vehicle_time >= end + opts.end_hold:
                 arm(gc, False)
+                if self.recoveries:
+                    return "completed: recovered from the thruster failure, new plan played to the end", \
+                        EXIT_COMPLETED
                 return "completed: plan played to the end", EXIT_COMPLETED
-            if into > opts.plan.duration + opts.dive_timeout:
+            budget = current_plan.duration + opts.dive_timeout
+            if plan_started is not None and mon.vehicle_time - plan_started > budget:
                 abort(gc)
                 return "playback never ended", EXIT_FAILED
-            self._set_status(f"{_mode(mon)}: {into:6.2f} / {opts.plan.duration:.2f} s of the plan")
+            self._set_status(f"{_mode(mon)}: {mon.vehicle_time - (plan_started or 0.0):6.2f} / "
+                             f"{current_plan.duration:.2f} s of the plan")
+
+    def _failsafe_text(self) -> str:
+        """The vehicle's failsafe reason, if it took one ("" otherwise)."""
+        for _t, text in reversed(self.monitor.events):
+            if "FAILSAFE" in text:
+                return text.split("FAILSAFE", 1)[1].lstrip(" :")
+        return ""
+
+    def _plan_end_time(self) -> float | None:
+        """Vehicle time the last plan ended into PLAN_END_HOLD or a plan-end SURFACE."""
+        for t, text in reversed(self.monitor.events):
+            plan_end_surface = "PLAYBACK -> SURFACE" in text and "FAILSAFE" not in text
+            if "PLAYBACK -> PLAN_END_HOLD" in text or plan_end_surface:
+                return t
+        return None
+
+    def _wait_surfaced(self, gc: GroundConnection, outcome: str, limit: float = 120.0) -> tuple[str, int]:
+        """Follow a failsafe ascent until the vehicle is at the surface (depth telemetry) or ``limit``."""
+        mon = self.monitor
+        began = mon.vehicle_time
+        while mon.vehicle_time - began < limit:
+            self._pump(gc, 0.05)
+            if not math.isnan(mon.depth) and mon.depth <= SURFACED_DEPTH:
+                self._pump(gc, 0.3)
+                return outcome, EXIT_SURFACED
+            self._set_status(f"{_mode(mon)}: rising, depth {mon.depth:.2f} m")
+        return outcome + f" (still at {mon.depth:.2f} m after {limit:g} s)", EXIT_FAILED
+
+    def _recover(self, gc: GroundConnection, hold_time: float, plan: Plan) -> RecoveryRecord:
+        opts = self.options
+        self._set_status("FAULT_HOLD: replanning")
+        if self._replanner is None:
+            self._replanner = make_replanner(opts.replanner)
+        recovery = Recovery(gc, self.monitor, self._replanner, opts.plan.xT,
+                            tuple(opts.plan.failed), lambda s: self._pump(gc, s), status=self._set_status)
+        rec = recovery.run(hold_time)
+        text = (f"recovery: {rec.method or opts.replanner} replan without {list(rec.failed)} in "
+                f"{rec.replan_seconds or 0:.2f} s, upload {rec.upload_seconds or 0:.2f} s, "
+                f"total {rec.total_seconds or 0:.2f} s" if rec.succeeded else f"recovery failed: {rec.error}")
+        self.monitor.events.append((self.monitor.vehicle_time, text))
+        return rec
 
     # --- the run folder ---------------------------------------------------------------------------
 
@@ -216,17 +306,23 @@ class MissionRunner:
         if truth_path.exists():
             truth = load_truth(truth_path)
             t_tel, depth_tel, att_tel = mon.series()
+            play_start = mon.first_time_in(Mode.PLAYBACK)
+            info = self._recovery_info()
+            onsets = fault_onsets(truth["time"], truth["fault"]) if "fault" in truth else []
+            # The injection times from the simulator's truth (the ground only knows when it asked).
+            faults = [(t, i, FAULT_NAMES.get(code, str(code))) for t, i, code in onsets] or self.injected
             record = MissionRecord(
                 plan=opts.plan,
                 truth_time=truth["time"], truth_state=truth["state"],
                 truth_thrust=truth["thrust"], truth_current=truth["current"],
-                playback_start=mon.first_time_in(Mode.PLAYBACK),
-                playback_end=mon.first_time_in(Mode.PLAN_END_HOLD) or mon.first_time_in(Mode.SURFACE),
-                phases=mon.phases, events=mon.events, faults=self.injected,
+                playback_start=play_start,
+                playback_end=self._first_playback_end(play_start),
+                phases=mon.phases, events=mon.events, faults=faults,
                 telemetry_time=t_tel, telemetry_depth=depth_tel, telemetry_attitude=att_tel,
-                outcome=outcome,
+                outcome=outcome, recovery=info, truth_fault=truth.get("fault"),
             )
             summary.update(write_report(record, opts.out / "report"))
+            summary.update(self._classify(outcome, summary, truth))
         else:
             summary["report"] = "no ground truth was written by the vehicle: no report"
         for name in ("can.log", "summary.json"):
@@ -237,6 +333,66 @@ class MissionRunner:
         (opts.out / "mission.json").write_text(json.dumps(summary, indent=1, default=_json_default),
                                                encoding="utf-8")
         return summary
+
+
+    def _first_playback_end(self, play_start: float | None) -> float | None:
+        """When the first plan stopped playing (fault hold, plan end, abort)."""
+        if play_start is None:
+            return None
+        for t, text in self.monitor.events:
+            if "PLAYBACK ->" in text and t >= play_start:
+                return t
+        return None
+
+    def _recovery_info(self) -> RecoveryInfo:
+        mon = self.monitor
+        segments = []
+        for rec in self.recoveries:
+            if not rec.succeeded or rec.replan is None:
+                continue
+            start = self._playback_start_after(rec.resume_time or rec.hold_time)
+            end = None
+            for t, text in mon.events:
+                if "PLAYBACK ->" in text and start is not None and t > start:
+                    end = t
+                    break
+            began = start if start is not None else (rec.resume_time or 0.0)
+            segments.append(ReplanSegment(rec.replan.plan, began, end, rec.failed, rec.method,
+                                          rec.replan_seconds, rec.upload_seconds, rec.total_seconds,
+                                          rec.hold_time))
+        return RecoveryInfo(target=np.asarray(self.options.plan.xT, dtype=float),
+                            detections=list(mon.detections), segments=segments,
+                            failures=[r.error for r in self.recoveries if not r.succeeded],
+                            mission_end=self._plan_end_time())
+
+    def _playback_start_after(self, t: float) -> float | None:
+        """The vehicle's own time of the first '-> PLAYBACK' event at or after ~``t``."""
+        for when, text in self.monitor.events:
+            if "-> PLAYBACK" in text and when >= t - 1.0 and "FAULT_HOLD -> PLAYBACK" in text:
+                return when
+        return None
+
+    def _classify(self, outcome: str, summary: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
+        """reached / surfaced / failed, with the numbers the campaign tabulates."""
+        opts = self.options
+        final_depth = float(truth["state"][-1, 2])
+        err = summary.get("mission_position_error_m", summary.get("position_error_m"))
+        if outcome.startswith("completed"):
+            reached = err is not None and err <= opts.target_tolerance
+            verdict = "reached" if reached else "missed"
+        elif outcome.startswith("surfaced"):
+            verdict = "surfaced" if final_depth <= SURFACED_DEPTH + 0.05 else "failed"
+        else:
+            verdict = "failed"
+        consumption = float(np.sum(truth["current"].sum(axis=1)) * float(np.median(np.diff(truth["time"]))))
+        if verdict == "surfaced":
+            err = None  # the target was given up: a distance to it means nothing
+        return {"verdict": verdict, "final_depth_m": final_depth, "final_position_error_m": err,
+                "consumption_total_As": consumption,
+                "recoveries": [{"failed": list(r.failed), "method": r.method, "replan_s": r.replan_seconds,
+                                "upload_s": r.upload_seconds, "total_s": r.total_seconds,
+                                "resumed": r.succeeded, "error": r.error, "notes": r.notes}
+                               for r in self.recoveries]}
 
 
 def _mode(mon: TelemetryMonitor) -> str:

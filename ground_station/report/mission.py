@@ -43,6 +43,10 @@ class MissionRecord:
     telemetry_depth: FloatArray = field(default_factory=lambda: np.zeros(0))
     telemetry_attitude: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))  # rad
     outcome: str = ""
+    # Fault recovery (ground_station/report/recovery.py): a RecoveryInfo, and the simulator's
+    # per-tick fault codes (truth "fault" column) to find the true fault onsets.
+    recovery: Any = None
+    truth_fault: FloatArray | None = None
 
 
 def to_plan_frame(states: FloatArray, start: FloatArray) -> FloatArray:
@@ -234,6 +238,36 @@ def _table(rows: Sequence[tuple[str, Any]]) -> str:
     return f"<table>{body}</table>"
 
 
+def _json_value(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return "—" if value is None else str(value)
+
+
+def _recovery_html(rec: dict[str, Any]) -> str:
+    """The fault/detection table and one table per replanned segment."""
+    det = "".join(
+        f"<tr><td>{d['thruster']}</td><td>{_fmt(d['fault_time_s'])}</td><td>{_fmt(d['detection_time_s'])}</td>"
+        f"<td>{_fmt(d['latency_s'])}</td></tr>" for d in rec.get("fault_detection", []))
+    parts = ["<h2>Thruster faults and recovery</h2>",
+             "<table><tr><th>thruster</th><th>fault [s]</th><th>detected [s]</th><th>latency [s]</th></tr>"
+             f"{det or '<tr><td colspan=4>no fault injected</td></tr>'}</table>"]
+    for row in rec.get("replanned_segments", []):
+        parts.append(f"<h3>Replanned segment {row['segment']}</h3>")
+        parts.append(_table([(k, _fmt(v)) for k, v in row.items() if k != "segment"]))
+    for text in rec.get("recovery_failures", []):
+        parts.append(f"<p>recovery failed: {html.escape(text)}</p>")
+    return "\n".join(parts)
+
+
 def write_report(record: MissionRecord, out_dir: Path, params: VehicleParams | None = None) -> dict[str, Any]:
     """Write report.html, the PNG figures and report.json into ``out_dir``; return the summary."""
     params = params or default_params()
@@ -258,9 +292,21 @@ def write_report(record: MissionRecord, out_dir: Path, params: VehicleParams | N
             figure_consumption(cmp, out_dir / "consumption.png"),
         ]
         summary.update(cmp.final_errors())
-    (out_dir / "report.json").write_text(json.dumps(summary, indent=1), encoding="utf-8")
+    recovery_html = ""
+    if record.recovery is not None:
+        from ground_station.report.recovery import recovery_summary
+
+        rec_summary, rec_figures = recovery_summary(record, record.recovery, record.truth_fault, out_dir,
+                                                    params)
+        figures += rec_figures
+        summary["recovery"] = rec_summary
+        for key in ("fault_time_s", "detection_time_s", "mission_position_error_m", "mission_depth_error_m"):
+            if key in rec_summary:
+                summary[key] = rec_summary[key]
+        recovery_html = _recovery_html(rec_summary)
+    (out_dir / "report.json").write_text(json.dumps(summary, indent=1, default=_json_value), encoding="utf-8")
     rows = [(k, f"{v:.4g}" if isinstance(v, float) else v) for k, v in summary.items()
-            if not isinstance(v, list)]
+            if not isinstance(v, list | dict)]
     events = "".join(f"<li>{t:8.2f} s — {html.escape(text)}</li>" for t, text in record.events)
     images = "".join(f'<figure><img src="{p.name}" alt="{p.stem}"><figcaption>{p.stem}</figcaption></figure>'
                      for p in figures)
@@ -270,6 +316,7 @@ def write_report(record: MissionRecord, out_dir: Path, params: VehicleParams | N
 img{{max-width:100%}}</style></head><body>
 <h1>ODIN mission report</h1>
 {_table(rows)}
+{recovery_html}
 <h2>Events</h2><ul>{events or "<li>none</li>"}</ul>
 <h2>Figures</h2>{images}
 </body></html>

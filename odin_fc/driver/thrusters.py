@@ -5,9 +5,11 @@
 - Status frames become :class:`ThrusterStatus` messages (latest per thruster).
 - The consumed charge (A·s, the paper's criterion) is integrated from the ESC-reported currents
   (zero-order hold between status frames) while armed; it restarts at each arming.
-- The watchdog reports a thruster faulty when its ESC raises a hardware fault bit (overcurrent,
-  overtemperature, thrust mismatch, internal) in several consecutive status frames, or stops
-  sending status for longer than ESC_TIMEOUT_S while armed.
+- :meth:`ThrusterDriver.faults` is the original, flags-and-silence-only watchdog (a thruster is
+  faulty when its ESC raises a hardware fault bit in several consecutive status frames, or sends
+  no status for ESC_TIMEOUT_S while armed). The flight controller now uses the health stage
+  instead (:mod:`odin_fc.health`: the same rules plus thrust/current/stuck checks against the
+  command, with parameters); this method stays for tools and tests that use the driver alone.
 """
 
 from __future__ import annotations

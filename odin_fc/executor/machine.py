@@ -8,6 +8,8 @@
     any state --ABORT--> ABORT (thrusters to zero, disarmed: ODIN is positively buoyant and rises)
     any state --DISARM--> DISARMED
     DIVE/SETTLE/PLAYBACK --thruster fault--> FAULT_HOLD --RESUME_PLAYBACK (a plan that avoids it)--> PLAYBACK
+    FAULT_HOLD --no plan in FS_REPLAN_S, or link lost FS_LINK_S--> failsafe (FS_ACTION: hold | SURFACE)
+    any armed mode --failure leaves it uncontrollable (§2.5)--> ABORT ("FAILSAFE surface", by buoyancy)
 
 Closed-loop modes (DIVE, SETTLE, the holds, SURFACE) send a :class:`WrenchRequest`; PLAYBACK sends
 the plan's thrusts (:class:`ThrustRequest`, open loop, ``Plan.thrust_at``). ARM and START_MISSION
@@ -38,7 +40,9 @@ from odin_fc.messages import (
     VehicleEvent,
     WrenchRequest,
 )
-from odin_fc.model import VehicleParams, default_params
+from odin_fc.model import VehicleParams, controllability, default_params
+from odin_fc.model.params import FloatArray
+from odin_fc.model.thrusters import Controllability
 from odin_fc.parameters import Parameters
 from odin_fc.plan import Plan
 
@@ -91,6 +95,9 @@ class Executor:
         self._events: list[VehicleEvent] = []
         self._now = 0.0
         self._id_cache: tuple[Plan, int] | None = None
+        self.controllability: Controllability | None = None  # §2.5 test after the last new failure
+        self.failsafe_reason = ""  # why the last failsafe was taken ("" none)
+        self._failsafe_done = False
 
     # --- public -------------------------------------------------------------------------------
 
@@ -105,6 +112,15 @@ class Executor:
         if self.mission is not None:
             s |= set(self.mission.plan.failed)
         return frozenset(s)
+
+    def plan_origin(self) -> FloatArray | None:
+        """Earth-frame estimate at the mission's first playback start: the origin of the frame the
+        mission's target is expressed in (a replanned plan is anchored at its own start, but the
+        ground station replans towards the original target, so it reads the state in this frame)."""
+        m = self.mission
+        if m is None or not m.records:
+            return None
+        return m.records[0].start_state
 
     def drain_events(self) -> list[VehicleEvent]:
         """Events since the last call (for the ground link)."""
@@ -130,7 +146,13 @@ class Executor:
         return result
 
     def report_faults(self, faults: dict[int, str], now: float) -> None:
-        """Thrusters (1..8) the driver found faulty, with a reason; new ones become unusable."""
+        """Thrusters (1..8) found faulty, with a reason; new ones become unusable.
+
+        Then the §2.5 test on what is left: still controllable, the vehicle leaves open-loop
+        playback and holds depth and attitude (FAULT_HOLD) until a plan without the failed
+        thrusters arrives (RESUME_PLAYBACK); not controllable, it surfaces by buoyancy at once.
+        A second failure during the recovery goes through the same steps.
+        """
         if not self.armed or self.tunables.get("FAULT_DETECT") < 0.5:
             return
         new = {i: r for i, r in faults.items() if i not in self.faulted}
@@ -139,13 +161,33 @@ class Executor:
         plan_failed = set(self.mission.plan.failed) if self.mission else set()
         self.faulted |= set(new)
         for i, r in sorted(new.items()):
-            self._event(now, SEV_CRITICAL, f"thruster {i} unusable: {r}")
+            # The vehicle time in the text: the ground measures detection latency with it.
+            self._event(now, SEV_CRITICAL, f"thruster {i} unusable: {r} (detected t={now:.3f} s)")
+        ctrl = controllability(self.vehicle, sorted(self.unusable()),
+                               threshold=self.tunables.get("FS_CTRL_MARGIN"))
+        self.controllability = ctrl
+        if not ctrl.controllable and self.mode not in (Mode.ARMED, Mode.ABORT):
+            self._failsafe_passive(now, ctrl.reason())
+            return
         # A thruster the running plan relies on: the open-loop plan is now wrong, hold instead.
         relevant = set(new) - plan_failed
         if relevant and self.mode in (Mode.PLAYBACK, Mode.SETTLE, Mode.DIVE):
             self._finish_playback(now, completed=False)
+            self._failsafe_done = False
             self._enter_hold(Mode.FAULT_HOLD, now, f"thruster(s) {sorted(relevant)} failed; "
-                             "upload a plan without them and RESUME_PLAYBACK, or ABORT")
+                             f"{ctrl.reason()}; upload a plan without them and RESUME_PLAYBACK, or ABORT")
+        elif relevant and self.mode == Mode.FAULT_HOLD:
+            # A second failure while waiting for the replan: the plan being made is for the old set.
+            self.mode_since = now
+            self._failsafe_done = False
+            self._event(now, SEV_WARNING, f"FAULT_HOLD: thruster(s) {sorted(relevant)} failed too; "
+                        f"{ctrl.reason()}; the replan must leave out {sorted(self.unusable())}")
+
+    def note_link(self, silence: float | None, now: float) -> None:
+        """Seconds since a ground station was last heard (None: no link at all); once a tick."""
+        limit = self.tunables.get("FS_LINK_S")
+        if silence is not None and silence > limit and self.mode == Mode.FAULT_HOLD:
+            self._failsafe(now, f"no ground station heard for {silence:.1f} s (FS_LINK_S {limit:g} s)")
 
     def step(self, now: float, est: StateEstimate | None) -> ExecutorOutput:
         """Advance the state machine to ``now`` and produce this tick's request."""
@@ -161,6 +203,8 @@ class Executor:
             self._check_settle(now, est)
         if self.mode == Mode.PLAYBACK and est is not None:
             request = self._playback(now, est)
+        if self.mode == Mode.FAULT_HOLD and now - self.mode_since > self.tunables.get("FS_REPLAN_S"):
+            self._failsafe(now, f"no new plan within FS_REPLAN_S = {self.tunables.get('FS_REPLAN_S'):g} s")
         surfaced = est is not None and est.state[2] <= self.tunables.get("SURFACE_DEPTH")
         if self.mode == Mode.SURFACE and surfaced:
             assert est is not None
@@ -346,6 +390,26 @@ class Executor:
         if est is not None:
             self.setpoint = Setpoint(depth=float(est.state[2]), yaw=float(est.state[5]))
         self._set_mode(mode, now, reason)
+
+    def _failsafe(self, now: float, why: str) -> None:
+        """The configured failsafe (FS_ACTION) for a recovery that cannot go on: hold or surface."""
+        if self._failsafe_done:
+            return
+        self._failsafe_done = True
+        self.failsafe_reason = why
+        if self.tunables.get("FS_ACTION") >= 0.5:
+            est = self._estimate
+            self.setpoint = Setpoint(depth=0.0, yaw=float(est.state[5]) if est is not None else 0.0)
+            self._set_mode(Mode.SURFACE, now, f"FAILSAFE surface: {why}")
+        else:
+            self._event(now, SEV_CRITICAL, f"FAILSAFE hold: {why}; holding depth and attitude "
+                        "until the operator acts")
+
+    def _failsafe_passive(self, now: float, why: str) -> None:
+        """Not controllable: every thruster off; ODIN is positively buoyant and rises on its own."""
+        self.failsafe_reason = why
+        self._failsafe_done = True
+        self._abort(now, f"FAILSAFE surface: {why}")
 
     def _abort(self, now: float, reason: str) -> None:
         self._finish_playback(now, completed=False)

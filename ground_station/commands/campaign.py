@@ -1,0 +1,130 @@
+"""``odin-gs campaign``: a table of SITL missions with mid-mission thruster failures, and its summary.
+
+    odin-gs campaign --out runs/campaign                       # 24 singles + 2 sets, local pool
+    odin-gs campaign --plan plans/x.json --workers 2 --out runs/c
+    odin-gs campaign --scheduler tcp://127.0.0.1:8786 --out runs/c  # on a Dask cluster
+    odin-gs campaign --singles 6 --at 0.5 --sets none --out runs/one  # one case
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+
+from ground_station.campaign import (
+    DEFAULT_FRACTIONS,
+    CampaignError,
+    CampaignSettings,
+    default_cases,
+    parse_fractions,
+    parse_sets,
+    run_campaign,
+    summary_table,
+    write_summary,
+)
+from ground_station.mission.replan import REPLANNERS
+from odin_fc.plan import PlanError, load_plan, save_plan
+
+
+def register(sub: Any) -> None:
+    """Add ``campaign``."""
+    p = sub.add_parser(
+        "campaign", help="run many SITL missions with mid-mission thruster failures and summarise them",
+        description="Flies one SITL mission per case (every single thruster dead at three moments of the "
+                    "plan, and multi-thruster failure sets), each with automatic detection, replanning and "
+                    "failsafes, and writes campaign.json/.csv/.md with detection latency, outcome, final "
+                    "position error and consumption. Exit status 0 when every case ended safe.")
+    p.add_argument("--plan", type=Path, default=None,
+                   help="mission plan (default: a guidance-rollout plan to --target, saved as OUT/plan.json)")
+    p.add_argument("--target", default="5,4,1", help="x,y,z of the default plan's target (default 5,4,1)")
+    p.add_argument("--out", type=Path, default=Path("runs/campaign"), help="output folder")
+    p.add_argument("--at", default=",".join(f"{f:g}" for f in DEFAULT_FRACTIONS), metavar="FRACTIONS",
+                   help="moments of the plan for single failures (default 0.25,0.5,0.75)")
+    p.add_argument("--singles", default="1,2,3,4,5,6,7,8", help="thrusters failed one at a time (or none)")
+    p.add_argument("--sets", default="2,3;1,2,3", help="';'-separated multi-thruster sets at 50%% (or none)")
+    p.add_argument("--kind", choices=("dead", "silent"), default="dead", help="fault kind (default dead)")
+    p.add_argument("--replanner", choices=REPLANNERS, default="rollout", help="replanner (default rollout)")
+    p.add_argument("--frame-drop", type=float, default=0.0, metavar="P", help="CAN frame loss (default 0)")
+    p.add_argument("--tolerance", type=float, default=0.5, help="target tolerance, m (default 0.5)")
+    p.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="Dask scheduler (tcp://host:port) instead of the local pool")
+    p.add_argument("--seed", type=int, default=0, help="sensor noise seed (default 0)")
+    p.set_defaults(func=_run)
+
+
+def _singles(text: str) -> list[int]:
+    if text.strip().lower() in ("", "none"):
+        return []
+    try:
+        values = sorted({int(x) for x in text.split(",") if x.strip()})
+    except ValueError:
+        raise CampaignError(f"--singles: '{text}' is not a list of thruster numbers") from None
+    if any(not 1 <= v <= 8 for v in values):
+        raise CampaignError(f"--singles: thrusters are 1..8, got '{text}'")
+    return values
+
+
+def _plan(args: argparse.Namespace) -> Path:
+    if args.plan is not None:
+        load_plan(args.plan)  # validated here, so a bad file is one message, not 26 failed runs
+        return args.plan
+    from ground_station.mission.rollout import RolloutPlanner
+
+    try:
+        xyz = [float(v) for v in args.target.split(",")]
+    except ValueError:
+        raise CampaignError(f"--target: '{args.target}' is not x,y,z") from None
+    if len(xyz) != 3:
+        raise CampaignError(f"--target: expected x,y,z, got '{args.target}'")
+    target = np.zeros(12)
+    target[:3] = xyz
+    path = args.out / "plan.json"
+    args.out.mkdir(parents=True, exist_ok=True)
+    save_plan(RolloutPlanner().plan(np.zeros(12), target, (), note="campaign mission plan (rollout)"), path)
+    return path
+
+
+def _run(args: argparse.Namespace) -> int:
+    from ground_station.sweep import open_executor
+
+    console = Console(stderr=True)
+    try:
+        if not 0.0 <= args.frame_drop < 1.0:
+            raise CampaignError(f"--frame-drop: must be in [0, 1), got {args.frame_drop}")
+        if args.workers < 1:
+            raise CampaignError(f"--workers: must be >= 1, got {args.workers}")
+        fractions, sets, singles = parse_fractions(args.at), parse_sets(args.sets), _singles(args.singles)
+        plan_path = _plan(args)
+        plan = load_plan(plan_path)
+    except (CampaignError, PlanError, OSError) as exc:
+        console.print(f"[red]odin-gs campaign: {exc}[/red]")
+        return 2
+    cases = default_cases(plan, fractions, sets, singles, args.kind)
+    if not cases:
+        console.print("[red]odin-gs campaign: no case to run (--singles and --sets are both empty)[/red]")
+        return 2
+    settings = CampaignSettings(plan_path=str(plan_path.resolve()), out=str(args.out.resolve()),
+                                replanner=args.replanner, frame_drop=args.frame_drop,
+                                tolerance=args.tolerance, seed=args.seed)
+    console.print(f"{len(cases)} missions, plan {plan_path} ({plan.duration:.1f} s), "
+                  f"{'Dask ' + args.scheduler if args.scheduler else f'{args.workers} local workers'}")
+    done = [0]
+
+    def progress(result: Any) -> None:
+        done[0] += 1
+        console.print(f"[{done[0]}/{len(cases)}] {result.case.name}: {result.verdict} "
+                      f"({result.wall_s:.0f} s wall) {result.outcome[:80]}")
+
+    with open_executor(args.scheduler, args.workers) as executor:
+        results = run_campaign(cases, settings, executor, on_result=progress)
+    doc = write_summary(results, settings, args.out)
+    console.print(summary_table(results))
+    console.print(f"{doc['safe']}/{doc['cases']} safe; summary in {args.out / 'campaign.md'}")
+    print(args.out / "campaign.json", file=sys.stdout)
+    return 0 if doc["safe"] == doc["cases"] else 1

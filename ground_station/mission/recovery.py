@@ -1,0 +1,167 @@
+"""The ground side of a thruster-failure recovery: vehicle in FAULT_HOLD → replan → upload → resume.
+
+Called by the mission runner when the vehicle reports FAULT_HOLD. Steps:
+
+1. wait until the hold has (nearly) stopped the vehicle and take its ODOMETRY state, and the failed
+   set the vehicle reported (STATUSTEXT "thruster N unusable", ESC_INFO failure flags) plus the
+   plan's own;
+2. replan from that state to the mission's target with those thrusters at zero (in a worker thread,
+   so the link keeps its heartbeat while the solver runs);
+3. upload the plan (the vehicle validates it and keeps the old one on any failure);
+4. if the failed set grew meanwhile (a second failure), start again; else RESUME_PLAYBACK.
+
+Every step is timed (wall clock) and written into a :class:`RecoveryRecord`.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ground_station.link.connection import GroundConnection
+from ground_station.link.operations import resume
+from ground_station.link.transfer import PlanRejectedError, upload_plan
+from ground_station.mission.monitor import TelemetryMonitor
+from ground_station.mission.replan import Replan, ReplanError, Replanner, replan
+from odin_fc.messages import Mode
+from odin_fc.model import VehicleParams
+from odin_fc.model.params import FloatArray
+
+
+@dataclass
+class RecoveryRecord:
+    """One recovery, for the report."""
+
+    hold_time: float  # vehicle time the vehicle entered FAULT_HOLD
+    failed: tuple[int, ...] = ()
+    state: FloatArray | None = None  # mission frame, the state the replan starts from
+    state_time: float | None = None
+    method: str = ""
+    replan_seconds: float | None = None  # wall
+    upload_seconds: float | None = None  # wall
+    total_seconds: float | None = None  # wall, from FAULT_HOLD seen to RESUME accepted
+    resume_time: float | None = None  # vehicle time playback of the new plan began
+    replan: Replan | None = None
+    attempts: int = 0
+    error: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def succeeded(self) -> bool:
+        """True when the vehicle resumed with a new plan."""
+        return self.resume_time is not None
+
+
+class Recovery:
+    """Runs one recovery on an open connection; ``pump(seconds)`` keeps telemetry flowing."""
+
+    def __init__(self, gc: GroundConnection, monitor: TelemetryMonitor, replanner: Replanner,
+                 target: FloatArray, plan_failed: tuple[int, ...], pump: Callable[[float], None],
+                 params: VehicleParams | None = None, status: Callable[[str], None] | None = None,
+                 state_wait: float = 5.0, max_attempts: int = 3, settle_speed: float = 0.02,
+                 settle_time: float = 20.0) -> None:
+        self.gc = gc
+        self.monitor = monitor
+        self.replanner = replanner
+        self.target = np.asarray(target, dtype=float)
+        self.plan_failed = tuple(plan_failed)
+        self.pump = pump
+        self.params = params
+        self.status = status or (lambda _s: None)
+        self.state_wait = state_wait
+        self.max_attempts = max_attempts
+        self.settle_speed = settle_speed  # m/s and rad/s: the hold has stopped the vehicle
+        self.settle_time = settle_time  # vehicle s: take the state after this long in the hold anyway
+
+    def _failed_now(self) -> tuple[int, ...]:
+        return tuple(sorted(set(self.monitor.unusable) | set(self.plan_failed)))
+
+    def _fresh_state(self, since: float) -> tuple[float, FloatArray] | None:
+        """The newest ODOMETRY once the hold has nearly stopped the vehicle (or after ``settle_time``).
+
+        Why wait: the replan starts playing where the vehicle is at RESUME, not where it was when the
+        solve began; in the hold the vehicle brakes, so a state taken while it still moves would be
+        stale by the time the plan starts. Taking it when the hold has (nearly) stopped the vehicle
+        makes the two agree; whatever velocity is left is part of the replan's x0.
+        """
+        wall_deadline = time.monotonic() + self.state_wait
+        while True:
+            odo = self.monitor.odometry
+            if odo is not None and odo[0] >= since:
+                steady = (float(np.linalg.norm(odo[1][6:9])) <= self.settle_speed
+                          and float(np.linalg.norm(odo[1][9:12])) <= self.settle_speed)
+                if steady or odo[0] - since >= self.settle_time:
+                    return odo
+            elif time.monotonic() > wall_deadline:
+                return odo
+            if not self.monitor.mode_is(Mode.FAULT_HOLD):
+                return odo
+            self.pump(0.02)
+
+    def _solve(self, state: FloatArray, failed: tuple[int, ...]) -> Replan:
+        """Replan in a worker thread while the link is pumped (heartbeat, telemetry)."""
+        box: dict[str, Any] = {}
+
+        def work() -> None:
+            try:
+                box["result"] = replan(self.replanner, state, self.target, failed, self.params)
+            except Exception as exc:  # handed back to the caller below
+                box["error"] = exc
+
+        worker = threading.Thread(target=work, name="replan", daemon=True)
+        worker.start()
+        while worker.is_alive():
+            self.pump(0.05)
+        if "error" in box:
+            raise box["error"]
+        return box["result"]
+
+    def run(self, hold_time: float) -> RecoveryRecord:
+        """Replan, upload and resume; the record says what happened (never raises for a bad outcome)."""
+        rec = RecoveryRecord(hold_time=hold_time)
+        began = time.monotonic()
+        while rec.attempts < self.max_attempts:
+            rec.attempts += 1
+            if not self.monitor.mode_is(Mode.FAULT_HOLD):
+                rec.error = "the vehicle left FAULT_HOLD before the replan was ready"
+                return rec
+            odo = self._fresh_state(hold_time)
+            if odo is None:
+                rec.error = "no ODOMETRY from the vehicle: cannot replan"
+                return rec
+            rec.state_time, rec.state = odo[0], odo[1]
+            failed = self._failed_now()
+            rec.failed = failed
+            self.status(f"replanning without thrusters {list(failed)} ({self.replanner.name})")
+            try:
+                result = self._solve(rec.state, failed)
+            except ReplanError as exc:
+                rec.error = f"replan failed: {exc}"
+                return rec
+            rec.replan, rec.method, rec.replan_seconds = result, result.method, result.seconds
+            self.status(f"uploading the new plan ({result.plan.n_knots} knots)")
+            try:
+                up = upload_plan(self.gc, result.plan)
+            except PlanRejectedError as exc:
+                rec.error = f"the vehicle rejected the new plan: {exc}"
+                return rec
+            rec.upload_seconds = up.seconds
+            if self._failed_now() != failed:
+                rec.notes.append(f"thrusters {sorted(set(self._failed_now()) - set(failed))} failed during "
+                                 "the replan: replanning again")
+                continue
+            outcome = resume(self.gc)
+            if outcome.accepted:
+                rec.total_seconds = time.monotonic() - began
+                # The vehicle's playback event has its own time; until it arrives use the telemetry clock.
+                rec.resume_time = self.monitor.vehicle_time
+                return rec
+            rec.notes.append(f"RESUME refused: {outcome.result_name} {outcome.reason}")
+            self.pump(0.2)
+        rec.error = f"no resume after {rec.attempts} attempts: " + "; ".join(rec.notes)
+        return rec

@@ -1,0 +1,167 @@
+"""Replanning after a thruster failure: from the vehicle's current state to the mission's target.
+
+Frames. The vehicle reports ODOMETRY in the *mission frame* (origin and x axis at the pose where
+the mission's first playback started; the original plan's coordinates). A new plan, like every
+plan, is played back relative to the pose where *its* playback starts. So the replan is posed in
+the frame anchored at the current pose (:func:`replan_frame`): x0 = the current state with its
+position and heading zeroed (roll, pitch, body velocities and rates kept: not from rest), and xT
+= the mission's target expressed in that frame.
+
+Replanners (one interface, :class:`Replanner`):
+
+- ``rollout`` (:class:`RolloutReplanner`, default): guidance law flown on the model, under a
+  second on an idle core (ground_station/mission/rollout.py);
+- ``stpp`` (:class:`StppReplanner`): the STPP planner (``ground_station.planner``), minimum time
+  with p switchings from that state, the failed thrusters at zero. Optimal, but a solve takes
+  tens of seconds on the development machine: over the 5 s target.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from odin_fc.model import VehicleParams, controllability, default_params
+from odin_fc.model.params import N_STATES, FloatArray
+from odin_fc.plan import Plan
+
+REPLANNERS = ("rollout", "stpp")
+
+
+class ReplanError(RuntimeError):
+    """No new plan: the message says why (uncontrollable, solver failure, ...)."""
+
+
+def relative_to(anchor: FloatArray, state: FloatArray) -> FloatArray:
+    """``state`` expressed in the frame anchored at ``anchor``'s position and heading (12-state).
+
+    The same rule as the vehicle's ``odin_fc.executor.playback.relative_state``: position shifted
+    and turned by −ψ_anchor, yaw relative, everything else unchanged.
+    """
+    anchor = np.asarray(anchor, dtype=float)
+    state = np.asarray(state, dtype=float)
+    c, s = math.cos(anchor[5]), math.sin(anchor[5])
+    d = state[0:3] - anchor[0:3]
+    out = state.copy()
+    out[0] = c * d[0] + s * d[1]
+    out[1] = -s * d[0] + c * d[1]
+    out[2] = d[2]
+    out[5] = (state[5] - anchor[5] + math.pi) % (2 * math.pi) - math.pi
+    return out
+
+
+def replan_frame(current: FloatArray, target: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(x0, xT) of the replan, in the frame anchored at the current pose (see the module doc)."""
+    current = np.asarray(current, dtype=float).reshape(N_STATES)
+    return relative_to(current, current), relative_to(current, np.asarray(target, dtype=float))
+
+
+def to_mission_frame(anchor: FloatArray, states: FloatArray) -> FloatArray:
+    """Inverse of :func:`relative_to` for rows of ``states`` (plan frame at ``anchor`` → mission frame)."""
+    anchor = np.asarray(anchor, dtype=float)
+    out = np.array(states, dtype=float, copy=True).reshape(-1, N_STATES)
+    c, s = math.cos(anchor[5]), math.sin(anchor[5])
+    x, y = out[:, 0].copy(), out[:, 1].copy()
+    out[:, 0] = anchor[0] + c * x - s * y
+    out[:, 1] = anchor[1] + s * x + c * y
+    out[:, 2] = anchor[2] + out[:, 2]
+    out[:, 5] = np.angle(np.exp(1j * (out[:, 5] + anchor[5])))
+    return out
+
+
+@dataclass(frozen=True)
+class Replan:
+    """A new plan and what it was made from."""
+
+    plan: Plan
+    method: str
+    seconds: float  # wall time of the solve
+    state: FloatArray  # the vehicle state it starts from (mission frame)
+    failed: tuple[int, ...]
+
+
+class Replanner(Protocol):
+    """Makes a plan from x0 to xT (plan frame) without the ``failed`` thrusters."""
+
+    name: str
+
+    def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...]) -> Plan:
+        """The new plan; :class:`ReplanError` when there is none."""
+        ...
+
+
+class RolloutReplanner:
+    """The fast replanner (guidance rollout on the model)."""
+
+    name = "rollout"
+
+    def __init__(self, params: VehicleParams | None = None) -> None:
+        from ground_station.mission.rollout import RolloutPlanner
+
+        self._planner = RolloutPlanner(params)
+
+    def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...]) -> Plan:
+        """Rollout plan; a guidance failure becomes a :class:`ReplanError`."""
+        from ground_station.mission.rollout import RolloutError
+
+        try:
+            return self._planner.plan(x0, xT, failed, note=f"replan (rollout) without {list(failed)}")
+        except RolloutError as exc:
+            raise ReplanError(f"rollout replanner: {exc}") from None
+
+
+class StppReplanner:
+    """STPP_p minimum time from the current state (the paper's planner)."""
+
+    name = "stpp"
+
+    def __init__(self, params: VehicleParams | None = None, p: int = 2) -> None:
+        self.params = params or default_params()
+        self.p = p
+
+    def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...]) -> Plan:
+        """Solve ``stpp-min-time`` and convert the result into a plan."""
+        try:
+            from ground_station.planner import PlanningError, PlanRequest, solve
+        except ImportError as exc:  # the planner package is optional at runtime
+            raise ReplanError(f"stpp replanner: the planner is not available ({exc})") from None
+        from ground_station.planner_io import plan_from_result
+        from odin_fc.plan import PlanError
+
+        request = PlanRequest(criterion="stpp-min-time", x0=np.asarray(x0, dtype=float),
+                              xT=np.asarray(xT, dtype=float), failed=tuple(failed), p=self.p)
+        try:
+            result = solve(request, self.params)
+            return plan_from_result(result, self.params, note=f"replan (stpp) without {list(failed)}")
+        except (PlanningError, PlanError) as exc:
+            raise ReplanError(f"stpp replanner: {exc}") from None
+
+
+def make_replanner(name: str, params: VehicleParams | None = None) -> Replanner:
+    """The replanner called ``name`` (one of :data:`REPLANNERS`)."""
+    if name == "rollout":
+        return RolloutReplanner(params)
+    if name == "stpp":
+        return StppReplanner(params)
+    raise ValueError(f"replanner: '{name}' is not one of {', '.join(REPLANNERS)}")
+
+
+def replan(replanner: Replanner, state: FloatArray, target: FloatArray, failed: tuple[int, ...],
+           params: VehicleParams | None = None) -> Replan:
+    """A plan from ``state`` to ``target`` (both mission frame) without ``failed``.
+
+    Checks §2.5 controllability first: an uncontrollable set gets a :class:`ReplanError` at once.
+    """
+    params = params or default_params()
+    ctrl = controllability(params, failed)
+    if not ctrl.controllable:
+        raise ReplanError(ctrl.reason())
+    x0, xT = replan_frame(state, target)
+    t0 = time.perf_counter()
+    plan = replanner.make(x0, xT, tuple(sorted(failed)))
+    return Replan(plan, replanner.name, time.perf_counter() - t0, np.asarray(state, dtype=float),
+                  tuple(sorted(failed)))

@@ -1,0 +1,250 @@
+"""Thruster fault detection from ESC status frames and the thrust the flight controller commanded.
+
+Per thruster, per received ``THRUSTER_STATUS`` frame (25 Hz), the monitor compares what the ESC
+reports with what it was asked, through a model of the ESC's first-order lag (``HLTH_TAU``):
+
+=================  ========================================================================  ===============
+fault kind         evidence                                                                  frames in a row
+=================  ========================================================================  ===============
+``esc-flags``      the ESC raises a hardware fault bit (overcurrent, overtemp, mismatch,      ``HLTH_FLAG_N``
+                   internal)
+``stuck``          the reported thrust moves less than ``HLTH_STUCK_EPS`` from one frame to   ``HLTH_STUCK_N``
+                   the next while the expected output moves at least ``HLTH_STUCK_DLT``
+``thrust``         |reported − expected| > ``HLTH_THR_ABS`` + ``HLTH_THR_REL``·|expected|     ``HLTH_MIS_N``
+``current``        |current − Amps(expected)| > ``HLTH_CUR_ABS`` + ``HLTH_CUR_REL``·Amps     ``HLTH_MIS_N``
+``silent``         no status frame for more than ``HLTH_SILENT_S`` while armed                (time)
+=================  ========================================================================  ===============
+
+Consecutive means consecutive *received* frames: a frame lost on the bus neither confirms nor
+clears the evidence, so frame loss delays a detection by one status period per lost frame but
+cannot create one (except silence: ``HLTH_SILENT_S`` is the trade-off between latency and the
+chance that several frames in a row are lost; docs/fault-recovery.md has the numbers).
+
+The checks run only while armed and past a grace time after arming (``HLTH_GRACE_S``: the
+ESCs need a moment to answer and spin up; arming happens at the surface, before the dive).
+A detection latches until the vehicle is disarmed: a thruster that misbehaved once is not
+trusted again in the same dive.
+
+What this cannot see: a thruster whose ESC believes it delivers what it was asked ("phantom
+thrust", a calibration error). Its status frames are, by construction, consistent with the
+command; only the vehicle's motion shows it, and horizontal motion has no onboard sensor.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+
+from odin_fc.ground_link import ParameterSource
+from odin_fc.messages import ThrustCommand, ThrusterStatus
+from odin_fc.model.params import N_THRUSTERS, VehicleParams
+from odin_fc.protocol.can.codec import EscFault
+
+#: ESC fault bits that mean the thruster cannot be trusted (the others are states, not failures).
+HARD_FAULTS = int(EscFault.OVERCURRENT | EscFault.OVERTEMP | EscFault.MISMATCH | EscFault.INTERNAL)
+
+
+class FaultKind(StrEnum):
+    """Why a thruster was declared failed."""
+
+    ESC_FLAGS = "esc-flags"
+    STUCK = "stuck"
+    THRUST = "thrust"
+    CURRENT = "current"
+    SILENT = "silent"
+
+
+@dataclass(frozen=True)
+class ThrusterHealth:
+    """The health of one thruster (1..8) as of ``time``."""
+
+    time: float
+    thruster: int
+    healthy: bool
+    kind: FaultKind | None = None  # None while healthy
+    reason: str = ""
+    detected_at: float | None = None  # vehicle time of the detection (latched)
+    evidence_since: float | None = None  # time of the first inconsistent frame of the detection
+
+
+@dataclass
+class _Track:
+    """Per-thruster detector state."""
+
+    last_frame: float = -math.inf
+    flag_streak: int = 0
+    thrust_streak: int = 0
+    current_streak: int = 0
+    stuck_streak: int = 0
+    evidence_since: float | None = None
+    previous: tuple[float, float] | None = None  # (reported, expected) of the previous frame
+    fault: ThrusterHealth | None = None
+
+
+class HealthMonitor:
+    """Turns ESC statuses and commands into :class:`ThrusterHealth`; one object per vehicle.
+
+    Call order per control tick: :meth:`observe_status` for each status frame received, then
+    :meth:`update` (before the executor runs), then :meth:`observe_command` with the tick's
+    command (after the allocator).
+    """
+
+    def __init__(self, tunables: ParameterSource, vehicle: VehicleParams) -> None:
+        self.tunables = tunables
+        self.vehicle = vehicle
+        self._lo = [float(v) for v in vehicle.thrust_min]
+        self._hi = [float(v) for v in vehicle.thrust_max]
+        self._k_neg = float(vehicle.current_per_newton_negative)
+        self._k_pos = float(vehicle.current_per_newton_positive)
+        self._tracks = [_Track() for _ in range(N_THRUSTERS)]
+        self._pending: list[ThrusterStatus] = []
+        self._expected = [0.0] * N_THRUSTERS  # modelled ESC output at the time of the last update
+        self._command = [0.0] * N_THRUSTERS  # setpoint in force since the last command (0 disarmed)
+        self._command_time: float | None = None
+        self._armed_since: float | None = None
+        self._now = 0.0
+        self.health: tuple[ThrusterHealth, ...] = tuple(
+            ThrusterHealth(0.0, i + 1, True) for i in range(N_THRUSTERS))
+
+    # --- inputs -------------------------------------------------------------------------------
+
+    def observe_status(self, status: ThrusterStatus) -> None:
+        """One decoded ESC status frame (it is checked at the next :meth:`update`)."""
+        self._pending.append(status)
+
+    def observe_command(self, cmd: ThrustCommand) -> None:
+        """The command sent this tick: the ESC output now moves towards it (first-order lag)."""
+        for i in range(N_THRUSTERS):
+            sp = float(cmd.thrust[i]) if cmd.armed else 0.0
+            self._command[i] = min(max(sp, self._lo[i]), self._hi[i])  # the ESC clamps too
+        self._command_time = cmd.time
+
+    def reset(self) -> None:
+        """Forget every detection (at disarm: the operator may inspect and re-arm)."""
+        for k, tr in enumerate(self._tracks):
+            self._tracks[k] = _Track(last_frame=tr.last_frame)
+        self.health = tuple(ThrusterHealth(self._now, i + 1, True) for i in range(N_THRUSTERS))
+
+    # --- the tick -----------------------------------------------------------------------------
+
+    def update(self, now: float, armed: bool) -> tuple[ThrusterHealth, ...]:
+        """Check the frames received since the last call against the expected output at ``now``."""
+        self._now = now
+        self._propagate(now)
+        if armed and self._armed_since is None:
+            self._armed_since = now
+        elif not armed:
+            if self._armed_since is not None:
+                self.reset()
+            self._armed_since = None
+        grace = self.tunables.get("HLTH_GRACE_S")
+        watching = self._armed_since is not None and now - self._armed_since > grace
+        pending, self._pending = self._pending, []
+        for st in pending:
+            tr = self._tracks[st.thruster - 1]
+            tr.last_frame = max(tr.last_frame, st.time)
+            if watching and tr.fault is None:
+                self._check_frame(tr, st, now)
+        if watching:
+            assert self._armed_since is not None
+            silent_after = self.tunables.get("HLTH_SILENT_S")
+            # An ESC not heard at all since arming is a start-up failure: it gets the grace time
+            # plus the longer ESC_TIMEOUT_S (ESC boot), not the in-flight silence limit.
+            startup_deadline = self._armed_since + grace + self.tunables.get("ESC_TIMEOUT_S")
+            for k, tr in enumerate(self._tracks):
+                if tr.fault is not None:
+                    continue
+                if tr.last_frame >= self._armed_since:
+                    if now - tr.last_frame > silent_after:
+                        self._declare(tr, k + 1, now, FaultKind.SILENT, tr.last_frame,
+                                      f"no ESC status for {now - tr.last_frame:.2f} s "
+                                      f"(> HLTH_SILENT_S {silent_after:.2f} s)")
+                elif now > startup_deadline:
+                    self._declare(tr, k + 1, now, FaultKind.SILENT, self._armed_since,
+                                  f"no ESC status since arming {now - self._armed_since:.2f} s ago")
+        self.health = tuple(
+            tr.fault if tr.fault is not None else ThrusterHealth(now, k + 1, True)
+            for k, tr in enumerate(self._tracks))
+        return self.health
+
+    def faults(self) -> dict[int, str]:
+        """Thrusters (1..8) declared failed, with a sentence saying why."""
+        return {h.thruster: h.reason for h in self.health if not h.healthy}
+
+    # --- detectors ----------------------------------------------------------------------------
+
+    def _propagate(self, now: float) -> None:
+        if self._command_time is None:
+            return
+        dt = now - self._command_time
+        if dt <= 0.0:
+            return
+        decay = math.exp(-dt / self.tunables.get("HLTH_TAU"))
+        for i in range(N_THRUSTERS):
+            c = self._command[i]
+            self._expected[i] = c + (self._expected[i] - c) * decay
+        self._command_time = now
+
+    def _amps(self, thrust: float) -> float:
+        return -self._k_neg * thrust if thrust <= 0.0 else self._k_pos * thrust
+
+    def _check_frame(self, tr: _Track, st: ThrusterStatus, now: float) -> None:
+        g = self.tunables.get
+        i = st.thruster
+        expected = self._expected[i - 1]
+        bad_frame = False
+        # 1. The ESC's own hardware fault bits.
+        if st.fault_flags & HARD_FAULTS:
+            tr.flag_streak += 1
+            bad_frame = True
+        else:
+            tr.flag_streak = 0
+        # 2. Reported thrust against the lag model of the command.
+        tol = g("HLTH_THR_ABS") + g("HLTH_THR_REL") * abs(expected)
+        if abs(st.thrust - expected) > tol:
+            tr.thrust_streak += 1
+            bad_frame = True
+        else:
+            tr.thrust_streak = 0
+        # 3. Current against the current law of the expected thrust.
+        amps = self._amps(expected)
+        if abs(st.current - amps) > g("HLTH_CUR_ABS") + g("HLTH_CUR_REL") * amps:
+            tr.current_streak += 1
+            bad_frame = True
+        else:
+            tr.current_streak = 0
+        # 4. A stuck output: the reported thrust does not move from frame to frame while the
+        # expected output does (a lost command only delays the ESC by a tick: it breaks the streak).
+        prev = tr.previous
+        tr.previous = (st.thrust, expected)
+        if prev is not None and (abs(st.thrust - prev[0]) <= g("HLTH_STUCK_EPS")
+                                 and abs(expected - prev[1]) >= g("HLTH_STUCK_DLT")):
+            tr.stuck_streak += 1
+            bad_frame = True
+        else:
+            tr.stuck_streak = 0
+        if bad_frame:
+            tr.evidence_since = st.time if tr.evidence_since is None else tr.evidence_since
+        else:
+            tr.evidence_since = None
+        since = tr.evidence_since if tr.evidence_since is not None else st.time
+        if tr.stuck_streak >= int(g("HLTH_STUCK_N")):
+            self._declare(tr, i, now, FaultKind.STUCK, since,
+                          f"output stuck at {st.thrust:.2f} N for {tr.stuck_streak} frames while the "
+                          f"command moved (now {expected:.2f} N expected)")
+            return
+        if tr.flag_streak >= int(g("HLTH_FLAG_N")):
+            names = [f.name or "" for f in EscFault if st.fault_flags & f & HARD_FAULTS]
+            self._declare(tr, i, now, FaultKind.ESC_FLAGS, since,
+                          f"ESC reports {'+'.join(names).lower()} (flags 0x{st.fault_flags:02X})")
+        elif tr.thrust_streak >= int(g("HLTH_MIS_N")):
+            self._declare(tr, i, now, FaultKind.THRUST, since,
+                          f"thrust {st.thrust:.2f} N reported, {expected:.2f} N expected")
+        elif tr.current_streak >= int(g("HLTH_MIS_N")):
+            self._declare(tr, i, now, FaultKind.CURRENT, since,
+                          f"current {st.current:.2f} A, {amps:.2f} A expected for {expected:.2f} N")
+
+    def _declare(self, tr: _Track, thruster: int, now: float, kind: FaultKind, since: float,
+                 reason: str) -> None:
+        tr.fault = ThrusterHealth(now, thruster, False, kind, f"{kind.value}: {reason}", now, since)

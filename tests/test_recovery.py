@@ -1,0 +1,173 @@
+"""Ground side of the thruster-failure recovery: frames, the replanners, telemetry parsing, and
+(slow) whole SITL missions that lose thrusters mid-plan, flown through `odin-gs mission run`'s runner.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ground_station.mission.monitor import TelemetryMonitor
+from ground_station.mission.replan import (
+    ReplanError,
+    RolloutReplanner,
+    StppReplanner,
+    relative_to,
+    replan,
+    replan_frame,
+    to_mission_frame,
+)
+from odin_fc.executor.playback import relative_state
+from odin_fc.link.telemetry import euler_to_quaternion
+from odin_fc.model import VehicleModel, default_params
+
+TARGET = np.array([5.0, 4.0, 1.0] + [0.0] * 9)
+
+
+def moving_state() -> np.ndarray:
+    s = np.zeros(12)
+    s[0:6] = [2.0, 1.2, 0.45, 0.01, -0.02, 0.6]
+    s[6:12] = [0.12, -0.03, 0.02, 0.0, 0.0, 0.01]
+    return s
+
+
+def test_relative_to_is_the_vehicles_plan_frame_and_inverts():
+    anchor, state = moving_state(), TARGET.copy()
+    np.testing.assert_allclose(relative_to(anchor, state), relative_state(anchor, state))
+    back = to_mission_frame(anchor, relative_to(anchor, state)[None, :])[0]
+    np.testing.assert_allclose(back, state, atol=1e-12)
+
+
+def test_replan_frame_zeroes_position_and_heading_but_keeps_motion():
+    x0, xt = replan_frame(moving_state(), TARGET)
+    np.testing.assert_allclose(x0[[0, 1, 2, 5]], 0.0, atol=1e-12)
+    np.testing.assert_allclose(x0[[3, 4]], moving_state()[[3, 4]])
+    np.testing.assert_allclose(x0[6:12], moving_state()[6:12])  # not from rest
+    d = np.hypot(*(TARGET[0:2] - moving_state()[0:2]))
+    assert math.hypot(xt[0], xt[1]) == pytest.approx(d)
+    assert xt[5] == pytest.approx(-0.6)
+
+
+def test_rollout_replan_from_a_moving_state_reaches_the_target_without_the_failed_thruster():
+    result = replan(RolloutReplanner(), moving_state(), TARGET, (6,))
+    plan = result.plan
+    assert plan.failed == (6,) and np.all(plan.knot_thrusts[:, 5] == 0.0)
+    # Independent check: re-simulate the plan (finer step) from its x0, then map into the mission frame.
+    _, states = VehicleModel().simulate(plan.x0, plan.thrust_at, plan.duration, 0.01)
+    end = to_mission_frame(moving_state(), states[-1:])[0]
+    assert np.linalg.norm(end[0:3] - TARGET[0:3]) < 0.1
+    assert abs(math.remainder(end[5], 2 * math.pi)) < math.radians(2.0)
+
+
+def test_replan_refuses_an_uncontrollable_set_before_solving():
+    with pytest.raises(ReplanError, match="not controllable"):
+        replan(RolloutReplanner(), moving_state(), TARGET, (1, 3))
+
+
+def test_stpp_replanner_reports_a_planner_failure_as_replan_error(monkeypatch):
+    import ground_station.planner as planner
+
+    def fail(request, params=None, progress=None):
+        raise planner.PlanningError(f"no plan for {request.criterion}")
+
+    monkeypatch.setattr(planner, "solve", fail)
+    with pytest.raises(ReplanError, match="stpp replanner: no plan for stpp-min-time"):
+        StppReplanner().make(np.zeros(12), TARGET, (6,))
+
+
+def _msg(kind: str, **fields):
+    return SimpleNamespace(get_type=lambda: kind, get_srcSystem=lambda: 1, get_srcComponent=lambda: 1,
+                           **fields)
+
+
+def test_monitor_reads_odometry_and_the_detection_events():
+    mon = TelemetryMonitor()
+    s = moving_state()
+    q = euler_to_quaternion(*s[3:6])
+    mon.handle(_msg("ODOMETRY", time_usec=12_340_000, x=s[0], y=s[1], z=s[2], q=q, vx=s[6], vy=s[7], vz=s[8],
+                    rollspeed=s[9], pitchspeed=s[10], yawspeed=s[11]))
+    assert mon.odometry is not None and mon.odometry[0] == pytest.approx(12.34)
+    np.testing.assert_allclose(mon.odometry[1], s, atol=1e-9)
+    mon.handle(_msg("STATUSTEXT", text=b"thruster 6 unusable: thrust: 0.00 N reported (detected t=30.480 s)",
+                    id=0, severity=2))
+    assert mon.unusable == {6} and mon.detections == [(30.48, 6, "thrust: 0.00 N reported")]
+    mon.handle(_msg("ESC_INFO", index=4, failure_flags=[0, 64, 0, 0]))  # GENERIC on thruster 6
+    mon.handle(_msg("ESC_INFO", index=0, failure_flags=[0, 0, 64, 0]))  # and on 3
+    assert mon.unusable == {3, 6}
+
+
+def test_telemetry_sends_odometry_in_the_mission_frame():
+    from odin_fc.ground_link import VehicleTelemetry
+    from odin_fc.link.telemetry import LinkCounters, TelemetryStreamer
+    from odin_fc.messages import ExecutorStatus, Mode, StateEstimate
+    from odin_fc.protocol.mavlink import dialect
+
+    sent = []
+
+    class Mav:
+        def __getattr__(self, name):
+            return lambda *a, **k: sent.append((name, a))
+
+    origin = moving_state()
+    now = origin.copy()
+    now[0] += 1.0
+    streamer = TelemetryStreamer(Mav(), dialect(), LinkCounters(), lambda: None, {"ODOMETRY": 5.0})
+    tel = VehicleTelemetry(time=3.0, status=ExecutorStatus(3.0, Mode.FAULT_HOLD, None, 0.0),
+                           estimate=StateEstimate(3.0, now, np.full(12, 0.1)), sensors=None, command=None,
+                           thrusters=(None,) * 8, consumed_charge=0.0, current=0.0, plan_origin=origin)
+    streamer.publish(tel, 0.0)
+    odo = [a for name, a in sent if name == "odometry_send"]
+    assert len(odo) == 1
+    expected = relative_state(origin, now)
+    assert odo[0][3:6] == pytest.approx(tuple(expected[0:3]))
+    assert odo[0][13][0] == pytest.approx(0.01)  # x variance from the 1σ
+
+
+# --- whole missions (SITL vehicle process + MAVLink), slow ------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def mission_plan(tmp_path_factory):
+    from ground_station.mission.rollout import RolloutPlanner
+    from odin_fc.plan import save_plan
+
+    path = tmp_path_factory.mktemp("plans") / "to_5_4_1.json"
+    save_plan(RolloutPlanner(default_params()).plan(np.zeros(12), TARGET, ()), path)
+    return path
+
+
+def _run_mission(tmp_path, monkeypatch, plan_path, faults: list[str]):
+    from ground_station.mission.runner import MissionOptions, MissionRunner
+    from odin_fc.plan import load_plan
+    from sim_bridge.faults import parse_fault
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    options = MissionOptions(plan_path=plan_path, plan=load_plan(plan_path), out=tmp_path / "run",
+                             faults=[parse_fault(f) for f in faults], end_hold=2.0, seed=5)
+    return MissionRunner(options).run()
+
+
+@pytest.mark.slow
+def test_mid_mission_single_failure_is_recovered_and_reaches_the_target(tmp_path, monkeypatch, mission_plan):
+    outcome = _run_mission(tmp_path, monkeypatch, mission_plan, ["6:dead@12"])
+    s = outcome.summary
+    assert outcome.exit_code == 0, outcome.outcome
+    assert s["verdict"] == "reached" and s["mission_position_error_m"] < 0.5
+    det = s["recovery"]["fault_detection"]
+    assert [d["thruster"] for d in det] == [6] and 0 < det[0]["latency_s"] <= 0.2
+    seg = s["recovery"]["replanned_segments"]
+    assert len(seg) == 1 and seg[0]["failed"] == [6] and seg[0]["end_s"] is not None
+    assert (tmp_path / "run" / "report" / "pose_replan1.png").exists()
+
+
+@pytest.mark.slow
+def test_uncontrollable_failure_set_surfaces(tmp_path, monkeypatch, mission_plan):
+    outcome = _run_mission(tmp_path, monkeypatch, mission_plan, ["1:dead@10", "3:dead@10"])
+    s = outcome.summary
+    assert s["verdict"] == "surfaced", outcome.outcome
+    assert "not controllable" in outcome.outcome
+    assert s["final_depth_m"] <= 0.25
