@@ -22,7 +22,6 @@ import itertools
 import json
 import math
 import os
-import tempfile
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -36,6 +35,7 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
+from odin_fc.files import atomic_write_text
 from odin_fc.model import controllability
 from odin_fc.model.params import N_STATES, N_THRUSTERS, VehicleParams, default_params
 
@@ -441,31 +441,10 @@ def _is_number(text: str) -> bool:
     return True
 
 
-def _file_mode() -> int:
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        os.fchmod(fd, _file_mode())  # mkstemp makes 0600; results are ordinary shared files
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_outputs(results: Sequence[CellResult], config: SweepConfig, out_dir: Path) -> tuple[Path, Path]:
     """Write ``sweep.csv`` (one row per cell) and ``sweep.json`` (settings, cells, wide table)."""
     csv_path, json_path = out_dir / "sweep.csv", out_dir / "sweep.json"
-    _atomic_write(csv_path, results_csv(results))
+    atomic_write_text(csv_path, results_csv(results))
     header, rows = wide_table(results)
     doc = {
         "format": SWEEP_FORMAT,
@@ -474,7 +453,7 @@ def write_outputs(results: Sequence[CellResult], config: SweepConfig, out_dir: P
         "cells": [r.to_json() for r in results],
         "table": {"header": header, "rows": rows},
     }
-    _atomic_write(json_path, json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    atomic_write_text(json_path, json.dumps(doc, indent=1, allow_nan=False) + "\n")
     return csv_path, json_path
 
 

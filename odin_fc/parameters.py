@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
+
+from odin_fc.files import atomic_write_text
 
 MAX_NAME_LENGTH = 16
 
@@ -199,18 +199,9 @@ class Parameters:
 
     def save(self, path: str | Path) -> None:
         """Write the values that differ from their defaults, atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         changed = {n: v for n, v in self.as_dict().items() if v != self._defs[n].default}
         text = json.dumps({"format": "odin-fc-params", "version": 1, "values": changed}, indent=1)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(text)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write_text(path, text)
 
     def _load(self, path: Path) -> None:
         try:

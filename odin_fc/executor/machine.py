@@ -380,7 +380,9 @@ class Executor:
         if rel is not None:
             text += (f": relative pose x {rel[0]:.2f} y {rel[1]:.2f} (dead-reckoned) z {rel[2]:.3f} m, "
                      f"yaw {math.degrees(rel[5]):.1f} deg")
-        if rel is not None and pred is not None:
+        # An uploaded plan carries knots only: without its trajectory there is no prediction to compare.
+        has_prediction = self.mission.plan.predicted_states.shape[0] > 0
+        if rel is not None and pred is not None and has_prediction:
             text += (f"; plan predicted x {pred[0]:.2f} y {pred[1]:.2f} z {pred[2]:.3f} "
                      f"yaw {math.degrees(pred[5]):.1f}; depth error {rel[2] - pred[2]:+.3f} m")
         self._event(now, SEV_INFO, text)

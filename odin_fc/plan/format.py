@@ -12,14 +12,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from odin_fc.files import atomic_write_text
 from odin_fc.model.params import N_STATES, N_THRUSTERS, FloatArray, VehicleParams, default_params
 
 PLAN_FORMAT = "odin-thrust-plan"
@@ -365,29 +364,9 @@ def load_plan(path: str | Path, params: VehicleParams | None = None, check_param
         raise PlanError(f"{path}: {exc}") from exc
 
 
-def _file_mode() -> int:
-    """0666 minus the process umask: the mode ``open()`` would have given a new file."""
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
 def save_plan(plan: Plan, path: str | Path, params: VehicleParams | None = None) -> Path:
     """Validate, then write atomically (temp file, fsync, rename): a crash never leaves half a plan."""
     validate_plan(plan, params)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     # Compact: a full-grid plan has thousands of knots and samples; `odin-gs plan show` is the reader.
     text = json.dumps(plan_to_dict(plan), separators=(",", ":"), allow_nan=False)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        os.fchmod(fd, _file_mode())  # mkstemp makes 0600; a plan file is an ordinary shared file
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write_text(path, text)
