@@ -1,0 +1,153 @@
+"""``solve(request)``: validation, the infeasibility pre-checks, dispatch, verification."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ground_station.planner import full as full_mod
+from ground_station.planner import stpp as stpp_mod
+from ground_station.planner import verify
+from ground_station.planner.errors import PlanningError
+from ground_station.planner.solver import Progress
+from ground_station.planner.transcription import PITCH_LIMIT
+from ground_station.planner.types import CRITERIA, PlanRequest, PlanResult
+from odin_fc.model import (
+    N_STATES,
+    VehicleModel,
+    VehicleParams,
+    controllability,
+    default_params,
+    thrust_bounds,
+)
+from odin_fc.model.thrusters import check_thruster_numbers
+
+#: Largest re-simulated final-state error (Euclidean norm over the 12 components) of a plan
+#: reported as a success.
+FEASIBILITY_TOL = 0.1
+
+
+def _vector(value, name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise PlanningError(f"{name} must be {N_STATES} numbers") from exc
+    if arr.shape != (N_STATES,) or not np.all(np.isfinite(arr)):
+        raise PlanningError(f"{name} must be {N_STATES} finite numbers (x, y, z, φ, θ, ψ, u, v, w, p, q, r)")
+    if abs(arr[4]) >= PITCH_LIMIT:
+        raise PlanningError(f"{name}: pitch θ = {arr[4]:.3f} rad is beyond ±{PITCH_LIMIT} rad, where the "
+                            "Euler-angle kinematics are singular")
+    return arr
+
+
+def validate(request: PlanRequest, params: VehicleParams) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    """Check a request; raise PlanningError saying which field is wrong and why."""
+    if request.criterion not in CRITERIA:
+        raise PlanningError(f"unknown criterion {request.criterion!r}: expected one of {', '.join(CRITERIA)}")
+    x0 = _vector(request.x0, "x0")
+    xT = _vector(request.xT, "xT")
+    try:
+        failed = check_thruster_numbers(request.failed)
+    except (TypeError, ValueError) as exc:
+        raise PlanningError(f"failed thrusters: {exc}") from exc
+    if not isinstance(request.n_intervals, int | np.integer) or request.n_intervals < 10:
+        raise PlanningError(f"n_intervals must be an integer ≥ 10, got {request.n_intervals!r}")
+    stpp = request.criterion.startswith("stpp")
+    if stpp:
+        if not isinstance(request.p, int | np.integer) or request.p < 0:
+            raise PlanningError(f"p (number of switching times) must be an integer ≥ 0, got {request.p!r}")
+        if request.junction is not None and not (np.isfinite(request.junction) and request.junction > 0):
+            raise PlanningError(f"junction must be a positive number of seconds, got {request.junction!r}")
+    if request.criterion.endswith("min-consumption"):
+        if request.c_t is None:
+            raise PlanningError(f"{request.criterion} needs c_t (T = c_t · {params.tmin_reference} s)")
+        if not np.isfinite(request.c_t) or request.c_t < 1.0:
+            raise PlanningError(
+                f"c_t = {request.c_t} is below 1: T = c_t · Tmin would be shorter than the fully actuated "
+                f"minimum time Tmin = {params.tmin_reference} s, so no thrust history can reach χT in time")
+        if stpp:
+            junction = request.junction if request.junction is not None else params.junction_duration
+            if request.c_t * params.tmin_reference <= request.p * junction:
+                raise PlanningError(
+                    f"T = {request.c_t * params.tmin_reference:.3f} s leaves no time for the arcs: "
+                    f"{request.p} junctions of {junction} s already take {request.p * junction:.3f} s")
+    ctrl = controllability(params, failed)
+    if not ctrl.controllable:
+        raise PlanningError(f"target unreachable: {ctrl.reason()} (§2.5 test; margins in N: "
+                            + ", ".join(f"{k} {v:.2f}" for k, v in ctrl.margins.items()) + ")")
+    return x0, xT, failed
+
+
+def solve(request: PlanRequest, params: VehicleParams | None = None,
+          progress: Progress | None = None) -> PlanResult:
+    """Plan one request. Raises :class:`PlanningError` for bad or infeasible requests.
+
+    A solve that did not converge returns a result with ``success = False`` and IPOPT's status.
+    ``progress`` receives {"stage", "iteration", "objective", "inf_pr"} dicts: every IPOPT
+    iteration of a stage run in this process, and one dict per finished start when the
+    multi-start runs in worker processes (then with "status" too).
+    """
+    params = params or default_params()
+    x0, xT, failed = validate(request, params)
+    lo, hi = thrust_bounds(params, failed)
+    t0 = time.perf_counter()
+    stages: list[dict] = []
+    if request.criterion.startswith("stpp"):
+        plan = stpp_mod.plan(params, request, x0, xT, lo, hi, progress, stages)
+    else:
+        plan = _full(params, request, x0, xT, lo, hi, progress, stages)
+    model = VehicleModel(params)
+    final = verify.resimulate(model, x0, plan["knot_times"], plan["knot_thrusts"])
+    err = float(np.linalg.norm(final - xT))
+    success, status = plan["success"], plan["status"]
+    if success and err > FEASIBILITY_TOL:
+        success = False
+        status = f"{status}; re-simulated final-state error {err:.3g} exceeds {FEASIBILITY_TOL}"
+    stages.append({"stage": "verify", "final_state_error": err, "fine_dt": verify.FINE_DT})
+    return PlanResult(
+        request=request, success=success, status=status,
+        iterations=int(sum(s.get("iterations", 0) for s in stages)),
+        solve_time=time.perf_counter() - t0, n_variables=plan["n_variables"],
+        duration=float(plan["knot_times"][-1]),
+        consumption=verify.consumption(params, plan["knot_times"], plan["knot_thrusts"]),
+        times=plan["times"], states=plan["states"], knot_times=plan["knot_times"],
+        knot_thrusts=plan["knot_thrusts"], final_state_error=err, stages=stages,
+    )
+
+
+def _full(params, request, x0, xT, lo, hi, progress, stages) -> dict:
+    n = int(request.n_intervals)
+    if request.criterion == "min-time":
+        planner = full_mod.FullPlanner(params, x0, xT, lo, hi, "time", None, progress, stages)
+        level = planner.solve(n)
+        if level is None:
+            raise PlanningError(
+                f"min-time: none of the {full_mod.N_STARTS} coarse starts converged (statuses: "
+                + ", ".join(sorted({s['status'] for s in stages})) + "); the target may be unreachable")
+    else:
+        duration = float(request.c_t) * params.tmin_reference
+        planner = full_mod.FullPlanner(params, x0, xT, lo, hi, "consumption", duration, progress, stages)
+        level = planner.solve(n)
+        if level is None:
+            tmin = _coarse_min_time(params, x0, xT, lo, hi, progress, stages)
+            if tmin is not None and duration < tmin:
+                raise PlanningError(
+                    f"T = {duration:.3f} s (c_t = {request.c_t}) is unreachable: the minimum time for "
+                    f"this request is about {tmin:.3f} s (coarse estimate) with thrusters "
+                    f"{list(request.failed) or 'none'} failed")
+            raise PlanningError(
+                f"min-consumption: none of the {full_mod.N_STARTS} coarse starts converged at "
+                f"T = {duration:.3f} s "
+                "(statuses: " + ", ".join(sorted({s['status'] for s in stages})) + ")")
+    states, gamma, h = level.lay.unpack(level.outcome.w)
+    times = np.concatenate([[0.0], np.cumsum(h)])
+    knot_times, knot_thrusts = verify.grid_knots(times, gamma)
+    return {"success": level.outcome.success, "status": level.outcome.status, "n_variables": level.lay.size,
+            "times": times, "states": states, "knot_times": knot_times, "knot_thrusts": knot_thrusts}
+
+
+def _coarse_min_time(params, x0, xT, lo, hi, progress, stages) -> float | None:
+    planner = full_mod.FullPlanner(params, x0, xT, lo, hi, "time", None, progress, stages)
+    best = planner.coarse()
+    return best.duration if best is not None else None

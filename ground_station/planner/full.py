@@ -1,0 +1,186 @@
+"""Min-time and min-consumption on the full problem: multi-start on a coarse grid, then refine.
+
+Strategy (the same for every case; nothing here depends on the boundary states or failures):
+1. ``COARSE_N`` intervals, ``N_STARTS`` starts from :func:`initial_guess.starts` (smooth path
+   guesses with pose excursions, thrust from inverse dynamics). Cheap: ~0.5 s each.
+2. The best converged coarse solution is carried to the requested N (for min consumption via
+   ``MID_N``), each a warm-started solve (states, thrust and multipliers interpolated).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from ground_station.planner import initial_guess as ig
+from ground_station.planner.solver import COARSE_MAX_ITER, Progress, SolveOutcome, Solver
+from ground_station.planner.transcription import Layout, bounds, full_problem
+from odin_fc.model import VehicleModel, VehicleParams
+
+COARSE_N = 40
+MID_N = 200
+N_STARTS = 8
+T_RANGE = (0.5, 600.0)
+
+
+@dataclass
+class Level:
+    """A solve on one grid."""
+
+    lay: Layout
+    outcome: SolveOutcome
+
+    @property
+    def duration(self) -> float:
+        return float(self.lay.unpack(self.outcome.w)[2].sum())
+
+
+class FullPlanner:
+    """Solves one full-problem request (criterion "time" or "consumption")."""
+
+    def __init__(self, params: VehicleParams, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray,
+                 hi: np.ndarray, criterion: str, duration: float | None,
+                 progress: Progress | None, stages: list[dict]) -> None:
+        self.params, self.model = params, VehicleModel(params)
+        self.x0, self.xT, self.lo, self.hi = x0, xT, lo, hi
+        self.criterion, self.fixed_T = criterion, duration
+        self.progress, self.stages = progress, stages
+
+    def _bounds(self, lay: Layout) -> tuple[np.ndarray, np.ndarray]:
+        n = lay.n
+        h_range = (self.fixed_T / n,) * 2 if self.fixed_T else (T_RANGE[0] / n, T_RANGE[1] / n)
+        return bounds(lay, self.x0, self.xT, self.lo, self.hi, h_range)
+
+    def _record(self, stage: str, lay: Layout, out: SolveOutcome, extra: dict | None = None) -> None:
+        entry = {"stage": stage, "n": lay.n, "status": out.status, "iterations": out.iterations,
+                 "seconds": round(out.seconds, 3), "objective": out.objective,
+                 "duration": float(lay.unpack(out.w)[2].sum()) if out.success else None}
+        entry.update(extra or {})
+        self.stages.append(entry)
+
+    def _start(self, solver: Solver, lay: Layout, n: int, i: int, n_starts: int,
+               lbw: np.ndarray, ubw: np.ndarray) -> SolveOutcome:
+        start = ig.starts(n_starts)[i]
+        t_guess = self.fixed_T or ig.estimate_duration(self.x0, self.xT)
+        duration = self.fixed_T or t_guess * start.duration_factor
+        states = ig.path_guess(self.x0, self.xT, duration, n, start)
+        thrust = ig.inverse_dynamics_thrust(self.model, states, duration, self.lo, self.hi)
+        solver.set_stage(f"coarse start {i + 1}/{n_starts}")
+        return solver.run(lay.pack(states, thrust, duration / n), lbw, ubw)
+
+    def coarse(self, n: int = COARSE_N, n_starts: int = N_STARTS) -> Level | None:
+        """Multi-start on a coarse grid; the best converged start, or None if none converged.
+
+        The starts are independent, so they run in ``workers()`` forked processes when that is
+        safe; the result does not depend on it (best objective, ties to the lower start index).
+        """
+        lay, nlp = full_problem(self.params, n, self.criterion)
+        lbw, ubw = self._bounds(lay)
+        n_workers = workers()
+        outcomes: list[SolveOutcome]
+        if n_workers > 1 and n_starts > 1:
+            global _WORKER_SELF
+            _WORKER_SELF = (self, n, n_starts)
+            ctx = mp.get_context("fork")
+            with ctx.Pool(n_workers) as pool:
+                outcomes = []
+                for i, out in enumerate(pool.imap(_coarse_worker, range(n_starts))):
+                    outcomes.append(out)
+                    if self.progress is not None:
+                        self.progress({"stage": f"coarse start {i + 1}/{n_starts}",
+                                       "iteration": out.iterations, "objective": out.objective,
+                                       "inf_pr": 0.0, "status": out.status})
+            _WORKER_SELF = None
+        else:
+            solver = Solver(nlp, f"coarse_{self.criterion}_{n}", progress=self.progress,
+                            max_iter=COARSE_MAX_ITER)
+            outcomes = [self._start(solver, lay, n, i, n_starts, lbw, ubw) for i in range(n_starts)]
+        best: Level | None = None
+        for i, out in enumerate(outcomes):
+            self._record(f"coarse start {i + 1}/{n_starts}", lay, out,
+                         {"compiled": nlp.compile_note, "workers": n_workers})
+            if out.success and (best is None or out.objective < best.outcome.objective):
+                best = Level(lay, out)
+        return best
+
+    def refine(self, level: Level, n: int) -> Level:
+        """Warm-started solve on ``n`` intervals from a solution on a coarser grid."""
+        old, out = level.lay, level.outcome
+        lay, nlp = full_problem(self.params, n, self.criterion)
+        solver = Solver(nlp, f"fine_{self.criterion}_{n}", warm=True, progress=self.progress)
+        stage = f"refine {old.n} -> {n}"
+        solver.set_stage(stage)
+        lbw, ubw = self._bounds(lay)
+        states, _, h = old.unpack(out.w)
+        k_old = np.arange(old.n)
+        thrust_old = out.w[old.u(k_old)]
+        w0 = lay.pack(ig.resample_states(states, n), ig.resample_controls(thrust_old, n), h.sum() / n)
+        # Multipliers: the RK2 ones are discrete costates (grid independent); the bound
+        # multipliers of the thrust scale with the step h.
+        costate = out.lam_g[: 12 * old.n].reshape(old.n, 12)
+        costate = ig.resample_states(np.vstack([costate[:1], costate]), n)[1:]
+        lam_g0 = np.concatenate([costate.ravel(), np.zeros(n - 1)])
+        lam_w0 = np.zeros(lay.size)
+        lam_w0[lay.u(np.arange(n))] = ig.resample_controls(out.lam_w[old.u(k_old)], n) * (old.n / n)
+        lam_w0[lay.x(0)] = out.lam_w[old.x(0)]
+        lam_w0[lay.x(n)] = out.lam_w[old.x(old.n)]
+        res = solver.run(w0, lbw, ubw, lam_w0=lam_w0, lam_g0=lam_g0)
+        self._record(stage, lay, res)
+        return Level(lay, res)
+
+    def solve(self, n: int) -> Level | None:
+        """The whole strategy; None when no coarse start converged."""
+        coarse_n = min(COARSE_N, n)
+        best = self.coarse(coarse_n)
+        if best is None:
+            return None
+        level = best
+        # Min consumption (LP-like, bang-off-bang) converges far better through an intermediate
+        # grid (measured 403 vs 654 fine iterations); min time does not need it (74 fine
+        # iterations direct vs 51 + 259 on N = 200).
+        if self.criterion == "consumption" and n > 1.5 * MID_N and coarse_n < MID_N:
+            mid = self.refine(level, MID_N)
+            if mid.outcome.success:
+                level = mid
+        if level.lay.n != n:
+            level = self.refine(level, n)
+        return level
+
+
+_WORKER_SELF: tuple[FullPlanner, int, int] | None = None
+
+
+def workers() -> int:
+    """Processes for the coarse multi-start: $ODIN_PLANNER_WORKERS, default min(2, cores).
+
+    Forking is only used from a single-threaded process on a platform that has it.
+    """
+    try:
+        wanted = int(os.environ.get("ODIN_PLANNER_WORKERS", "0"))
+    except ValueError:
+        wanted = 0
+    if wanted <= 0:
+        wanted = min(2, os.cpu_count() or 1)
+    if wanted > 1 and ("fork" not in mp.get_all_start_methods() or threading.active_count() > 1):
+        return 1
+    return wanted
+
+
+def _coarse_worker(i: int) -> SolveOutcome:
+    assert _WORKER_SELF is not None
+    planner, n, n_starts = _WORKER_SELF
+    lay, nlp = full_problem(planner.params, n, planner.criterion)
+    key = (planner.criterion, n)
+    solver = _WORKER_SOLVERS.get(key)
+    if solver is None:
+        solver = Solver(nlp, f"coarse_{planner.criterion}_{n}", max_iter=COARSE_MAX_ITER)
+        _WORKER_SOLVERS[key] = solver
+    lbw, ubw = planner._bounds(lay)
+    return planner._start(solver, lay, n, i, n_starts, lbw, ubw)
+
+
+_WORKER_SOLVERS: dict[tuple[str, int], Solver] = {}

@@ -1,0 +1,50 @@
+"""Request and result of the planner (the API that the CLI and mission code call)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+CRITERIA = ("min-time", "min-consumption", "stpp-min-consumption", "stpp-min-time")
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """What to plan. ``failed`` thrusters are 1-based; ``c_t`` gives T = c_t · params.tmin_reference."""
+
+    criterion: str  # "min-time" | "min-consumption" | "stpp-min-consumption" | "stpp-min-time"
+    x0: np.ndarray  # 12
+    xT: np.ndarray  # 12  # noqa: N815 (the API name)
+    failed: tuple[int, ...] = ()
+    c_t: float | None = None
+    n_intervals: int = 1000
+    p: int = 2
+    junction: float | None = None
+
+
+@dataclass
+class PlanResult:
+    """A plan and how it was found.
+
+    ``knot_times``/``knot_thrusts`` are the thrust the vehicle executes: linear interpolation
+    between consecutive knots. Two knots may share a time (a jump): the later one applies from
+    that time on. A full-problem plan (thrust constant on each RK2 interval) has two knots per
+    interval, (t_k, γ_k) and (t_{k+1}, γ_k), so it is piecewise constant, never smoothed; an STPP
+    plan has two equal knots per arc and a straight line across each junction.
+    """
+
+    request: PlanRequest
+    success: bool
+    status: str
+    iterations: int
+    solve_time: float
+    n_variables: int
+    duration: float
+    consumption: float
+    times: np.ndarray
+    states: np.ndarray
+    knot_times: np.ndarray
+    knot_thrusts: np.ndarray
+    final_state_error: float
+    stages: list[dict] = field(default_factory=list)

@@ -1,0 +1,163 @@
+"""Planner: API, input errors, feasibility and bounds on small grids (quick)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ground_station.planner import PlanningError, PlanRequest, solve, verify
+from ground_station.planner.blocknlp import BlockNLP
+from odin_fc.model import VehicleModel, default_params, thrust_bounds
+
+P = default_params()
+XT = np.array([5.0, 4.0, 1.0] + [0.0] * 9)
+X0 = np.zeros(12)
+
+
+def _req(**kw):
+    base = {"criterion": "min-time", "x0": X0, "xT": XT, "n_intervals": 60}
+    base.update(kw)
+    return PlanRequest(**base)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"criterion": "fastest"}, "unknown criterion"),
+        ({"x0": np.zeros(11)}, "x0 must be 12"),
+        ({"xT": np.full(12, np.nan)}, "xT must be 12 finite"),
+        ({"failed": (9,)}, "thruster numbers must be 1..8"),
+        ({"failed": (1, 3)}, "not controllable"),
+        ({"failed": (2, 4)}, "not controllable"),
+        ({"criterion": "min-consumption"}, "needs c_t"),
+        ({"criterion": "min-consumption", "c_t": 0.9}, "below 1"),
+        ({"criterion": "stpp-min-consumption", "c_t": 0.5}, "below 1"),
+        ({"criterion": "stpp-min-consumption", "c_t": 1.0, "p": 20}, "no time for the arcs"),
+        ({"criterion": "stpp-min-time", "p": -1}, "p \\(number of switching times\\)"),
+        ({"criterion": "stpp-min-time", "junction": -1.0}, "junction must be a positive"),
+        ({"n_intervals": 3}, "n_intervals"),
+        ({"x0": np.array([0, 0, 0, 0, 1.5, 0, 0, 0, 0, 0, 0, 0.0])}, "pitch"),
+    ],
+)
+def test_bad_requests_raise_planning_error_saying_why(kwargs, match):
+    with pytest.raises(PlanningError, match=match):
+        solve(_req(**kwargs))
+
+
+def test_uncontrollable_message_names_the_failed_thrusters():
+    with pytest.raises(PlanningError) as info:
+        solve(_req(failed=(1, 3)))
+    assert "[1, 3]" in str(info.value) and "unreachable" in str(info.value)
+
+
+def _check_plan(res, x0, failed=()):
+    assert res.success, res.status
+    assert res.final_state_error < 0.1
+    lo, hi = thrust_bounds(P, failed)
+    assert np.all(res.knot_thrusts >= lo - 1e-6) and np.all(res.knot_thrusts <= hi + 1e-6)
+    for i in failed:
+        np.testing.assert_allclose(res.knot_thrusts[:, i - 1], 0.0, atol=1e-9)
+    np.testing.assert_allclose(res.states[0], x0, atol=1e-9)
+    np.testing.assert_allclose(res.states[-1], XT, atol=1e-6)
+    assert res.times.shape == (res.states.shape[0],)
+    assert res.knot_times[0] == 0.0 and res.knot_times[-1] == pytest.approx(res.duration)
+    assert np.all(np.diff(res.knot_times) >= -1e-12)
+    assert res.n_variables > 0 and res.iterations > 0 and res.stages
+
+
+def test_min_time_coarse_grid_is_feasible_and_piecewise_constant():
+    events = []
+    res = solve(_req(), progress=events.append)
+    _check_plan(res, X0)
+    assert 16.5 < res.duration < 18.5
+    # two knots per interval, equal values: a piecewise-constant plan, not smoothed
+    assert res.knot_times.shape == (2 * 60,)
+    np.testing.assert_array_equal(res.knot_thrusts[0::2], res.knot_thrusts[1::2])
+    assert res.consumption == pytest.approx(verify.consumption(P, res.knot_times, res.knot_thrusts))
+    assert events and {"stage", "iteration", "objective", "inf_pr"} <= set(events[0])
+    assert any(e["stage"].startswith("coarse start") for e in events)
+
+
+def test_min_time_with_a_failed_thruster_keeps_it_at_zero():
+    res = solve(_req(failed=(3,)))
+    _check_plan(res, X0, failed=(3,))
+    assert res.duration > 17.0
+
+
+def test_min_time_from_a_moving_initial_state():
+    x0 = np.array([0.0, 0.0, 0.0, 0.05, -0.05, 0.2, 0.3, -0.2, 0.1, 0.1, 0.05, -0.1])
+    res = solve(_req(x0=x0))
+    _check_plan(res, x0)
+
+
+def test_min_consumption_coarse_grid():
+    res = solve(_req(criterion="min-consumption", c_t=2.0, n_intervals=150))
+    _check_plan(res, X0)
+    assert res.duration == pytest.approx(2.0 * P.tmin_reference)
+    assert 140.0 < res.consumption < 185.0
+
+
+def test_resimulation_catches_a_wrong_plan():
+    # The same knots applied from a different initial state must miss the target.
+    res = solve(_req())
+    model = VehicleModel(P)
+    moved = verify.resimulate(model, X0 + np.eye(12)[0], res.knot_times, res.knot_thrusts)
+    assert np.linalg.norm(moved - XT) > 0.5
+
+
+def test_exact_consumption_of_a_ramp_through_zero():
+    times = np.array([0.0, 2.0])
+    thrusts = np.zeros((2, 8))
+    thrusts[:, 0] = [4.0, -8.0]  # crosses zero at t = 2/3
+    exact = verify.consumption(P, times, thrusts)
+    t = np.linspace(0.0, 2.0, 200001)
+    g = np.interp(t, times, thrusts[:, 0])
+    quad = np.trapezoid(P.current(g), t)
+    assert exact == pytest.approx(quad, rel=1e-6)
+
+
+def test_thrust_at_follows_the_later_knot_at_a_jump():
+    kt = np.array([0.0, 1.0, 1.0, 2.0])
+    kg = np.array([[1.0] * 8, [1.0] * 8, [3.0] * 8, [3.0] * 8])
+    assert verify.thrust_at(kt, kg, 0.5)[0] == 1.0
+    assert verify.thrust_at(kt, kg, 1.0)[0] == 3.0
+    assert verify.thrust_at(kt, kg, 1.5)[0] == 3.0
+
+
+def test_block_nlp_derivatives_match_casadi():
+    import casadi as ca
+
+    nlp = BlockNLP(5)
+    idx = np.array([[0, 1, 2], [2, 3, 4]])
+    nlp.add_constraints("c", lambda z, c: ca.vertcat(z[0] * z[1] ** 2 + c[0], ca.sin(z[2]) * z[0]), 3, idx,
+                        np.array([[1.0, 2.0]]))
+    nlp.add_objective("o", lambda z, c: z[0] ** 2 * z[1], 2, np.array([[0, 4], [4, 1]]))
+    fns = nlp.functions()
+    w = ca.MX.sym("w", 5)
+    g_ref = ca.vertcat(w[0] * w[1] ** 2 + 1, ca.sin(w[2]) * w[0], w[2] * w[3] ** 2 + 2, ca.sin(w[4]) * w[2])
+    f_ref = w[0] ** 2 * w[4] + w[4] ** 2 * w[1]
+    lam = ca.MX.sym("lam", 4)
+    lf = ca.MX.sym("lf")
+    h_ref = ca.triu(ca.hessian(lf * f_ref + ca.dot(lam, g_ref), w)[0])
+    ref = ca.Function("ref", [w, lf, lam],
+                      [f_ref, ca.gradient(f_ref, w), g_ref, ca.jacobian(g_ref, w), h_ref])
+    rng = np.random.default_rng(0)
+    wv, lv, lfv = rng.normal(size=5), rng.normal(size=4), 0.7
+    f0, gr, g0, j0, h0 = (np.array(ca.densify(v)) for v in ref(wv, lfv, lv))
+    f1, gr1 = (np.array(ca.densify(v)) for v in fns["grad_f"](wv, []))
+    g1, j1 = (np.array(ca.densify(v)) for v in fns["jac_g"](wv, []))
+    h1 = np.array(ca.densify(fns["hess_lag"](wv, [], lfv, lv)))
+    np.testing.assert_allclose(f1, f0)
+    np.testing.assert_allclose(gr1, gr)
+    np.testing.assert_allclose(g1, g0)
+    np.testing.assert_allclose(j1, j0)
+    np.testing.assert_allclose(h1, h0, atol=1e-12)
+
+
+def test_stpp2_min_time_quick():
+    res = solve(PlanRequest("stpp-min-time", X0, XT, p=2))
+    _check_plan(res, X0)
+    assert res.knot_times.shape == (6,)
+    np.testing.assert_allclose(res.knot_thrusts[0::2], res.knot_thrusts[1::2])
+    np.testing.assert_allclose(res.knot_times[2::2] - res.knot_times[1:-1:2], P.junction_duration)
+    assert 17.3 < res.duration < 30.0

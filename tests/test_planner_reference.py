@@ -1,0 +1,72 @@
+"""The public reference values of shared/docs/odin-model.md ("Public reference values").
+
+Every case uses the same code, solver settings and initial-guess strategy. Each plan is also
+re-simulated with fine RK4 from its knots (the final-state error is asserted small).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ground_station.planner import PlanningError, PlanRequest, solve
+from odin_fc.model import default_params
+
+P = default_params()
+X0 = np.zeros(12)
+XT = np.array([5.0, 4.0, 1.0] + [0.0] * 9)
+N = 1000
+
+pytestmark = pytest.mark.slow
+
+
+def _solve(criterion, **kw):
+    res = solve(PlanRequest(criterion, X0, XT, n_intervals=N, **kw))
+    assert res.success, res.status
+    assert res.final_state_error < 0.02, res.final_state_error
+    return res
+
+
+def test_min_time_fully_actuated():
+    res = _solve("min-time")
+    assert res.duration <= 17.43 * 1.01
+
+
+def test_min_time_thruster_3_failed():
+    res = _solve("min-time", failed=(3,))
+    assert res.duration <= 18.4164 * 1.01
+    np.testing.assert_allclose(res.knot_thrusts[:, 2], 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize(("c_t", "paper"), [(1.5, 211.9413), (2.0, 160.6891), (2.5, 151.5259)])
+def test_min_consumption(c_t, paper):
+    res = _solve("min-consumption", c_t=c_t)
+    assert res.duration == pytest.approx(c_t * P.tmin_reference)
+    assert res.consumption <= paper * 1.02  # within 2 %, or lower (and feasible: checked above)
+
+
+@pytest.mark.parametrize(("c_t", "paper"), [(2.0, 173.8771), (2.5, 163.0436)])
+def test_stpp2_min_consumption(c_t, paper):
+    res = _solve("stpp-min-consumption", c_t=c_t, p=2)
+    assert res.duration == pytest.approx(c_t * P.tmin_reference)
+    assert res.consumption <= paper * 1.02
+    # 3 arcs: 6 knots, equal pairs (constant arcs), junctions of 1.2 s between them
+    assert res.knot_times.shape == (6,)
+    np.testing.assert_allclose(res.knot_thrusts[0::2], res.knot_thrusts[1::2])
+    np.testing.assert_allclose(res.knot_times[2::2] - res.knot_times[1:-1:2], P.junction_duration)
+
+
+def test_pool_experiment_stpp2_thrusters_2_and_3_failed():
+    res = _solve("stpp-min-consumption", c_t=1.75, p=2, failed=(2, 3))
+    np.testing.assert_allclose(res.knot_thrusts[:, [1, 2]], 0.0, atol=1e-9)
+
+
+def test_stpp_min_time_exceeds_full_min_time():
+    res = _solve("stpp-min-time", p=2)
+    assert 17.3 < res.duration < 30.0
+
+
+def test_unreachable_t_with_a_failed_thruster_is_a_clear_error():
+    # Thruster 3 failed: Tmin ≈ 18.42 s > T = 1.0 · 17.3083 s.
+    with pytest.raises(PlanningError, match="unreachable"):
+        solve(PlanRequest("min-consumption", X0, XT, failed=(3,), c_t=1.0, n_intervals=200))
