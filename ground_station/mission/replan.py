@@ -25,6 +25,7 @@ from typing import Protocol
 
 import numpy as np
 
+from odin_fc.executor.playback import relative_state
 from odin_fc.model import VehicleParams, controllability, default_params
 from odin_fc.model.params import N_STATES, FloatArray
 from odin_fc.plan import Plan
@@ -42,16 +43,7 @@ def relative_to(anchor: FloatArray, state: FloatArray) -> FloatArray:
     The same rule as the vehicle's ``odin_fc.executor.playback.relative_state``: position shifted
     and turned by −ψ_anchor, yaw relative, everything else unchanged.
     """
-    anchor = np.asarray(anchor, dtype=float)
-    state = np.asarray(state, dtype=float)
-    c, s = math.cos(anchor[5]), math.sin(anchor[5])
-    d = state[0:3] - anchor[0:3]
-    out = state.copy()
-    out[0] = c * d[0] + s * d[1]
-    out[1] = -s * d[0] + c * d[1]
-    out[2] = d[2]
-    out[5] = (state[5] - anchor[5] + math.pi) % (2 * math.pi) - math.pi
-    return out
+    return relative_state(anchor, state)
 
 
 def replan_frame(current: FloatArray, target: FloatArray) -> tuple[FloatArray, FloatArray]:

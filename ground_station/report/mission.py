@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
+from odin_fc.executor.playback import relative_state
 from odin_fc.model.params import N_THRUSTERS, FloatArray, VehicleParams, default_params
 from odin_fc.plan import Plan
 
@@ -55,15 +56,8 @@ def to_plan_frame(states: FloatArray, start: FloatArray) -> FloatArray:
     Positions are shifted to the start point and turned by the start heading, yaw is taken
     relative to the start heading; roll and pitch stay absolute (the dive levels the vehicle).
     """
-    out = np.array(states, dtype=float, copy=True)
-    c, s = np.cos(start[5]), np.sin(start[5])
-    dx = states[:, 0] - start[0]
-    dy = states[:, 1] - start[1]
-    out[:, 0] = c * dx + s * dy
-    out[:, 1] = -s * dx + c * dy
-    out[:, 2] = states[:, 2] - start[2]
-    out[:, 5] = np.angle(np.exp(1j * (states[:, 5] - start[5])))
-    return out
+    # The vehicle's own definition of the plan frame, applied row by row.
+    return np.array([relative_state(start, row) for row in np.asarray(states, dtype=float)])
 
 
 def planned_consumption_curve(plan: Plan, times: FloatArray, params: VehicleParams) -> FloatArray:
