@@ -28,6 +28,7 @@ from typing import Any
 
 from rich.table import Table
 
+from ground_station.mission.replan import DEFAULT_REPLANNER
 from odin_fc.plan import Plan, load_plan
 from sim_bridge.faults import FaultEvent, FaultSpec
 
@@ -63,7 +64,7 @@ class CampaignSettings:
 
     plan_path: str
     out: str
-    replanner: str = "rollout"
+    replanner: str = DEFAULT_REPLANNER
     frame_drop: float = 0.0
     tolerance: float = 0.5
     seed: int = 0

@@ -41,7 +41,7 @@ class EscConfig:
 
     time_constant: float = 0.1  # s, first-order lag from setpoint to thrust
     timeout: float = 0.2  # s without a valid command -> zero thrust
-    status_rate: float = 25.0  # Hz, status frames per ESC (>= 20 Hz)
+    status_rate: float = 50.0  # Hz, status frames per ESC (>= 20 Hz); 50: see docs/fault-recovery.md
     rpm_per_sqrt_newton: float = 700.0  # nominal rpm = k·sign(γ)·sqrt(|γ|)
     mismatch_abs: float = 0.25  # N
     mismatch_rel: float = 0.10  # fraction of the expected thrust

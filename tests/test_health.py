@@ -45,8 +45,12 @@ class Run:
 
 
 def fly(seconds: float, faults: list[tuple[float, int, FaultSpec]] = (), drop: float = 0.0, seed: int = 0,
-        command=mission_like_command, params: Parameters | None = None) -> Run:
-    esc = EscBank(P, EscConfig(), PERIOD, SUB)
+        command=mission_like_command, params: Parameters | None = None,
+        lose_status: tuple[int, float, float] | None = None) -> Run:
+    """Fly the rig; ``lose_status`` = (thruster, t0, t1) loses that ESC's status frames in [t0, t1)."""
+    config = EscConfig()
+    esc = EscBank(P, config, PERIOD, SUB)
+    status_every = round(1.0 / (PERIOD * config.status_rate))
     inj = FaultInjector()
     for t, thruster, spec in faults:
         inj.schedule(t, thruster, spec)
@@ -57,13 +61,17 @@ def fly(seconds: float, faults: list[tuple[float, int, FaultSpec]] = (), drop: f
     for k in range(round(seconds / PERIOD)):
         t = k * PERIOD
         fa = inj.update(t)
-        if k % 2 == 0:
+        if k % status_every == 0:
             for frame in esc.status_frames(t, fa):
                 run.frames += 1
                 if drop and rng.random() < drop:
                     run.dropped += 1
                     continue
                 name, sig = decode(frame)
+                if lose_status and thruster_of(name) == lose_status[0] and \
+                        lose_status[1] <= t < lose_status[2]:
+                    run.dropped += 1
+                    continue
                 mon.observe_status(ThrusterStatus(now_rx, thruster_of(name), sig["Thrust"], sig["Rpm"],
                                                   sig["Current"], sig["Temperature"],
                                                   int(sig["FaultFlags"]), int(sig["Counter"])))
@@ -113,8 +121,21 @@ def test_dead_and_silent_latency_with_5_percent_frame_loss(seed):
               seed=seed)
     assert set(run.detections) == {2, 7}
     assert latency(run, 7) <= 0.2
-    # A lost status frame costs one status period (40 ms): at most one lost in the streak here.
-    assert latency(run, 2) <= 0.2 + 0.04
+    # A lost status frame costs one status period (20 ms): at most one lost in the streak here.
+    assert latency(run, 2) <= 0.2 + 0.02
+
+
+def test_status_rate_and_silence_threshold_tolerate_six_lost_frames_in_a_row():
+    """50 Hz status and HLTH_SILENT_S = 0.15 s: six consecutive lost frames of one ESC (p⁶ at 5 %
+    loss) are not a failure; the false-silence rate is then ≈ p⁷ · 400 frames/s (docs/fault-recovery.md)."""
+    assert EscConfig().status_rate == 50.0
+    period = 1.0 / EscConfig().status_rate
+    six = fly(8.0, lose_status=(4, 5.0, 5.0 + 6 * period - 1e-9))
+    assert six.dropped == 6
+    assert six.detections == {}
+    nine = fly(8.0, lose_status=(4, 5.0, 5.0 + 9 * period - 1e-9))
+    assert set(nine.detections) == {4}
+    assert nine.detections[4][1] == FaultKind.SILENT
 
 
 def test_stuck_and_weak_thrusters_are_detected_with_their_kind():
@@ -142,7 +163,7 @@ def test_output_frozen_at_its_value_during_a_junction_is_detected():
 
 def test_stuck_rule_alone_catches_a_flat_output():
     params = Parameters()
-    for name, value in (("HLTH_THR_ABS", 20.0), ("HLTH_CUR_ABS", 20.0), ("HLTH_FLAG_N", 50)):
+    for name, value in (("HLTH_THR_ABS", 20.0), ("HLTH_CUR_ABS", 20.0), ("HLTH_FLAG_N", 100)):
         params.set(name, value)  # switch the other rules off: only the flat-output rule remains
     run = fly(16.0, [(FAULT_AT, 2, FaultSpec.stuck(-1.0))], params=params, command=junction_command)
     assert run.detections[2][1] == FaultKind.STUCK and "stuck" in run.detections[2][2]

@@ -51,8 +51,9 @@ def test_replan_frame_zeroes_position_and_heading_but_keeps_motion():
     assert xt[5] == pytest.approx(-0.6)
 
 
-def test_rollout_replan_from_a_moving_state_reaches_the_target_without_the_failed_thruster():
-    result = replan(RolloutReplanner(), moving_state(), TARGET, (6,))
+@pytest.mark.parametrize("replanner", [StppReplanner, RolloutReplanner], ids=["stpp", "rollout"])
+def test_replan_from_a_moving_state_reaches_the_target_without_the_failed_thruster(replanner):
+    result = replan(replanner(), moving_state(), TARGET, (6,))
     plan = result.plan
     assert plan.failed == (6,) and np.all(plan.knot_thrusts[:, 5] == 0.0)
     # Independent check: re-simulate the plan (finer step) from its x0, then map into the mission frame.
@@ -60,6 +61,20 @@ def test_rollout_replan_from_a_moving_state_reaches_the_target_without_the_faile
     end = to_mission_frame(moving_state(), states[-1:])[0]
     assert np.linalg.norm(end[0:3] - TARGET[0:3]) < 0.1
     assert abs(math.remainder(end[5], 2 * math.pi)) < math.radians(2.0)
+
+
+def test_stpp_replan_is_an_stpp_plan_of_minimum_time_from_the_state():
+    """p = 2: three constant arcs and two linear junctions of the vehicle's junction length."""
+    plan = replan(StppReplanner(), moving_state(), TARGET, (3,)).plan
+    assert plan.criterion == "stpp-min-time" and plan.p == 2
+    t, g = plan.knot_times, plan.knot_thrusts
+    assert len(t) == 6
+    for j in range(3):  # each arc: two equal knots
+        assert np.array_equal(g[2 * j], g[2 * j + 1])
+    junctions = np.diff(t)[1::2]
+    assert junctions == pytest.approx([default_params().junction_duration] * 2, abs=1e-6)
+    # not from rest: x0 carries the vehicle's velocity (in the replan frame)
+    assert plan.x0[6] == pytest.approx(moving_state()[6])
 
 
 def test_replan_refuses_an_uncontrollable_set_before_solving():
@@ -76,6 +91,18 @@ def test_stpp_replanner_reports_a_planner_failure_as_replan_error(monkeypatch):
     monkeypatch.setattr(planner, "solve", fail)
     with pytest.raises(ReplanError, match="stpp replanner: no plan for stpp-min-time"):
         StppReplanner().make(np.zeros(12), TARGET, (6,))
+
+
+def test_stpp_falls_back_to_the_rollout_and_says_why(monkeypatch):
+    from ground_station.mission.replan import make_replanner
+
+    def fail(self, x0, xT, failed):
+        raise ReplanError("stpp replanner: no verified plan (test)")
+
+    monkeypatch.setattr(StppReplanner, "make", fail)
+    result = replan(make_replanner("stpp"), moving_state(), TARGET, (6,))
+    assert result.method.startswith("rollout (fallback: stpp replanner: no verified plan (test))")
+    assert np.all(result.plan.knot_thrusts[:, 5] == 0.0)
 
 
 def _msg(kind: str, **fields):
@@ -130,13 +157,11 @@ def test_telemetry_sends_odometry_in_the_mission_frame():
 
 
 @pytest.fixture(scope="module")
-def mission_plan(tmp_path_factory):
-    from ground_station.mission.rollout import RolloutPlanner
-    from odin_fc.plan import save_plan
+def mission_plan():
+    """The committed STPP_2 minimum-consumption plan to (5, 4, 1) (cT = 2)."""
+    from pathlib import Path
 
-    path = tmp_path_factory.mktemp("plans") / "to_5_4_1.json"
-    save_plan(RolloutPlanner(default_params()).plan(np.zeros(12), TARGET, ()), path)
-    return path
+    return Path(__file__).resolve().parents[1] / "plans" / "stpp2-ct2.json"
 
 
 def _run_mission(tmp_path, monkeypatch, plan_path, faults: list[str]):
@@ -161,6 +186,7 @@ def test_mid_mission_single_failure_is_recovered_and_reaches_the_target(tmp_path
     assert [d["thruster"] for d in det] == [6] and 0 < det[0]["latency_s"] <= 0.2
     seg = s["recovery"]["replanned_segments"]
     assert len(seg) == 1 and seg[0]["failed"] == [6] and seg[0]["end_s"] is not None
+    assert [r["method"] for r in s["recoveries"]] == ["stpp"]
     assert (tmp_path / "run" / "report" / "pose_replan1.png").exists()
 
 

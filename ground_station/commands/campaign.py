@@ -27,7 +27,8 @@ from ground_station.campaign import (
     summary_table,
     write_summary,
 )
-from ground_station.mission.replan import REPLANNERS
+from ground_station.mission.replan import DEFAULT_REPLANNER, REPLANNERS
+from odin_fc.model import default_params
 from odin_fc.plan import PlanError, load_plan, save_plan
 
 
@@ -40,7 +41,8 @@ def register(sub: Any) -> None:
                     "failsafes, and writes campaign.json/.csv/.md with detection latency, outcome, final "
                     "position error and consumption. Exit status 0 when every case ended safe.")
     p.add_argument("--plan", type=Path, default=None,
-                   help="mission plan (default: a guidance-rollout plan to --target, saved as OUT/plan.json)")
+                   help="mission plan (default: the STPP_2 minimum-consumption plan, cT = 2, from rest to "
+                        "--target, planned now and saved as OUT/plan.json)")
     p.add_argument("--target", default="5,4,1", help="x,y,z of the default plan's target (default 5,4,1)")
     p.add_argument("--out", type=Path, default=Path("runs/campaign"), help="output folder")
     p.add_argument("--at", default=",".join(f"{f:g}" for f in DEFAULT_FRACTIONS), metavar="FRACTIONS",
@@ -48,7 +50,8 @@ def register(sub: Any) -> None:
     p.add_argument("--singles", default="1,2,3,4,5,6,7,8", help="thrusters failed one at a time (or none)")
     p.add_argument("--sets", default="2,3;1,2,3", help="';'-separated multi-thruster sets at 50%% (or none)")
     p.add_argument("--kind", choices=("dead", "silent"), default="dead", help="fault kind (default dead)")
-    p.add_argument("--replanner", choices=REPLANNERS, default="rollout", help="replanner (default rollout)")
+    p.add_argument("--replanner", choices=REPLANNERS, default=DEFAULT_REPLANNER,
+                   help=f"replanner (default {DEFAULT_REPLANNER})")
     p.add_argument("--frame-drop", type=float, default=0.0, metavar="P", help="CAN frame loss (default 0)")
     p.add_argument("--tolerance", type=float, default=0.5, help="target tolerance, m (default 0.5)")
     p.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")
@@ -74,7 +77,8 @@ def _plan(args: argparse.Namespace) -> Path:
     if args.plan is not None:
         load_plan(args.plan)  # validated here, so a bad file is one message, not 26 failed runs
         return args.plan
-    from ground_station.mission.rollout import RolloutPlanner
+    from ground_station.planner import PlanningError, PlanRequest, solve
+    from ground_station.planner_io import plan_from_result
 
     try:
         xyz = [float(v) for v in args.target.split(",")]
@@ -86,7 +90,13 @@ def _plan(args: argparse.Namespace) -> Path:
     target[:3] = xyz
     path = args.out / "plan.json"
     args.out.mkdir(parents=True, exist_ok=True)
-    save_plan(RolloutPlanner().plan(np.zeros(12), target, (), note="campaign mission plan (rollout)"), path)
+    request = PlanRequest(criterion="stpp-min-consumption", x0=np.zeros(12), xT=target, c_t=2.0, p=2)
+    try:
+        result = solve(request)
+        plan = plan_from_result(result, default_params(), note="campaign mission plan: STPP_2, cT = 2")
+    except (PlanningError, PlanError) as exc:
+        raise CampaignError(f"--target {args.target}: no mission plan ({exc})") from None
+    save_plan(plan, path)
     return path
 
 
@@ -100,7 +110,9 @@ def _run(args: argparse.Namespace) -> int:
         if args.workers < 1:
             raise CampaignError(f"--workers: must be >= 1, got {args.workers}")
         fractions, sets, singles = parse_fractions(args.at), parse_sets(args.sets), _singles(args.singles)
-        plan_path = _plan(args)
+        what = "planning the mission (STPP_2, cT = 2)" if args.plan is None else "reading the plan"
+        with console.status(what):
+            plan_path = _plan(args)
         plan = load_plan(plan_path)
     except (CampaignError, PlanError, OSError) as exc:
         console.print(f"[red]odin-gs campaign: {exc}[/red]")

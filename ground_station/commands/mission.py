@@ -13,7 +13,7 @@ from rich.live import Live
 from rich.table import Table
 
 from ground_station.mission.monitor import TelemetryMonitor, mode_name
-from ground_station.mission.replan import REPLANNERS
+from ground_station.mission.replan import DEFAULT_REPLANNER, REPLANNERS
 from ground_station.mission.runner import EXIT_BAD_INPUT, MissionOptions, MissionRunner, default_run_folder
 from odin_fc.plan import PlanError, load_plan
 from odin_fc.protocol.mavlink.signing import key_from_passphrase
@@ -75,17 +75,16 @@ def register(sub: Any) -> None:
     run.add_argument("--can", default="virtual:odin", help="CAN bus spec (default virtual:odin)")
     run.add_argument("--end-hold", type=float, default=5.0,
                      help="seconds recorded after plan end (default 5)")
-    run.add_argument("--replanner", choices=REPLANNERS, default="rollout",
-                     help="after a thruster failure, replan with the fast guidance rollout (default) or "
-                          "the STPP planner (optimal, slower)")
+    run.add_argument("--replanner", choices=REPLANNERS, default=DEFAULT_REPLANNER,
+                     help="after a thruster failure, replan with the STPP planner (default: minimum time, "
+                          "multiple shooting, 1-4 s) or the guidance rollout (not optimal)")
     run.add_argument("--frame-drop", type=_probability, default=0.0, metavar="P",
                      help="simulated CAN frame loss probability (default 0)")
     run.add_argument("--tolerance", type=_speedup, default=0.5, metavar="M",
                      help="final position error (m, truth) that counts as reaching the target (default 0.5)")
     run.add_argument("--replan-timeout", type=_speedup, default=None, metavar="S",
                      help="vehicle FS_REPLAN_S: seconds of vehicle time the vehicle holds for a new plan "
-                          "before its failsafe (default: the vehicle's, 120 s; SITL runs 6-10x real time, so "
-                          "--replanner stpp needs more)")
+                          "before its failsafe (default: the vehicle's, 120 s)")
     run.set_defaults(func=_run)
 
 

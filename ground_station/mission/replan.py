@@ -9,11 +9,12 @@ position and heading zeroed (roll, pitch, body velocities and rates kept: not fr
 
 Replanners (one interface, :class:`Replanner`):
 
-- ``rollout`` (:class:`RolloutReplanner`, default): guidance law flown on the model, under a
-  second on an idle core (ground_station/mission/rollout.py);
-- ``stpp`` (:class:`StppReplanner`): the STPP planner (``ground_station.planner``), minimum time
-  with p switchings from that state, the failed thrusters at zero. Optimal, but a solve takes
-  tens of seconds on the development machine: over the 5 s target.
+- ``stpp`` (:class:`StppReplanner`, default): the STPP planner (``ground_station.planner``),
+  minimum time with p switchings from that state, the failed thrusters at zero, on the RK4
+  multiple-shooting grid with a wall-time budget (1–4 s a replan on the development machine;
+  the paper's collocation grid takes 3–6 s with outliers of minutes);
+- ``rollout`` (:class:`RolloutReplanner`): a guidance law flown on the model
+  (ground_station/mission/rollout.py), not optimal; kept as an alternative.
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ from odin_fc.model import VehicleParams, controllability, default_params
 from odin_fc.model.params import N_STATES, FloatArray
 from odin_fc.plan import Plan
 
-REPLANNERS = ("rollout", "stpp")
+REPLANNERS = ("stpp", "rollout")
+DEFAULT_REPLANNER = "stpp"
 
 
 class ReplanError(RuntimeError):
@@ -81,6 +83,10 @@ class Replanner(Protocol):
 
     name: str
 
+    def prepare(self) -> None:
+        """Do the one-off set-up (building, compiling) now, so the first replan is fast."""
+        ...
+
     def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...]) -> Plan:
         """The new plan; :class:`ReplanError` when there is none."""
         ...
@@ -96,6 +102,9 @@ class RolloutReplanner:
 
         self._planner = RolloutPlanner(params)
 
+    def prepare(self) -> None:
+        """Nothing to prepare: the rollout needs no set-up."""
+
     def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...]) -> Plan:
         """Rollout plan; a guidance failure becomes a :class:`ReplanError`."""
         from ground_station.mission.rollout import RolloutError
@@ -107,16 +116,27 @@ class RolloutReplanner:
 
 
 class StppReplanner:
-    """STPP_p minimum time from the current state (the paper's planner)."""
+    """STPP_p minimum time from the current state (the paper's planner, shooting grid)."""
 
     name = "stpp"
 
-    def __init__(self, params: VehicleParams | None = None, p: int = 2) -> None:
+    #: Wall seconds after which no new multi-start begins once one start has converged.
+    BUDGET = 2.0  # the issue's target is 5 s for replan + upload
+
+    def __init__(self, params: VehicleParams | None = None, p: int = 2, n_starts: int = 4) -> None:
         self.params = params or default_params()
         self.p = p
+        self.n_starts = n_starts
+
+    def prepare(self) -> None:
+        """Build and compile the shooting NLP's blocks (≈ 7 s the first time on a machine)."""
+        from ground_station.planner.stpp import replan_grid, stpp_problem
+
+        junction = self.params.junction_duration
+        stpp_problem(self.params, self.p, junction, "time", replan_grid(8.0, junction))
 
     def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...]) -> Plan:
-        """Solve ``stpp-min-time`` and convert the result into a plan."""
+        """Solve ``stpp-min-time`` (shooting) and convert the result into a plan."""
         try:
             from ground_station.planner import PlanningError, PlanRequest, solve
         except ImportError as exc:  # the planner package is optional at runtime
@@ -125,20 +145,58 @@ class StppReplanner:
         from odin_fc.plan import PlanError
 
         request = PlanRequest(criterion="stpp-min-time", x0=np.asarray(x0, dtype=float),
-                              xT=np.asarray(xT, dtype=float), failed=tuple(failed), p=self.p)
+                              xT=np.asarray(xT, dtype=float), failed=tuple(failed), p=self.p,
+                              transcription="shooting", n_starts=self.n_starts, budget=self.BUDGET)
         try:
             result = solve(request, self.params)
+        except PlanningError as exc:
+            raise ReplanError(f"stpp replanner: {exc}") from None
+        if not result.success:
+            raise ReplanError(f"stpp replanner: no verified plan ({result.status})")
+        try:
             return plan_from_result(result, self.params, note=f"replan (stpp) without {list(failed)}")
-        except (PlanningError, PlanError) as exc:
+        except PlanError as exc:
             raise ReplanError(f"stpp replanner: {exc}") from None
 
 
+class FallbackReplanner:
+    """The primary replanner, and the secondary one when the primary finds no plan.
+
+    A vehicle in FAULT_HOLD is better served by a non-optimal plan now than by none: the
+    secondary's plan is used and the primary's reason is kept in ``last_method``.
+    """
+
+    def __init__(self, primary: Replanner, secondary: Replanner) -> None:
+        self.primary, self.secondary = primary, secondary
+        self.name = primary.name
+        self.last_method = primary.name
+
+    def prepare(self) -> None:
+        """Prepare both."""
+        self.primary.prepare()
+        self.secondary.prepare()
+
+    def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...]) -> Plan:
+        """The primary's plan, else the secondary's; ReplanError only when both fail."""
+        try:
+            plan = self.primary.make(x0, xT, failed)
+            self.last_method = self.primary.name
+            return plan
+        except ReplanError as first:
+            try:
+                plan = self.secondary.make(x0, xT, failed)
+            except ReplanError as second:
+                raise ReplanError(f"{first}; then {second}") from None
+            self.last_method = f"{self.secondary.name} (fallback: {first})"
+            return plan
+
+
 def make_replanner(name: str, params: VehicleParams | None = None) -> Replanner:
-    """The replanner called ``name`` (one of :data:`REPLANNERS`)."""
+    """The replanner called ``name`` (one of :data:`REPLANNERS`); ``stpp`` falls back to the rollout."""
     if name == "rollout":
         return RolloutReplanner(params)
     if name == "stpp":
-        return StppReplanner(params)
+        return FallbackReplanner(StppReplanner(params), RolloutReplanner(params))
     raise ValueError(f"replanner: '{name}' is not one of {', '.join(REPLANNERS)}")
 
 
@@ -155,5 +213,6 @@ def replan(replanner: Replanner, state: FloatArray, target: FloatArray, failed: 
     x0, xT = replan_frame(state, target)
     t0 = time.perf_counter()
     plan = replanner.make(x0, xT, tuple(sorted(failed)))
-    return Replan(plan, replanner.name, time.perf_counter() - t0, np.asarray(state, dtype=float),
+    method = getattr(replanner, "last_method", replanner.name)
+    return Replan(plan, method, time.perf_counter() - t0, np.asarray(state, dtype=float),
                   tuple(sorted(failed)))

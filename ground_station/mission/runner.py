@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,7 +32,7 @@ from ground_station.link.operations import (
 from ground_station.link.transfer import PlanRejectedError, upload_plan
 from ground_station.mission.monitor import TelemetryMonitor
 from ground_station.mission.recovery import Recovery, RecoveryRecord
-from ground_station.mission.replan import Replanner, make_replanner
+from ground_station.mission.replan import DEFAULT_REPLANNER, Replanner, make_replanner
 from ground_station.mission.vehicle_process import VehicleProcess, VehicleProcessConfig
 from ground_station.report import MissionRecord, write_report
 from ground_station.report.recovery import RecoveryInfo, ReplanSegment, fault_onsets
@@ -71,7 +72,7 @@ class MissionOptions:
     end_hold: float = 5.0  # vehicle s to keep recording after plan end
     dive_timeout: float = 120.0  # vehicle s from start to playback at most
     heartbeat_timeout: float = 60.0  # wall s for the vehicle to come up
-    replanner: str = "rollout"  # after a thruster failure: "rollout" (fast) or "stpp" (the planner)
+    replanner: str = DEFAULT_REPLANNER  # after a thruster failure: "stpp" (the planner) or "rollout"
     frame_drop: float = 0.0  # CAN frame loss probability in the simulator
     target_tolerance: float = 0.5  # m: final position error (truth) within this = target reached
     # Vehicle parameters set over MAVLink before arming (e.g. FS_REPLAN_S for a slow replanner).
@@ -122,7 +123,21 @@ class MissionRunner:
         self.injected: list[tuple[float, int, str]] = []
         self.recoveries: list[RecoveryRecord] = []
         self._replanner: Replanner | None = None
+        self._prepared: threading.Thread | None = None
         self.status = "starting the SITL vehicle"
+
+    def _prepare_replanner(self) -> None:
+        """Build the replanner while the vehicle dives: a failure then costs only the solve."""
+        self._replanner = make_replanner(self.options.replanner)
+
+        def work() -> None:
+            try:
+                assert self._replanner is not None
+                self._replanner.prepare()
+            except Exception:  # a failed preparation is retried, and reported, by the replan itself
+                pass
+        self._prepared = threading.Thread(target=work, name="replanner-prepare", daemon=True)
+        self._prepared.start()
 
     def run(self) -> MissionOutcome:
         """Fly the mission and write the run folder; never raises for a mission that went wrong."""
@@ -132,6 +147,7 @@ class MissionRunner:
         vcfg = VehicleProcessConfig(out=opts.out / "vehicle", speedup=opts.speedup, seed=opts.seed,
                                     can=opts.can, fc=opts.fc, extra_args=extra)
         outcome, code = "failed", EXIT_FAILED
+        self._prepare_replanner()
         vehicle = VehicleProcess(vcfg).start()
         try:
             with GroundConnection(vcfg.vehicle_url, signing_key=opts.signing_key,
@@ -287,6 +303,8 @@ class MissionRunner:
         self._set_status("FAULT_HOLD: replanning")
         if self._replanner is None:
             self._replanner = make_replanner(opts.replanner)
+        if self._prepared is not None:
+            self._prepared.join()  # normally long done: it started with the mission
         recovery = Recovery(gc, self.monitor, self._replanner, opts.plan.xT,
                             tuple(opts.plan.failed), lambda s: self._pump(gc, s), status=self._set_status)
         rec = recovery.run(hold_time)

@@ -12,7 +12,7 @@ from ground_station.planner import verify
 from ground_station.planner.errors import PlanningError
 from ground_station.planner.solver import Progress
 from ground_station.planner.transcription import PITCH_LIMIT
-from ground_station.planner.types import CRITERIA, PlanRequest, PlanResult
+from ground_station.planner.types import CRITERIA, TRANSCRIPTIONS, PlanRequest, PlanResult
 from odin_fc.model import (
     N_STATES,
     VehicleModel,
@@ -59,6 +59,16 @@ def validate(request: PlanRequest, params: VehicleParams) -> tuple[np.ndarray, n
             raise PlanningError(f"p (number of switching times) must be an integer ≥ 0, got {request.p!r}")
         if request.junction is not None and not (np.isfinite(request.junction) and request.junction > 0):
             raise PlanningError(f"junction must be a positive number of seconds, got {request.junction!r}")
+        if request.transcription not in TRANSCRIPTIONS:
+            raise PlanningError(f"transcription {request.transcription!r}: expected one of "
+                                f"{', '.join(TRANSCRIPTIONS)}")
+        if request.n_starts is not None and (not isinstance(request.n_starts, int | np.integer)
+                                             or request.n_starts < 1):
+            raise PlanningError(f"n_starts must be an integer ≥ 1, got {request.n_starts!r}")
+        if request.budget is not None and not (np.isfinite(request.budget) and request.budget > 0):
+            raise PlanningError(f"budget must be a positive number of seconds, got {request.budget!r}")
+    elif request.transcription != "collocation":
+        raise PlanningError(f"transcription {request.transcription!r} exists only for the STPP criteria")
     if request.criterion.endswith("min-consumption"):
         if request.c_t is None:
             raise PlanningError(f"{request.criterion} needs c_t (T = c_t · {params.tmin_reference} s)")
@@ -94,7 +104,7 @@ def solve(request: PlanRequest, params: VehicleParams | None = None,
     t0 = time.perf_counter()
     stages: list[dict] = []
     if request.criterion.startswith("stpp"):
-        plan = stpp_mod.plan(params, request, x0, xT, lo, hi, progress, stages)
+        plan = stpp_mod.solve_request(params, request, x0, xT, lo, hi, progress, stages)
     else:
         plan = _full(params, request, x0, xT, lo, hi, progress, stages)
     model = VehicleModel(params)

@@ -129,11 +129,15 @@ class BlockNLP:
     def _local(w: ca.MX, grp: _Group) -> ca.MX:
         return ca.reshape(w[grp.idx.ravel().tolist()], grp.idx.shape[1], grp.m)
 
-    def compile(self) -> str:
-        """Replace every group's functions by compiled ones (see :mod:`codegen`); returns a note."""
+    def compile(self, signature: tuple | None = None) -> str:
+        """Replace every group's functions by compiled ones (see :mod:`codegen`); returns a note.
+
+        ``signature``: a key that determines the group functions completely (not their instance
+        counts); a second NLP with the same signature reuses the loaded library at once.
+        """
         groups = self.constraints + self.objectives
         fns = [f for g in groups for f in (g.f_val, g.f_jac, g.f_hess)]
-        new, note = codegen.compiled(fns)
+        new, note = codegen.compiled(fns, signature)
         for i, g in enumerate(groups):
             g.fast = (new[3 * i], new[3 * i + 1], new[3 * i + 2])
         self.compile_note = note

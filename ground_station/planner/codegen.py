@@ -17,8 +17,14 @@ from pathlib import Path
 
 import casadi as ca
 
+#: Sources above this many characters are compiled with -O0: the RK4 shooting blocks (2.5 MB of C)
+#: take 31 s at -O1 and 6 s at -O0 on the development machine and run 2× slower at -O0, still 6×
+#: faster than CasADi's virtual machine (measured on the arc Hessian: 290 / 45 / 22 µs a call).
+LARGE_SOURCE = 1_500_000
+
 _LOADED: dict[str, list[ca.Function]] = {}
 _FAILED: set[str] = set()
+_BY_SIGNATURE: dict[tuple, list[ca.Function]] = {}
 
 
 def cache_dir() -> Path:
@@ -34,13 +40,17 @@ def enabled() -> bool:
     return shutil.which(os.environ.get("CC", "gcc")) is not None
 
 
-def compiled(functions: list[ca.Function]) -> tuple[list[ca.Function], str]:
+def compiled(functions: list[ca.Function], signature: tuple | None = None) -> tuple[list[ca.Function], str]:
     """Compiled equivalents of ``functions`` (same names and signatures), and a note.
 
-    Returns the originals with a note saying why when compilation is off or fails.
+    Returns the originals with a note saying why when compilation is off or fails. With a
+    ``signature`` that fully determines the functions, a second call in the same process skips
+    generating the C source (≈0.5 s for the RK4 shooting blocks).
     """
     if not enabled():
         return functions, "interpreted (no C compiler or ODIN_PLANNER_JIT=0)"
+    if signature is not None and signature in _BY_SIGNATURE:
+        return _BY_SIGNATURE[signature], "compiled (cached in process)"
     with tempfile.TemporaryDirectory() as tmp:
         gen = ca.CodeGenerator("odin_blocks.c", {"with_header": False})
         for fn in functions:
@@ -49,6 +59,8 @@ def compiled(functions: list[ca.Function]) -> tuple[list[ca.Function], str]:
         source = Path(tmp, "odin_blocks.c").read_text()
     key = hashlib.sha256(source.encode()).hexdigest()[:20]
     if key in _LOADED:
+        if signature is not None:
+            _BY_SIGNATURE[signature] = _LOADED[key]
         return _LOADED[key], "compiled (cached in process)"
     if key in _FAILED:
         return functions, "interpreted (compilation failed earlier)"
@@ -62,7 +74,8 @@ def compiled(functions: list[ca.Function]) -> tuple[list[ca.Function], str]:
                 src.write_text(source)
                 out = Path(tmp, "blocks.so")
                 cc = os.environ.get("CC", "gcc")
-                subprocess.run([cc, "-shared", "-fPIC", "-O1", "-o", str(out), str(src)], check=True,
+                opt = "-O1" if len(source) <= LARGE_SOURCE else "-O0"
+                subprocess.run([cc, "-shared", "-fPIC", opt, "-o", str(out), str(src)], check=True,
                                capture_output=True, timeout=300)
                 os.replace(out, lib)
             note = "compiled (new library)"
@@ -71,4 +84,6 @@ def compiled(functions: list[ca.Function]) -> tuple[list[ca.Function], str]:
         _FAILED.add(key)
         return functions, f"interpreted (compilation failed: {str(exc).splitlines()[0][:120]})"
     _LOADED[key] = loaded
+    if signature is not None:
+        _BY_SIGNATURE[signature] = loaded
     return loaded, note

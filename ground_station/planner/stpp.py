@@ -1,10 +1,21 @@
 """STPP_p: p switching times, p+1 constant-thrust arcs joined by linear junctions of fixed length δ.
 
-Decision variables: the states at every RK2 node, the arc levels γ⁽ʲ⁾ (split into γ⁻ and γ⁺ for
-the consumption criterion) and the arc durations ξ_j ≥ 0, with Σ ξ_j + p·δ = T. Arc j is
-integrated with ``ARC_STEPS`` RK2 steps of h = ξ_j / ARC_STEPS, each junction with
-``JUNCTION_STEPS`` steps of δ / JUNCTION_STEPS with the thrust interpolated linearly inside the
-step (RK2 stages at the step start and midpoint).
+Decision variables: the states at the nodes of a :class:`StppGrid`, the arc levels γ⁽ʲ⁾ (split
+into γ⁻ and γ⁺ for the consumption criterion) and the arc durations ξ_j ≥ 0, with
+Σ ξ_j + p·δ = T. Arc j has ``arc_nodes`` intervals of ξ_j / arc_nodes, each junction
+``junction_nodes`` intervals of δ / junction_nodes; each interval is integrated with
+``substeps`` explicit steps (RK2 or RK4) inside its constraint, the thrust interpolated linearly
+in time inside a junction.
+
+Two grids are used (the NLP code is the same):
+
+- :data:`REFERENCE_GRID`, the paper's transcription: an RK2 step per interval, 60 intervals an
+  arc. Every node state is a variable, so each arc's level and duration touch ~60 constraints:
+  dense columns, ~40 ms an IPOPT iteration for p = 2, and now and then a start that stalls.
+- :func:`replan_grid`, multiple shooting: few intervals an arc, each integrated with 4 RK4
+  steps. A few hundred variables, a fast and robust solve: what the in-mission replanner uses.
+  RK4 at h ≤ :data:`MAX_SUBSTEP` is more accurate than the reference RK2 grid; both are checked
+  by the same independent fine re-simulation.
 
 Consumption: an arc costs ξ_j Σ Amps(γ⁽ʲ⁾) exactly. A junction is costed in the NLP as the ramp of
 the split parts, δ/2 Σ (Amps(γ⁽ʲ⁾) + Amps(γ⁽ʲ⁺¹⁾)): exact unless a thruster changes sign inside
@@ -15,6 +26,8 @@ reported consumption is always the exact integral of the executed piecewise-line
 from __future__ import annotations
 
 import multiprocessing as mp
+import time
+from dataclasses import dataclass
 from functools import lru_cache
 
 import casadi as ca
@@ -31,31 +44,69 @@ from ground_station.planner.types import PlanRequest
 from odin_fc.model import N_STATES, N_THRUSTERS, VehicleModel, VehicleParams, dynamics_function
 
 NX, NU = N_STATES, N_THRUSTERS
-ARC_STEPS = 60
-JUNCTION_STEPS = 8
 N_STARTS = 4
 T_MAX = 600.0
+#: Longest integration step of a shooting grid (s): RK4 on ODIN's dynamics is accurate and
+#: stable well beyond it (fastest eigenvalues ≈ −5 s⁻¹ at mission speeds).
+MAX_SUBSTEP = 0.35
+#: Node bounds of a shooting grid on |body velocity| (m/s) and |body rate| (rad/s): far above
+#: what ODIN reaches under its thrust limits (min-time plans peak at 0.33 m/s and 1 rad/s), they
+#: keep a wild iterate inside the RK4 stability region (cubic drag stiffens the dynamics fast).
+SHOOTING_SPEED_LIMIT = 0.6
+SHOOTING_RATE_LIMIT = 1.2
+
+
+@dataclass(frozen=True)
+class StppGrid:
+    """How STPP arcs and junctions are discretised (see the module doc)."""
+
+    arc_nodes: int = 60
+    junction_nodes: int = 8
+    substeps: int = 1
+    method: str = "rk2"  # or "rk4"
+
+    @property
+    def shooting(self) -> bool:
+        """True for multiple-shooting grids (several steps an interval)."""
+        return not (self.method == "rk2" and self.substeps == 1)
+
+    @property
+    def max_arc(self) -> float:
+        """Longest arc allowed (s): T_MAX on the reference grid, else MAX_SUBSTEP per step."""
+        return MAX_SUBSTEP * self.arc_nodes * self.substeps if self.shooting else T_MAX
+
+
+#: The paper's transcription (one RK2 step per interval), used for ``odin-gs plan stpp``.
+REFERENCE_GRID = StppGrid()
+
+
+def replan_grid(longest_arc: float, junction: float, substeps: int = 1) -> StppGrid:
+    """An RK4 shooting grid whose arcs may last up to ``longest_arc`` s, every step ≤ MAX_SUBSTEP."""
+    nodes = max(2, int(np.ceil(longest_arc / (MAX_SUBSTEP * substeps))))
+    junction_nodes = max(1, int(np.ceil(junction / (MAX_SUBSTEP * substeps))))
+    return StppGrid(arc_nodes=nodes, junction_nodes=junction_nodes, substeps=substeps, method="rk4")
 
 
 class StppLayout:
     """Indices of states, levels and durations in the STPP variable vector."""
 
-    def __init__(self, p: int, split: bool) -> None:
-        self.p, self.split = p, split
+    def __init__(self, p: int, split: bool, grid: StppGrid = REFERENCE_GRID) -> None:
+        self.p, self.split, self.grid = p, split, grid
         self.nu = 2 * NU if split else NU
-        self.n_steps = (p + 1) * ARC_STEPS + p * JUNCTION_STEPS
+        a, jn = grid.arc_nodes, grid.junction_nodes
+        self.n_steps = (p + 1) * a + p * jn
         self.n_nodes = self.n_steps + 1
         self.size = self.n_nodes * NX + (p + 1) * self.nu + (p + 1)
-        # step k belongs to segment seg[k]: arcs 0..p as ("arc", j), junctions ("junction", j)
+        # the intervals of each arc and each junction, in time order
         self.arc_steps: list[np.ndarray] = []
         self.junction_steps: list[np.ndarray] = []
         k = 0
         for j in range(p + 1):
-            self.arc_steps.append(np.arange(k, k + ARC_STEPS))
-            k += ARC_STEPS
+            self.arc_steps.append(np.arange(k, k + a))
+            k += a
             if j < p:
-                self.junction_steps.append(np.arange(k, k + JUNCTION_STEPS))
-                k += JUNCTION_STEPS
+                self.junction_steps.append(np.arange(k, k + jn))
+                k += jn
 
     def x(self, k) -> np.ndarray:
         return (np.asarray(k) * NX)[..., None] + np.arange(NX)
@@ -77,9 +128,9 @@ class StppLayout:
     def node_times(self, xi: np.ndarray, junction: float) -> np.ndarray:
         steps = np.empty(self.n_steps)
         for j, ks in enumerate(self.arc_steps):
-            steps[ks] = xi[j] / ARC_STEPS
+            steps[ks] = xi[j] / self.grid.arc_nodes
         for ks in self.junction_steps:
-            steps[ks] = junction / JUNCTION_STEPS
+            steps[ks] = junction / self.grid.junction_nodes
         return np.concatenate([[0.0], np.cumsum(steps)])
 
 
@@ -87,45 +138,66 @@ def _gamma(u: ca.SX, split: bool) -> ca.SX:
     return u[0:NU] + u[NU:2 * NU] if split else u
 
 
+def _integrate(f: ca.Function, grid: StppGrid, x: ca.SX, thrust, h) -> ca.SX:
+    """``grid.substeps`` explicit steps of h; ``thrust(s)`` is the thrust at fraction s of the interval."""
+    n = grid.substeps
+    for i in range(n):
+        def at(frac: float, i: int = i) -> ca.SX:
+            return thrust((i + frac) / n)
+        if grid.method == "rk2":
+            x = x + h * f(x + 0.5 * h * f(x, at(0.0)), at(0.5))
+        else:
+            k1 = f(x, at(0.0))
+            k2 = f(x + 0.5 * h * k1, at(0.5))
+            k3 = f(x + 0.5 * h * k2, at(0.5))
+            k4 = f(x + h * k3, at(1.0))
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
 @lru_cache(maxsize=16)
-def stpp_problem(params: VehicleParams, p: int, junction: float,
-                 criterion: str) -> tuple[StppLayout, BlockNLP]:
+def stpp_problem(params: VehicleParams, p: int, junction: float, criterion: str,
+                 grid: StppGrid = REFERENCE_GRID) -> tuple[StppLayout, BlockNLP]:
     split = criterion == "consumption"
-    lay = StppLayout(p, split)
+    lay = StppLayout(p, split, grid)
     nu = lay.nu
     nlp = BlockNLP(lay.size)
     f = dynamics_function(params)
 
-    def arc_expr(z: ca.SX, _c: ca.SX) -> ca.SX:
+    def arc_expr(z: ca.SX, c: ca.SX) -> ca.SX:
         x, u, xi, xn = z[0:NX], z[NX:NX + nu], z[NX + nu], z[NX + nu + 1:2 * NX + nu + 1]
         g = _gamma(u, split)
-        h = xi / ARC_STEPS
-        return xn - x - h * f(x + 0.5 * h * f(x, g), g)
+        # c[0] = 1 / (steps an arc), a constant rather than a literal: the compiled library
+        # then serves every node count (one compilation per vehicle, criterion and method)
+        return xn - _integrate(f, grid, x, lambda _s: g, xi * c[0])
 
     rows = []
     for j, ks in enumerate(lay.arc_steps):
         jj = np.full(ks.size, j)
         rows.append(np.hstack([lay.x(ks), lay.level(jj), lay.xi(jj)[:, None], lay.x(ks + 1)]))
     arc_idx = np.vstack(rows)
-    nlp.add_constraints("arc", arc_expr, arc_idx.shape[1], arc_idx)
+    arc_const = np.full((1, arc_idx.shape[0]), 1.0 / (grid.arc_nodes * grid.substeps))
+    nlp.add_constraints("arc", arc_expr, arc_idx.shape[1], arc_idx, arc_const)
 
-    h_j = junction / JUNCTION_STEPS
+    n_j = grid.junction_nodes
+    h_j = junction / (n_j * grid.substeps)
     if p > 0:
         def junction_expr(z: ca.SX, c: ca.SX) -> ca.SX:
             x = z[0:NX]
             ga = _gamma(z[NX:NX + nu], split)
             gb = _gamma(z[NX + nu:NX + 2 * nu], split)
             xn = z[NX + 2 * nu:2 * NX + 2 * nu]
-            g0 = (1 - c[0]) * ga + c[0] * gb
-            g1 = (1 - c[1]) * ga + c[1] * gb
-            return xn - x - h_j * f(x + 0.5 * h_j * f(x, g0), g1)
+
+            def thrust(s: float) -> ca.SX:
+                frac = c[0] + s / n_j  # c[0]: fraction of the junction where the interval starts
+                return (1 - frac) * ga + frac * gb
+            return xn - _integrate(f, grid, x, thrust, h_j)
 
         rows, consts = [], []
         for j, ks in enumerate(lay.junction_steps):
             jj = np.full(ks.size, j)
             rows.append(np.hstack([lay.x(ks), lay.level(jj), lay.level(jj + 1), lay.x(ks + 1)]))
-            i = np.arange(JUNCTION_STEPS)
-            consts.append(np.stack([i / JUNCTION_STEPS, (i + 0.5) / JUNCTION_STEPS]))
+            consts.append((np.arange(n_j) / n_j)[None, :])
         j_idx = np.vstack(rows)
         nlp.add_constraints("junction", junction_expr, j_idx.shape[1], j_idx, np.hstack(consts))
 
@@ -149,7 +221,9 @@ def stpp_problem(params: VehicleParams, p: int, junction: float,
                               2 * nu, np.hstack([lay.level(jk), lay.level(jk + 1)]))
     nlp.add_objective("reg", thrust_regularisation(nu, split), nu + 1,
                       np.hstack([lay.level(jj), lay.xi(jj)[:, None]]))
-    nlp.compile()
+    # everything but the node counts: instance counts do not enter the compiled functions
+    nlp.compile(("stpp", params.sha256, p, junction, criterion, grid.method, grid.substeps,
+                 grid.junction_nodes, grid.shooting))
     return lay, nlp
 
 
@@ -181,6 +255,21 @@ def _guess(lay: StppLayout, model: VehicleModel, x0, xT, duration, junction, sta
     return w
 
 
+def _from_result(lay: StppLayout, result: dict, junction: float) -> np.ndarray:
+    """A variable vector on ``lay`` from an earlier solution (levels, durations, states interpolated)."""
+    xi = np.asarray(result["durations"], dtype=float)
+    w = np.zeros(lay.size)
+    t_nodes = lay.node_times(xi, junction)
+    old_t, old_x = np.asarray(result["times"]), np.asarray(result["states"])
+    w[lay.x(np.arange(lay.n_nodes))] = np.stack([np.interp(t_nodes, old_t, old_x[:, i]) for i in range(NX)],
+                                                axis=1)
+    for j in range(lay.p + 1):
+        level = np.asarray(result["levels"][j], dtype=float)
+        w[lay.level(j)] = np.concatenate([np.minimum(level, 0), np.maximum(level, 0)]) if lay.split else level
+        w[lay.xi(j)] = xi[j]
+    return w
+
+
 _JOB = None
 _WORKER_SOLVER: list = []
 
@@ -193,14 +282,50 @@ def _stpp_worker(i: int) -> SolveOutcome:
     return run_start(i, _WORKER_SOLVER[0])
 
 
+def solve_request(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi,
+                  progress: Progress | None, stages: list[dict]) -> dict:
+    """An STPP request on the grid its ``transcription`` names; returns the pieces of a PlanResult.
+
+    Shooting: the arcs' longest allowed duration comes from a duration estimate; when the best
+    plan ends with an arc at that bound (the estimate was short), it is solved once more with
+    room for 1.6× longer arcs.
+    """
+    n_starts = int(request.n_starts or N_STARTS)
+    if request.transcription == "collocation":
+        return plan(params, request, x0, xT, lo, hi, progress, stages, REFERENCE_GRID, n_starts,
+                    budget=request.budget)
+    p = int(request.p)
+    junction = float(request.junction if request.junction is not None else params.junction_duration)
+    if request.criterion == "stpp-min-time":
+        longest = max(3.0, 0.8 * ig.estimate_duration(x0, xT) * 1.3)
+    else:
+        longest = max(3.0, float(request.c_t or 0.0) * params.tmin_reference - p * junction)
+    grid = replan_grid(longest, junction)
+    out = plan(params, request, x0, xT, lo, hi, progress, stages, grid, n_starts, parallel=False,
+               budget=request.budget)
+    if np.max(out["durations"]) < 0.99 * grid.max_arc:
+        return out
+    stages.append({"stage": "stpp regrid", "reason": f"an arc reached the grid's {grid.max_arc:.2f} s: "
+                   "solved again from that plan with room for 1.6× longer arcs"})
+    return plan(params, request, x0, xT, lo, hi, progress, stages, replan_grid(1.6 * longest, junction),
+                1, parallel=False, budget=request.budget, initial=out)
+
+
 def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: Progress | None,
-         stages: list[dict]) -> dict:
-    """Solve an STPP request; returns the pieces of a PlanResult."""
+         stages: list[dict], grid: StppGrid = REFERENCE_GRID, n_starts: int = N_STARTS,
+         parallel: bool = True, budget: float | None = None, initial: dict | None = None) -> dict:
+    """Solve an STPP request on ``grid``; returns the pieces of a PlanResult.
+
+    ``n_starts`` starts (the plain path first, then perturbed ones), in worker processes when
+    ``parallel`` and more than one core is free, else one after the other in this process; then
+    ``budget`` (wall seconds) stops starting new ones once one has converged, and caps each.
+    ``initial``, an earlier result of this function, replaces the first start's guess.
+    """
     p = int(request.p)
     junction = float(request.junction if request.junction is not None else params.junction_duration)
     criterion = "time" if request.criterion == "stpp-min-time" else "consumption"
     fixed_T = None if criterion == "time" else float(request.c_t or 0.0) * params.tmin_reference
-    lay, nlp = stpp_problem(params, p, junction, criterion)
+    lay, nlp = stpp_problem(params, p, junction, criterion, grid)
     model = VehicleModel(params)
 
     lbw = np.full(lay.size, -np.inf)
@@ -213,9 +338,12 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
         lbw[lay.level(jj)] = lo
         ubw[lay.level(jj)] = hi
     lbw[lay.xi(jj)] = 0.0
-    ubw[lay.xi(jj)] = T_MAX
-    pitch = lay.x(np.arange(lay.n_nodes))[:, 4]
-    lbw[pitch], ubw[pitch] = -PITCH_LIMIT, PITCH_LIMIT
+    ubw[lay.xi(jj)] = grid.max_arc
+    nodes = lay.x(np.arange(lay.n_nodes))
+    lbw[nodes[:, 4]], ubw[nodes[:, 4]] = -PITCH_LIMIT, PITCH_LIMIT
+    if grid.shooting:
+        lbw[nodes[:, 6:9]], ubw[nodes[:, 6:9]] = -SHOOTING_SPEED_LIMIT, SHOOTING_SPEED_LIMIT
+        lbw[nodes[:, 9:12]], ubw[nodes[:, 9:12]] = -SHOOTING_RATE_LIMIT, SHOOTING_RATE_LIMIT
     lbw[lay.x(0)] = ubw[lay.x(0)] = x0
     lbw[lay.x(lay.n_nodes - 1)] = ubw[lay.x(lay.n_nodes - 1)] = xT
     lbg = np.zeros(nlp.n_g)
@@ -224,46 +352,66 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
         lbg[-1], ubg[-1] = 0.0, T_MAX
     else:
         lbg[-1] = ubg[-1] = fixed_T - p * junction
+        if fixed_T - p * junction > (p + 1) * grid.max_arc:
+            raise PlanningError(f"T = {fixed_T:.3f} s is longer than this STPP grid allows "
+                                f"({p + 1} arcs of at most {grid.max_arc:.1f} s)")
 
     t_guess = fixed_T or ig.estimate_duration(x0, xT) * 1.1 + p * junction
 
     def run_start(i: int, solver: Solver) -> SolveOutcome:
-        start = ig.starts(N_STARTS)[i]
+        start = ig.starts(n_starts)[i]
         duration = fixed_T or t_guess * start.duration_factor
-        w0 = _guess(lay, model, x0, xT, duration, junction, start, lo, hi)
-        solver.set_stage(f"stpp start {i + 1}/{N_STARTS}")
+        if i == 0 and initial is not None:
+            w0 = _from_result(lay, initial, junction)
+        else:
+            w0 = _guess(lay, model, x0, xT, duration, junction, start, lo, hi)
+        solver.set_stage(f"stpp start {i + 1}/{n_starts}")
         return solver.run(w0, lbw, ubw, lbg, ubg)
 
-    n_workers = workers()
+    name = f"stpp_{criterion}_{p}" + ("_shooting" if grid.shooting else "")
+    n_workers = min(workers(), n_starts) if parallel else 1
     if n_workers > 1:
         global _JOB
-        _JOB = (run_start, lambda: Solver(nlp, f"stpp_{criterion}_{p}", max_iter=COARSE_MAX_ITER))
+        _JOB = (run_start, lambda: Solver(nlp, name, max_iter=COARSE_MAX_ITER))
         with mp.get_context("fork").Pool(n_workers) as pool:
             outcomes = []
-            for i, out in enumerate(pool.imap(_stpp_worker, range(N_STARTS))):
+            for i, out in enumerate(pool.imap(_stpp_worker, range(n_starts))):
                 outcomes.append(out)
                 if progress is not None:
-                    progress({"stage": f"stpp start {i + 1}/{N_STARTS}", "iteration": out.iterations,
+                    progress({"stage": f"stpp start {i + 1}/{n_starts}", "iteration": out.iterations,
                               "objective": out.objective, "inf_pr": 0.0, "status": out.status})
         _JOB = None
     else:
-        solver = Solver(nlp, f"stpp_{criterion}_{p}", progress=progress, max_iter=COARSE_MAX_ITER,
-                        lbg=lbg, ubg=ubg)
-        outcomes = [run_start(i, solver) for i in range(N_STARTS)]
+        solver = Solver(nlp, name, progress=progress, max_iter=COARSE_MAX_ITER, lbg=lbg, ubg=ubg,
+                        max_wall_time=budget)
+        outcomes = []
+        began = time.perf_counter()
+        for i in range(n_starts):
+            # with a plan in hand, begin another start only if a typical one ends within budget
+            spent = time.perf_counter() - began
+            typical = float(np.mean([o.seconds for o in outcomes])) if outcomes else 0.0
+            if budget is not None and any(o.success for o in outcomes) and spent + typical > budget:
+                stages.append({"stage": "stpp budget",
+                               "reason": f"{spent:.2f} s of the {budget:g} s budget spent after {i} starts"})
+                break
+            outcomes.append(run_start(i, solver))
     best = None
     for i, out in enumerate(outcomes):
-        stages.append({"stage": f"stpp start {i + 1}/{N_STARTS}", "status": out.status,
+        stages.append({"stage": f"stpp start {i + 1}/{n_starts}", "status": out.status,
                        "iterations": out.iterations, "seconds": round(out.seconds, 3),
-                       "objective": out.objective, "compiled": nlp.compile_note, "workers": n_workers})
+                       "objective": out.objective, "compiled": nlp.compile_note, "workers": n_workers,
+                       "grid": f"{grid.method}: {grid.arc_nodes} nodes an arc × {grid.substeps} steps"})
         if out.success and (best is None or out.objective < best.objective):
             best = out
     if best is None:
         what = f"T = {fixed_T:.3f} s" if fixed_T else "any T"
         raise PlanningError(
             f"STPP_{p}: no plan with {p} switching times and {junction} s junctions reaches χT in {what} "
-            f"(none of {N_STARTS} starts converged; statuses: "
+            f"(none of {n_starts} starts converged; statuses: "
             + ", ".join(sorted({s['status'] for s in stages if 'status' in s})) + ")")
     states, gamma, xi = lay.unpack(best.w)
+    # IPOPT may end a hair outside a bound (bound_relax_factor): an arc of −1e-8 s is an arc of 0 s
+    xi = np.maximum(xi, 0.0)
     times = lay.node_times(xi, junction)
     kt, kg = [], []
     t = 0.0
@@ -277,4 +425,5 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
                    "consumption_exact": verify.consumption(params, knot_times, knot_thrusts),
                    "objective_nlp": best.objective})
     return {"success": best.success, "status": best.status, "n_variables": lay.size, "times": times,
-            "states": states, "knot_times": knot_times, "knot_thrusts": knot_thrusts}
+            "states": states, "knot_times": knot_times, "knot_thrusts": knot_thrusts, "durations": xi,
+            "levels": gamma}

@@ -7,6 +7,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 CRITERIA = ("min-time", "min-consumption", "stpp-min-consumption", "stpp-min-time")
+#: STPP transcriptions (ground_station/planner/stpp.py): the paper's RK2 collocation, or RK4
+#: multiple shooting on a coarse grid (fast: the in-mission replanner's).
+TRANSCRIPTIONS = ("collocation", "shooting")
 
 
 @dataclass(frozen=True)
@@ -21,6 +24,9 @@ class PlanRequest:
     n_intervals: int = 1000
     p: int = 2
     junction: float | None = None
+    transcription: str = "collocation"  # STPP only: one of TRANSCRIPTIONS
+    n_starts: int | None = None  # STPP only: multi-start size (None: stpp.N_STARTS)
+    budget: float | None = None  # STPP only: wall seconds after which no new start begins once one converged
 
 
 @dataclass

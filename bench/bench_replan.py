@@ -1,0 +1,131 @@
+"""Replanning speed after a thruster failure: the STPP replanner (and the collocation form, optional).
+
+    python bench/bench_replan.py                  # 24 cases, shooting replanner, ~1.5 min
+    python bench/bench_replan.py --collocation    # also the paper's collocation grid (~5 min more)
+
+Cases: the committed mission plan ``plans/stpp2-ct2.json`` (STPP_2, cT = 2, to (5, 4, 1)) at 25 %,
+50 % and 75 % of its duration; each single thruster failed. The vehicle's state there is the
+plan's predicted state with its velocities scaled by 0.1 (what is left after FAULT_HOLD has
+stopped the vehicle: the replan starts from a slowly moving state, not from rest). Each case is
+one :func:`ground_station.mission.replan.replan` call, as the mission runner makes it: §2.5 test,
+frame change, solve, independent fine re-simulation, conversion to a plan. The wall time
+excludes the one-off build and compilation (done first, reported separately). The upload is
+measured by bench_upload.py (a 6-knot plan: ~0.02 s).
+
+Writes bench/results/replan.json; the issue's target is replan + upload ≤ 5 s wall.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+from ground_station.mission.replan import ReplanError, StppReplanner, replan  # noqa: E402
+from ground_station.planner import PlanRequest, solve  # noqa: E402
+from ground_station.planner.stpp import replan_grid, stpp_problem  # noqa: E402
+from odin_fc.model import default_params  # noqa: E402
+from odin_fc.plan import load_plan  # noqa: E402
+
+TARGET_S = 5.0
+FRACTIONS = (0.25, 0.5, 0.75)
+
+
+def cases() -> list[tuple[float, int, np.ndarray]]:
+    """(fraction, failed thruster, vehicle state in the mission frame)."""
+    plan = load_plan(ROOT / "plans" / "stpp2-ct2.json")
+    t, states = plan.predicted_times, plan.predicted_states
+    if t.size == 0:
+        raise SystemExit("plans/stpp2-ct2.json has no predicted trajectory")
+    out = []
+    for frac in FRACTIONS:
+        state = states[int(np.searchsorted(t, frac * t[-1]))].copy()
+        state[6:] *= 0.1
+        out += [(frac, k, state) for k in range(1, 9)]
+    return out
+
+
+def run_shooting(target: np.ndarray) -> list[dict[str, Any]]:
+    """The mission's STPP replanner on every case."""
+    replanner = StppReplanner()
+    rows = []
+    for frac, k, state in cases():
+        t0 = time.perf_counter()
+        try:
+            result = replan(replanner, state, target, (k,))
+            row = {"duration_s": result.plan.duration, "ok": True}
+        except ReplanError as exc:
+            row = {"ok": False, "error": str(exc)}
+        row.update(fraction=frac, failed=k, wall_s=time.perf_counter() - t0)
+        rows.append(row)
+        print(f"  {frac:.2f} T{k}: {row['wall_s']:.2f} s {'' if row['ok'] else row['error']}", flush=True)
+    return rows
+
+
+def run_collocation(target: np.ndarray) -> list[dict[str, Any]]:
+    """The same requests on the paper's collocation grid (4 starts, in parallel workers)."""
+    from ground_station.mission.replan import replan_frame
+
+    rows = []
+    for frac, k, state in cases():
+        x0, xT = replan_frame(state, target)
+        t0 = time.perf_counter()
+        result = solve(PlanRequest(criterion="stpp-min-time", x0=x0, xT=xT, failed=(k,), p=2))
+        rows.append({"fraction": frac, "failed": k, "wall_s": time.perf_counter() - t0,
+                     "ok": result.success, "duration_s": result.duration})
+        print(f"  {frac:.2f} T{k}: {rows[-1]['wall_s']:.2f} s", flush=True)
+    return rows
+
+
+def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Median, quartiles and max of the wall times; how many cases met the target."""
+    walls = sorted(r["wall_s"] for r in rows)
+    q = statistics.quantiles(walls, n=4)
+    return {"n": len(rows), "ok": sum(r["ok"] for r in rows), "median_s": statistics.median(walls),
+            "q1_s": q[0], "q3_s": q[2], "max_s": walls[-1],
+            "within_target": sum(w <= TARGET_S for w in walls), "rows": rows}
+
+
+def main() -> int:
+    """Run the cases, print the summary, write bench/results/replan.json."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--collocation", action="store_true", help="also time the collocation grid")
+    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "replan.json")
+    args = parser.parse_args()
+    params = default_params()
+    target = np.array([5.0, 4.0, 1.0] + [0.0] * 9)
+    t0 = time.perf_counter()
+    stpp_problem(params, 2, params.junction_duration, "time", replan_grid(8.0, params.junction_duration))
+    setup = time.perf_counter() - t0
+    print(f"set-up (build + compile or load the shooting blocks): {setup:.1f} s")
+    results = {"shooting": summary(run_shooting(target))}
+    if args.collocation:
+        results["collocation"] = summary(run_collocation(target))
+    report = {
+        "machine": {"python": platform.python_version(), "platform": platform.platform(),
+                    "cpus": os.cpu_count(), "load_average": os.getloadavg()},
+        "target_s": TARGET_S, "setup_s": setup, "cases": results,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=1) + "\n")
+    for name, r in results.items():
+        print(f"{name:<12} {r['ok']}/{r['n']} solved; wall median {r['median_s']:.2f} s "
+              f"(q1 {r['q1_s']:.2f}, q3 {r['q3_s']:.2f}, max {r['max_s']:.2f}); "
+              f"{r['within_target']}/{r['n']} within {TARGET_S:g} s")
+    print(f"-> {args.out}")
+    shoot = results["shooting"]
+    return 0 if shoot["ok"] == shoot["n"] and shoot["within_target"] == shoot["n"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
