@@ -113,3 +113,25 @@ def test_bad_parameter_files_are_rejected_with_the_field_named():
     del raw["mass"]
     with pytest.raises(ParameterError, match="mass"):
         parse_params(json.dumps(raw))
+
+
+def test_numeric_frames_agree_with_the_symbolic_rotation_of_the_dynamics():
+    """odin_fc.model.frames (numpy, used outside the CasADi graph) is the twin of the dynamics' R."""
+    import casadi as ca
+
+    from odin_fc.model.dynamics import rotation_matrix
+    from odin_fc.model.frames import euler_rate_matrix, rotation
+
+    rng = np.random.default_rng(4)
+    for phi, theta, psi in rng.uniform([-3, -1.3, -3], [3, 1.3, 3], size=(20, 3)):
+        symbolic = np.array(ca.DM(rotation_matrix(phi, theta, psi)))
+        assert np.allclose(rotation(phi, theta, psi), symbolic, atol=1e-14)
+        r = rotation(phi, theta, psi)
+        assert np.allclose(r @ r.T, np.eye(3), atol=1e-12)
+        # E maps body rates to Euler rates: check it against a finite difference of R
+        omega = rng.normal(size=3)
+        rates = euler_rate_matrix(phi, theta) @ omega
+        eps = 1e-6
+        r_next = rotation(phi + eps * rates[0], theta + eps * rates[1], psi + eps * rates[2])
+        skew = r.T @ (r_next - r) / eps
+        assert np.allclose([skew[2, 1], skew[0, 2], skew[1, 0]], omega, atol=1e-4)

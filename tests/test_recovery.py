@@ -197,3 +197,20 @@ def test_uncontrollable_failure_set_surfaces(tmp_path, monkeypatch, mission_plan
     assert s["verdict"] == "surfaced", outcome.outcome
     assert "not controllable" in outcome.outcome
     assert s["final_depth_m"] <= 0.25
+
+
+def test_replan_service_answers_from_its_own_process_and_reports_a_dead_worker(tmp_path):
+    from ground_station.mission.replan_service import ReplanService
+
+    service = ReplanService("rollout", tmp_path / "replanner.log")
+    try:
+        result = replan(service, moving_state(), TARGET, (6,))
+        assert result.method == "rollout" and np.all(result.plan.knot_thrusts[:, 5] == 0.0)
+        with pytest.raises(ReplanError, match="not controllable"):  # checked before asking the worker
+            replan(service, moving_state(), TARGET, (1, 3))
+        service._proc.kill()
+        service._proc.wait()
+        with pytest.raises(ReplanError, match="replanner process ended"):
+            service.make(np.zeros(12), TARGET, (6,))
+    finally:
+        service.close()

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.optimize import lsq_linear
 
 from odin_fc.model import VehicleModel, VehicleParams, default_params, thrust_bounds
-from odin_fc.model.dynamics import rotation_matrix
+from odin_fc.model.frames import rotation
 from odin_fc.model.params import N_STATES, N_THRUSTERS, FloatArray
 from odin_fc.plan import Plan, validate_plan
 
@@ -86,7 +86,7 @@ class RolloutPlanner:
     def _wrench(self, x: FloatArray, target: FloatArray) -> FloatArray:
         c, p = self.config, self.params
         phi, theta, psi = x[3], x[4], x[5]
-        rot = np.asarray(rotation_matrix(phi, theta, psi), dtype=float).reshape(3, 3)
+        rot = rotation(phi, theta, psi)
         v_earth = rot @ x[6:9]
         err = target[0:3] - x[0:3]
         dist = float(np.linalg.norm(err))

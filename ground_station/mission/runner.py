@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,7 +31,8 @@ from ground_station.link.operations import (
 from ground_station.link.transfer import PlanRejectedError, upload_plan
 from ground_station.mission.monitor import TelemetryMonitor
 from ground_station.mission.recovery import Recovery, RecoveryRecord
-from ground_station.mission.replan import DEFAULT_REPLANNER, Replanner, make_replanner
+from ground_station.mission.replan import DEFAULT_REPLANNER
+from ground_station.mission.replan_service import ReplanService
 from ground_station.mission.vehicle_process import VehicleProcess, VehicleProcessConfig
 from ground_station.report import MissionRecord, write_report
 from ground_station.report.recovery import RecoveryInfo, ReplanSegment, fault_onsets
@@ -122,22 +122,8 @@ class MissionRunner:
         self.monitor = TelemetryMonitor()
         self.injected: list[tuple[float, int, str]] = []
         self.recoveries: list[RecoveryRecord] = []
-        self._replanner: Replanner | None = None
-        self._prepared: threading.Thread | None = None
+        self._replanner: ReplanService | None = None
         self.status = "starting the SITL vehicle"
-
-    def _prepare_replanner(self) -> None:
-        """Build the replanner while the vehicle dives: a failure then costs only the solve."""
-        self._replanner = make_replanner(self.options.replanner)
-
-        def work() -> None:
-            try:
-                assert self._replanner is not None
-                self._replanner.prepare()
-            except Exception:  # a failed preparation is retried, and reported, by the replan itself
-                pass
-        self._prepared = threading.Thread(target=work, name="replanner-prepare", daemon=True)
-        self._prepared.start()
 
     def run(self) -> MissionOutcome:
         """Fly the mission and write the run folder; never raises for a mission that went wrong."""
@@ -147,7 +133,9 @@ class MissionRunner:
         vcfg = VehicleProcessConfig(out=opts.out / "vehicle", speedup=opts.speedup, seed=opts.seed,
                                     can=opts.can, fc=opts.fc, extra_args=extra)
         outcome, code = "failed", EXIT_FAILED
-        self._prepare_replanner()
+        # its own process, started now: it builds and compiles while the vehicle dives, and a
+        # solve (which holds the GIL) never stalls this process's link (replan_service.py)
+        self._replanner = ReplanService(opts.replanner, opts.out / "replanner.log")
         vehicle = VehicleProcess(vcfg).start()
         try:
             with GroundConnection(vcfg.vehicle_url, signing_key=opts.signing_key,
@@ -165,6 +153,7 @@ class MissionRunner:
         finally:
             self._set_status("stopping the vehicle")
             vehicle.stop()
+            self._replanner.close()
         summary = self._write(outcome)
         return MissionOutcome(code, outcome, opts.out, summary)
 
@@ -302,9 +291,7 @@ class MissionRunner:
         opts = self.options
         self._set_status("FAULT_HOLD: replanning")
         if self._replanner is None:
-            self._replanner = make_replanner(opts.replanner)
-        if self._prepared is not None:
-            self._prepared.join()  # normally long done: it started with the mission
+            self._replanner = ReplanService(opts.replanner, opts.out / "replanner.log")
         recovery = Recovery(gc, self.monitor, self._replanner, opts.plan.xT,
                             tuple(opts.plan.failed), lambda s: self._pump(gc, s), status=self._set_status)
         rec = recovery.run(hold_time)

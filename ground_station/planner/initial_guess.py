@@ -18,26 +18,9 @@ import numpy as np
 from scipy.optimize import lsq_linear
 
 from odin_fc.model import N_STATES, N_THRUSTERS, VehicleModel, VehicleParams
+from odin_fc.model.frames import euler_rate_matrix, rotation
 
 NX, NU = N_STATES, N_THRUSTERS
-
-
-def euler_rate_matrix(phi: float, theta: float) -> np.ndarray:
-    """Θ̇ = E(φ, θ) Ω for ZYX Euler angles."""
-    sf, cf = np.sin(phi), np.cos(phi)
-    ct, tt = np.cos(theta), np.tan(theta)
-    return np.array([[1.0, sf * tt, cf * tt], [0.0, cf, -sf], [0.0, sf / ct, cf / ct]])
-
-
-def rotation(phi: float, theta: float, psi: float) -> np.ndarray:
-    cf, sf = np.cos(phi), np.sin(phi)
-    ct, st = np.cos(theta), np.sin(theta)
-    cp, sp = np.cos(psi), np.sin(psi)
-    return np.array([
-        [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
-        [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
-        [-st, ct * sf, ct * cf],
-    ])
 
 
 def pose_rate(x: np.ndarray) -> np.ndarray:

@@ -23,22 +23,11 @@ import numpy as np
 from odin_fc.ground_link import ParameterSource
 from odin_fc.messages import StateEstimate, WrenchRequest
 from odin_fc.model import VehicleParams, hold_wrench
+from odin_fc.model.frames import rotation
 from odin_fc.model.params import FloatArray
 
 #: (KP, KI, KD) parameter names of the roll, pitch and yaw loops.
 _ATTITUDE_GAINS = tuple((f"{a}_KP", f"{a}_KI", f"{a}_KD") for a in ("ROLL", "PITCH", "YAW"))
-
-
-def rotation(phi: float, theta: float, psi: float) -> FloatArray:
-    """Body-to-earth rotation R = Rz(ψ) Ry(θ) Rx(φ) (ZYX Euler), as a numpy 3x3 matrix."""
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    return np.array([
-        [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
-        [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
-        [-st, ct * sf, ct * cf],
-    ])
 
 
 def wrap(a: float) -> float:

@@ -23,6 +23,7 @@ import numpy as np
 from odin_fc.executor.playback import relative_state
 from odin_fc.ground_link import VehicleTelemetry
 from odin_fc.messages import Mode
+from odin_fc.model.frames import rotation
 from odin_fc.model.params import N_THRUSTERS
 from odin_fc.plan import Plan
 from odin_fc.protocol.can.codec import EscFault
@@ -83,18 +84,6 @@ def statustext_chunks(text: str) -> list[bytes]:
 def stamped(time: float, text: str) -> str:
     """An event text with the vehicle time in front, "[12.34] text" (the ground times events by it)."""
     return f"[{time:.2f}] {text}"
-
-
-def euler_to_rotation(phi: float, theta: float, psi: float) -> np.ndarray:
-    """R = Rz(ψ) Ry(θ) Rx(φ): body to earth (ZYX Euler, the project's convention)."""
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    return np.array([
-        [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
-        [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
-        [-st, ct * sf, ct * cf],
-    ])
 
 
 @dataclass
@@ -287,7 +276,7 @@ class TelemetryStreamer:
         if t.estimate is None:
             return
         s = t.estimate.state
-        v_earth = euler_to_rotation(float(s[3]), float(s[4]), float(s[5])) @ np.asarray(s[6:9], dtype=float)
+        v_earth = rotation(float(s[3]), float(s[4]), float(s[5])) @ np.asarray(s[6:9], dtype=float)
         self._mav.local_position_ned_send(self._boot_ms(t), float(s[0]), float(s[1]), float(s[2]),
                                           float(v_earth[0]), float(v_earth[1]), float(v_earth[2]))
 
@@ -300,7 +289,7 @@ class TelemetryStreamer:
         speed = climb = 0.0
         if t.estimate is not None:
             s = t.estimate.state
-            v = euler_to_rotation(float(s[3]), float(s[4]), float(s[5])) @ np.asarray(s[6:9], dtype=float)
+            v = rotation(float(s[3]), float(s[4]), float(s[5])) @ np.asarray(s[6:9], dtype=float)
             speed, climb = float(math.hypot(v[0], v[1])), float(-v[2])
         self._mav.vfr_hud_send(0.0, speed, heading, 0, -depth, climb)
 

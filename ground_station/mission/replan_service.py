@@ -1,0 +1,109 @@
+"""The replanner in a process of its own, so that a solve never stalls the ground station's link.
+
+Why a process: IPOPT runs inside one CasADi call that keeps Python's GIL for the whole solve (up
+to seconds), and building and compiling the NLP does too. In a thread of the mission runner that
+froze the MAVLink pump: in SITL, which runs ~10× real time, 1.5 s without a ground heartbeat is
+the vehicle's 15 s ``FS_LINK_S`` and the vehicle surfaced by its failsafe (seen in a campaign).
+
+:class:`ReplanService` starts ``python -m ground_station.mission.replan_worker NAME`` when the
+mission starts; the worker builds and compiles its replanner at once (while the vehicle dives)
+and then answers requests. It implements the :class:`~ground_station.mission.replan.Replanner`
+interface, so :func:`~ground_station.mission.replan.replan` and the recovery use it unchanged.
+Requests and replies are pickles on the worker's stdin/stdout (two processes of ours on one
+machine); the worker's own output and warnings go to its stderr, a log file in the run folder.
+A subprocess rather than multiprocessing: it also works inside daemonic Dask workers.
+"""
+
+from __future__ import annotations
+
+import pickle
+import subprocess
+import sys
+import threading
+from pathlib import Path
+from typing import IO, Any
+
+from ground_station.mission.replan import REPLANNERS, ReplanError, make_replanner
+from odin_fc.model.params import FloatArray
+from odin_fc.plan import Plan
+
+
+class ReplanService:
+    """A replanner (``stpp`` or ``rollout``) served by a worker process."""
+
+    def __init__(self, name: str, log_path: Path | None = None) -> None:
+        if name not in REPLANNERS:
+            raise ValueError(f"replanner: '{name}' is not one of {', '.join(REPLANNERS)}")
+        self.name = name
+        self.last_method = name
+        self._lock = threading.Lock()
+        self._log: IO[bytes] | None = open(log_path, "wb") if log_path is not None else None  # noqa: SIM115
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "ground_station.mission.replan_worker", name],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+            stderr=self._log if self._log is not None else subprocess.DEVNULL)
+
+    def prepare(self) -> None:
+        """Nothing to do here: the worker prepares itself as soon as it starts."""
+
+    def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...]) -> Plan:
+        """Ask the worker for a plan; :class:`ReplanError` for its errors and for a dead worker."""
+        with self._lock:
+            reply = self._ask(("replan", x0, xT, tuple(failed)))
+        if reply[0] == "ok":
+            self.last_method = reply[2]
+            return reply[1]
+        raise ReplanError(reply[1])
+
+    def _ask(self, request: tuple) -> tuple:
+        proc = self._proc
+        assert proc.stdin is not None and proc.stdout is not None
+        try:
+            pickle.dump(request, proc.stdin)
+            proc.stdin.flush()
+            return pickle.load(proc.stdout)
+        except (OSError, EOFError, pickle.UnpicklingError) as exc:
+            code = proc.poll()
+            state = f"ended (exit {code})" if code is not None else "failed"
+            raise ReplanError(f"the replanner process {state}: {exc or type(exc).__name__}") from None
+
+    def close(self) -> None:
+        """Stop the worker (politely, then by force)."""
+        proc = self._proc
+        try:
+            if proc.poll() is None and proc.stdin is not None:
+                pickle.dump(("quit",), proc.stdin)
+                proc.stdin.close()
+            proc.wait(timeout=5)
+        except (OSError, subprocess.TimeoutExpired):
+            proc.kill()
+            proc.wait()
+        if self._log is not None:
+            self._log.close()
+
+
+def serve(name: str, requests: IO[bytes], replies: IO[bytes]) -> int:
+    """The worker's loop: prepare, then answer ``("replan", x0, xT, failed)`` until ``("quit",)``."""
+    replanner = make_replanner(name)
+    try:
+        replanner.prepare()
+    except Exception as exc:  # the first replan will say what is wrong
+        print(f"replanner {name}: preparation failed: {exc!r}", file=sys.stderr, flush=True)
+    while True:
+        try:
+            request = pickle.load(requests)
+        except EOFError:
+            return 0
+        if request[0] == "quit":
+            return 0
+        _, x0, xT, failed = request
+        reply: tuple[Any, ...]
+        try:
+            plan = replanner.make(x0, xT, failed)
+            reply = ("ok", plan, getattr(replanner, "last_method", replanner.name))
+        except ReplanError as exc:
+            reply = ("error", str(exc))
+        except Exception as exc:  # a bug must not leave the vehicle waiting for an answer
+            reply = ("error", f"replanner {name} crashed: {exc!r}")
+        pickle.dump(reply, replies)
+        replies.flush()
