@@ -286,9 +286,9 @@ def solve_request(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi,
                   progress: Progress | None, stages: list[dict]) -> dict:
     """An STPP request on the grid its ``transcription`` names; returns the pieces of a PlanResult.
 
-    Shooting: the arcs' longest allowed duration comes from a duration estimate; when the best
-    plan ends with an arc at that bound (the estimate was short), it is solved once more with
-    room for 1.6× longer arcs.
+    Shooting: the arcs' longest allowed duration comes from a duration estimate; as soon as a
+    start converges with an arc at that bound (the estimate was short), the multi-start goes on
+    on a grid with room for 1.6× longer arcs, from that plan, in what is left of the budget.
     """
     n_starts = int(request.n_starts or N_STARTS)
     if request.transcription == "collocation":
@@ -300,26 +300,32 @@ def solve_request(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi,
         longest = max(3.0, 0.8 * ig.estimate_duration(x0, xT) * 1.3)
     else:
         longest = max(3.0, float(request.c_t or 0.0) * params.tmin_reference - p * junction)
+    began = time.perf_counter()
     grid = replan_grid(longest, junction)
     out = plan(params, request, x0, xT, lo, hi, progress, stages, grid, n_starts, parallel=False,
-               budget=request.budget)
-    if np.max(out["durations"]) < 0.99 * grid.max_arc:
+               budget=request.budget, stop_at_bound=True)
+    if not out["hit_bound"]:
         return out
     stages.append({"stage": "stpp regrid", "reason": f"an arc reached the grid's {grid.max_arc:.2f} s: "
-                   "solved again from that plan with room for 1.6× longer arcs"})
+                   "going on with room for 1.6× longer arcs, from that plan"})
+    left = None if request.budget is None else max(0.5, request.budget - (time.perf_counter() - began))
     return plan(params, request, x0, xT, lo, hi, progress, stages, replan_grid(1.6 * longest, junction),
-                1, parallel=False, budget=request.budget, initial=out)
+                n_starts, parallel=False, budget=left, initial=out, start_cap=request.budget)
 
 
 def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: Progress | None,
          stages: list[dict], grid: StppGrid = REFERENCE_GRID, n_starts: int = N_STARTS,
-         parallel: bool = True, budget: float | None = None, initial: dict | None = None) -> dict:
+         parallel: bool = True, budget: float | None = None, initial: dict | None = None,
+         stop_at_bound: bool = False, start_cap: float | None = None) -> dict:
     """Solve an STPP request on ``grid``; returns the pieces of a PlanResult.
 
     ``n_starts`` starts (the plain path first, then perturbed ones), in worker processes when
     ``parallel`` and more than one core is free, else one after the other in this process; then
-    ``budget`` (wall seconds) stops starting new ones once one has converged, and caps each.
+    ``budget`` (wall seconds) stops starting new ones once one has converged, and caps each
+    (``start_cap`` instead, when given).
     ``initial``, an earlier result of this function, replaces the first start's guess.
+    ``stop_at_bound``: stop the (sequential) multi-start at the first converged start with an
+    arc at the grid's longest; the result then says ``hit_bound``.
     """
     p = int(request.p)
     junction = float(request.junction if request.junction is not None else params.junction_duration)
@@ -370,6 +376,7 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
 
     name = f"stpp_{criterion}_{p}" + ("_shooting" if grid.shooting else "")
     n_workers = min(workers(), n_starts) if parallel else 1
+    hit_bound = False
     if n_workers > 1:
         global _JOB
         _JOB = (run_start, lambda: Solver(nlp, name, max_iter=COARSE_MAX_ITER))
@@ -383,7 +390,7 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
         _JOB = None
     else:
         solver = Solver(nlp, name, progress=progress, max_iter=COARSE_MAX_ITER, lbg=lbg, ubg=ubg,
-                        max_wall_time=budget)
+                        max_wall_time=start_cap if start_cap is not None else budget)
         outcomes = []
         began = time.perf_counter()
         for i in range(n_starts):
@@ -395,6 +402,10 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
                                "reason": f"{spent:.2f} s of the {budget:g} s budget spent after {i} starts"})
                 break
             outcomes.append(run_start(i, solver))
+            if stop_at_bound and outcomes[-1].success and \
+                    np.max(lay.unpack(outcomes[-1].w)[2]) >= 0.99 * grid.max_arc:
+                hit_bound = True
+                break
     best = None
     for i, out in enumerate(outcomes):
         stages.append({"stage": f"stpp start {i + 1}/{n_starts}", "status": out.status,
@@ -426,4 +437,4 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
                    "objective_nlp": best.objective})
     return {"success": best.success, "status": best.status, "n_variables": lay.size, "times": times,
             "states": states, "knot_times": knot_times, "knot_thrusts": knot_thrusts, "durations": xi,
-            "levels": gamma}
+            "levels": gamma, "hit_bound": hit_bound or bool(np.max(xi) >= 0.99 * grid.max_arc)}
