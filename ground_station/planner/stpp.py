@@ -309,8 +309,9 @@ def solve_request(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi,
     stages.append({"stage": "stpp regrid", "reason": f"an arc reached the grid's {grid.max_arc:.2f} s: "
                    "going on with room for 1.6× longer arcs, from that plan"})
     left = None if request.budget is None else max(0.5, request.budget - (time.perf_counter() - began))
+    cap = None if request.budget is None else 3.0 * request.budget
     return plan(params, request, x0, xT, lo, hi, progress, stages, replan_grid(1.6 * longest, junction),
-                n_starts, parallel=False, budget=left, initial=out, start_cap=request.budget)
+                n_starts, parallel=False, budget=left, initial=out, start_cap=cap)
 
 
 def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: Progress | None,
@@ -321,8 +322,9 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
 
     ``n_starts`` starts (the plain path first, then perturbed ones), in worker processes when
     ``parallel`` and more than one core is free, else one after the other in this process; then
-    ``budget`` (wall seconds) stops starting new ones once one has converged, and caps each
-    (``start_cap`` instead, when given).
+    ``budget`` (wall seconds) stops starting new ones once one has converged, or at
+    4 × ``budget`` without one; a start may take ``start_cap`` (default 3 × ``budget``): on a
+    loaded machine a start that would converge in 3 s must not be cut at 2.
     ``initial``, an earlier result of this function, replaces the first start's guess.
     ``stop_at_bound``: stop the (sequential) multi-start at the first converged start with an
     arc at the grid's longest; the result then says ``hit_bound``.
@@ -389,21 +391,24 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
                               "objective": out.objective, "inf_pr": 0.0, "status": out.status})
         _JOB = None
     else:
+        cap = start_cap if start_cap is not None else (None if budget is None else 3.0 * budget)
         solver = Solver(nlp, name, progress=progress, max_iter=COARSE_MAX_ITER, lbg=lbg, ubg=ubg,
-                        max_wall_time=start_cap if start_cap is not None else budget)
+                        max_wall_time=cap)
         outcomes = []
         began = time.perf_counter()
         for i in range(n_starts):
             # with a plan in hand, begin another start only if a typical one ends within budget
             spent = time.perf_counter() - began
             typical = float(np.mean([o.seconds for o in outcomes])) if outcomes else 0.0
-            if budget is not None and any(o.success for o in outcomes) and spent + typical > budget:
+            solved = any(o.success for o in outcomes)
+            if budget is not None and ((solved and spent + typical > budget) or spent > 4.0 * budget):
                 stages.append({"stage": "stpp budget",
-                               "reason": f"{spent:.2f} s of the {budget:g} s budget spent after {i} starts"})
+                               "reason": f"{spent:.2f} s of the {budget:.2f} s budget gone after {i} starts"})
                 break
             outcomes.append(run_start(i, solver))
-            if stop_at_bound and outcomes[-1].success and \
-                    np.max(lay.unpack(outcomes[-1].w)[2]) >= 0.99 * grid.max_arc:
+            # converged or not: an iterate pressed against the grid's longest arc says the grid
+            # is too short for this manoeuvre (a failed start here is usually just that)
+            if stop_at_bound and np.max(lay.unpack(outcomes[-1].w)[2]) >= 0.99 * grid.max_arc:
                 hit_bound = True
                 break
     best = None
@@ -414,6 +419,12 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
                        "grid": f"{grid.method}: {grid.arc_nodes} nodes an arc × {grid.substeps} steps"})
         if out.success and (best is None or out.objective < best.objective):
             best = out
+    if best is None and hit_bound:
+        # the caller regrids; hand it the last iterate to start from
+        _, gamma, xi = lay.unpack(outcomes[-1].w)
+        return {"hit_bound": True, "durations": np.maximum(xi, 0.0), "levels": gamma,
+                "times": lay.node_times(np.maximum(xi, 0.0), junction),
+                "states": lay.unpack(outcomes[-1].w)[0]}
     if best is None:
         what = f"T = {fixed_T:.3f} s" if fixed_T else "any T"
         raise PlanningError(
