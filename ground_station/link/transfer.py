@@ -40,6 +40,10 @@ OVERALL_TIMEOUT = 1.5
 ITEM_TIMEOUT = 0.25
 MAX_RETRIES = 5
 DOWNLOAD_WINDOW = 64
+#: A download gives up after this many item timeouts without any new item (3 s). With 30 % loss
+#: each way one request/answer gets through with p = 0.49, so a knot that is still missing at
+#: the end fails 6 retries in a row with p ≈ 1.8 % (seen in CI with 6) and 12 with p ≈ 3·10⁻⁴.
+DOWNLOAD_STALL_RETRIES = 12
 
 
 class PlanRejectedError(LinkError):
@@ -211,7 +215,7 @@ def download_plan(gc: GroundConnection, *, window: int = DOWNLOAD_WINDOW) -> Wir
             if now - at >= ITEM_TIMEOUT:
                 _request(gc, seq)
                 asked[seq] = now
-        if now - last_progress > (MAX_RETRIES + 1) * ITEM_TIMEOUT:
+        if now - last_progress > DOWNLOAD_STALL_RETRIES * ITEM_TIMEOUT:
             raise LinkError(f"plan download stalled at {len(items)}/{count} knots")
         msg = gc.wait(("ODIN_PLAN_ITEM", "MISSION_ACK", "ODIN_PLAN_STATUS"), 0.05)
         if msg is None:
