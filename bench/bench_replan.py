@@ -33,8 +33,6 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from ground_station.mission.replan import ReplanError, StppReplanner, replan  # noqa: E402
 from ground_station.planner import PlanRequest, solve  # noqa: E402
-from ground_station.planner.stpp import replan_grid, stpp_problem  # noqa: E402
-from odin_fc.model import default_params  # noqa: E402
 from odin_fc.plan import load_plan  # noqa: E402
 
 TARGET_S = 5.0
@@ -102,10 +100,9 @@ def main() -> int:
     parser.add_argument("--collocation", action="store_true", help="also time the collocation grid")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "replan.json")
     args = parser.parse_args()
-    params = default_params()
     target = np.array([5.0, 4.0, 1.0] + [0.0] * 9)
     t0 = time.perf_counter()
-    stpp_problem(params, 2, params.junction_duration, "time", replan_grid(8.0, params.junction_duration))
+    StppReplanner().prepare()
     setup = time.perf_counter() - t0
     print(f"set-up (build + compile or load the shooting blocks): {setup:.1f} s")
     results = {"shooting": summary(run_shooting(target))}

@@ -55,6 +55,26 @@ class ScriptLink:
         pass
 
 
+def fly_scripted(plan: Plan, sim: SimConfig, faults: list = (), channel: str = "fc-sitl"):
+    """Arm at 0.5 s and start at 1 s (scripted link), with ``plan`` stored.
+
+    Returns (fc, link, truth, the simulator's summary)."""
+    store = PlanStore()
+    store.replace(plan)
+    link = ScriptLink([(0.5, CommandKind.ARM), (1.0, CommandKind.START_MISSION)])
+    holder: dict[str, FlightController] = {}
+
+    def factory(bus):
+        holder["fc"] = FlightController(FcConfig(), bus=bus, link=link, plans=store)
+        return holder["fc"]
+
+    config = LaunchConfig(sim=sim, can=f"local:{channel}-{next(_channels)}", faults=list(faults))
+    vehicle = SitlVehicle(config, fc_factory=factory)
+    summary = vehicle.run()
+    assert vehicle.result is not None
+    return holder["fc"], link, vehicle.result.truth, summary
+
+
 def manual_plan() -> Plan:
     """A 12 s surge-and-turn plan with 1.2 s junctions, and its prediction by the model."""
     fwd = np.array([-3.0, HOLD, 3.0, HOLD, 3.0, HOLD, -3.0, HOLD])  # surge, heave hold
@@ -185,30 +205,14 @@ def test_thruster_dying_in_playback_is_detected_and_held():
     """Thruster 1 dies 3 s into playback: the ESC flags it, the FC holds depth without it."""
     from sim_bridge.faults import FaultEvent, FaultSpec
 
-    plan = manual_plan()
-    store = PlanStore()
-    store.replace(plan)
-    link = ScriptLink([(0.5, CommandKind.ARM), (1.0, CommandKind.START_MISSION)])
-    holder: dict[str, FlightController] = {}
-
-    def factory(bus):
-        holder["fc"] = FlightController(FcConfig(), bus=bus, link=link, plans=store)
-        return holder["fc"]
-
     # Playback starts about 18 s in (see test_mission_goes_through_every_phase): fail at 21 s.
     faults = [FaultEvent(21.0, 1, FaultSpec.dead())]
-    spec = f"local:fc-sitl-{next(_channels)}"
-    vehicle = SitlVehicle(LaunchConfig(sim=SimConfig(duration=40.0, seed=3), can=spec, faults=faults),
-                          fc_factory=factory)
-    vehicle.run()
-    assert vehicle.result is not None
-    truth = vehicle.result.truth
+    fc, link, truth, _ = fly_scripted(manual_plan(), SimConfig(duration=40.0, seed=3), faults)
     t, x = truth.time[: truth.rows], truth.state[: truth.rows]
     assert [m for _, m in link.modes][-2:] == [Mode.PLAYBACK, Mode.FAULT_HOLD]
     hold_start, _ = _mode_times(link, Mode.FAULT_HOLD)
     assert 21.0 < hold_start < 22.0  # a few ESC status frames after the failure
     assert any("thruster 1 unusable" in e for e in link.events)
-    fc = holder["fc"]
     assert 1 in fc.executor.unusable()
     rec = fc.executor.last_record
     assert rec is not None and not rec.completed
@@ -252,24 +256,10 @@ def fly_plan_file(plan: Plan, seed: int = 4):
     """Dive, settle and fly ``plan`` with its failed thrusters dead in the simulator."""
     from sim_bridge.faults import FaultEvent, FaultSpec
 
-    store = PlanStore()
-    store.replace(plan)
-    link = ScriptLink([(0.5, CommandKind.ARM), (1.0, CommandKind.START_MISSION)])
-    holder: dict[str, FlightController] = {}
-
-    def factory(bus):
-        holder["fc"] = FlightController(FcConfig(), bus=bus, link=link, plans=store)
-        return holder["fc"]
-
     faults = [FaultEvent(0.0, i, FaultSpec.dead()) for i in plan.failed]
-    spec = f"local:fc-sitl-{next(_channels)}"
     duration = 25.0 + plan.duration + 2.0  # dive + settle take about 18 s
-    vehicle = SitlVehicle(LaunchConfig(sim=SimConfig(duration=duration, seed=seed), can=spec, faults=faults),
-                          fc_factory=factory)
-    vehicle.run()
-    assert vehicle.result is not None
-    truth = vehicle.result.truth
-    return holder["fc"], link, truth.time[: truth.rows], truth.state[: truth.rows]
+    fc, link, truth, _ = fly_scripted(plan, SimConfig(duration=duration, seed=seed), faults)
+    return fc, link, truth.time[: truth.rows], truth.state[: truth.rows]
 
 
 @pytest.mark.slow

@@ -4,39 +4,18 @@ thrusters found within 200 ms of the true fault onset (from the simulator's trut
 
 from __future__ import annotations
 
-from itertools import count
-
 import numpy as np
 import pytest
-from test_fc_sitl import ScriptLink, manual_plan
+from test_fc_sitl import fly_scripted, manual_plan
 
-from odin_fc.app import FcConfig, FlightController
-from odin_fc.link.plan_store import PlanStore
-from odin_fc.messages import CommandKind, Mode
+from odin_fc.messages import Mode
 from odin_fc.plan import Plan
 from sim_bridge.faults import FaultEvent, FaultSpec
-from sim_bridge.launcher import LaunchConfig, SitlVehicle
 from sim_bridge.simulator import SimConfig
-
-_channels = count()
 
 
 def fly(plan: Plan, duration: float, faults: list[FaultEvent] = (), drop: float = 0.05, seed: int = 7):
-    store = PlanStore()
-    store.replace(plan)
-    link = ScriptLink([(0.5, CommandKind.ARM), (1.0, CommandKind.START_MISSION)])
-    holder: dict[str, FlightController] = {}
-
-    def factory(bus):
-        holder["fc"] = FlightController(FcConfig(), bus=bus, link=link, plans=store)
-        return holder["fc"]
-
-    spec = f"local:health-sitl-{next(_channels)}"
-    vehicle = SitlVehicle(LaunchConfig(sim=SimConfig(duration=duration, seed=seed, frame_drop=drop),
-                                       can=spec, faults=list(faults)), fc_factory=factory)
-    summary = vehicle.run()
-    assert vehicle.result is not None
-    return holder["fc"], link, vehicle.result.truth, summary
+    return fly_scripted(plan, SimConfig(duration=duration, seed=seed, frame_drop=drop), faults, "health-sitl")
 
 
 def long_plan() -> Plan:

@@ -82,6 +82,8 @@ class Replanner(Protocol):
     """Makes a plan from x0 to xT (plan frame) without the ``failed`` thrusters."""
 
     name: str
+    #: What made the last plan: ``name``, or e.g. "rollout (fallback: ...)" for a fallback.
+    last_method: str
 
     def prepare(self) -> None:
         """Do the one-off set-up (building, compiling) now, so the first replan is fast."""
@@ -96,6 +98,7 @@ class RolloutReplanner:
     """The fast replanner (guidance rollout on the model)."""
 
     name = "rollout"
+    last_method = "rollout"
 
     def __init__(self, params: VehicleParams | None = None) -> None:
         from ground_station.mission.rollout import RolloutPlanner
@@ -119,6 +122,7 @@ class StppReplanner:
     """STPP_p minimum time from the current state (the paper's planner, shooting grid)."""
 
     name = "stpp"
+    last_method = "stpp"
 
     #: Wall seconds after which no new multi-start begins once one start has converged.
     BUDGET = 2.0  # the issue's target is 5 s for replan + upload
@@ -180,14 +184,14 @@ class FallbackReplanner:
         """The primary's plan, else the secondary's; ReplanError only when both fail."""
         try:
             plan = self.primary.make(x0, xT, failed)
-            self.last_method = self.primary.name
+            self.last_method = self.primary.last_method
             return plan
         except ReplanError as first:
             try:
                 plan = self.secondary.make(x0, xT, failed)
             except ReplanError as second:
                 raise ReplanError(f"{first}; then {second}") from None
-            self.last_method = f"{self.secondary.name} (fallback: {first})"
+            self.last_method = f"{self.secondary.last_method} (fallback: {first})"
             return plan
 
 
@@ -213,6 +217,5 @@ def replan(replanner: Replanner, state: FloatArray, target: FloatArray, failed: 
     x0, xT = replan_frame(state, target)
     t0 = time.perf_counter()
     plan = replanner.make(x0, xT, tuple(sorted(failed)))
-    method = getattr(replanner, "last_method", replanner.name)
-    return Replan(plan, method, time.perf_counter() - t0, np.asarray(state, dtype=float),
+    return Replan(plan, replanner.last_method, time.perf_counter() - t0, np.asarray(state, dtype=float),
                   tuple(sorted(failed)))

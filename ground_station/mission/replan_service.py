@@ -100,7 +100,7 @@ def serve(name: str, requests: IO[bytes], replies: IO[bytes]) -> int:
         reply: tuple[Any, ...]
         try:
             plan = replanner.make(x0, xT, failed)
-            reply = ("ok", plan, getattr(replanner, "last_method", replanner.name))
+            reply = ("ok", plan, replanner.last_method)
         except ReplanError as exc:
             reply = ("error", str(exc))
         except Exception as exc:  # a bug must not leave the vehicle waiting for an answer

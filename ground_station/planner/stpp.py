@@ -39,7 +39,7 @@ from ground_station.planner.blocknlp import BlockNLP
 from ground_station.planner.errors import PlanningError
 from ground_station.planner.full import workers
 from ground_station.planner.solver import COARSE_MAX_ITER, Progress, SolveOutcome, Solver
-from ground_station.planner.transcription import PITCH_LIMIT, thrust_regularisation
+from ground_station.planner.transcription import PITCH_LIMIT, thrust_box, thrust_regularisation
 from ground_station.planner.types import PlanRequest
 from odin_fc.model import N_STATES, N_THRUSTERS, VehicleModel, VehicleParams, dynamics_function
 
@@ -339,12 +339,7 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
     lbw = np.full(lay.size, -np.inf)
     ubw = np.full(lay.size, np.inf)
     jj = np.arange(p + 1)
-    if lay.split:
-        lbw[lay.level(jj)] = np.concatenate([lo, np.zeros(NU)])
-        ubw[lay.level(jj)] = np.concatenate([np.zeros(NU), hi])
-    else:
-        lbw[lay.level(jj)] = lo
-        ubw[lay.level(jj)] = hi
+    lbw[lay.level(jj)], ubw[lay.level(jj)] = thrust_box(lo, hi, lay.split)
     lbw[lay.xi(jj)] = 0.0
     ubw[lay.xi(jj)] = grid.max_arc
     nodes = lay.x(np.arange(lay.n_nodes))

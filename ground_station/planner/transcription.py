@@ -143,18 +143,20 @@ def full_problem(params: VehicleParams, n: int, criterion: str) -> tuple[Layout,
     return lay, nlp
 
 
+def thrust_box(lo: np.ndarray, hi: np.ndarray, split: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of one thrust vector: [lo, hi], or for split thrust γ⁻ ∈ [lo, 0] and γ⁺ ∈ [0, hi]."""
+    if split:
+        return np.concatenate([lo, np.zeros(NU)]), np.concatenate([np.zeros(NU), hi])
+    return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+
+
 def bounds(lay: Layout, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray, hi: np.ndarray,
            h_range: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
     """Variable bounds: boundary states, thrust box (failed thrusters at 0), step size, pitch."""
     lbw = np.full(lay.size, -np.inf)
     ubw = np.full(lay.size, np.inf)
     k = np.arange(lay.n)
-    if lay.split:
-        lbw[lay.u(k)] = np.concatenate([lo, np.zeros(NU)])
-        ubw[lay.u(k)] = np.concatenate([np.zeros(NU), hi])
-    else:
-        lbw[lay.u(k)] = lo
-        ubw[lay.u(k)] = hi
+    lbw[lay.u(k)], ubw[lay.u(k)] = thrust_box(lo, hi, lay.split)
     lbw[lay.h(k)] = h_range[0]
     ubw[lay.h(k)] = h_range[1]
     pitch = lay.x(np.arange(lay.n + 1))[:, 4]

@@ -119,7 +119,8 @@ class VehicleModel:
         h = ca.SX.sym("h")
         # The RK4 step is one CasADi call: far cheaper from Python than four calls of f.
         self._rk4 = ca.Function("odin_rk4", [x, g, h], [rk4_step(self.f, x, g, h)])
-        self._many: dict[int, ca.Function] = {}
+        self._many: dict[int, ca.Function] = {}  # n states at once (rk4_many)
+        self._sequences: dict[int, ca.Function] = {}  # n steps in a row (simulate)
 
     def derivative(self, x: FloatArray, gamma: FloatArray) -> FloatArray:
         """χ̇ at one state and thrust vector."""
@@ -160,8 +161,8 @@ class VehicleModel:
         return times, states
 
     def _sequence(self, n: int) -> ca.Function:
-        fn = self._many.get(-n)  # negative keys: sequences; positive: maps
+        fn = self._sequences.get(n)
         if fn is None:
             fn = self._rk4.mapaccum("odin_rk4_seq", n, [0], [0])
-            self._many[-n] = fn
+            self._sequences[n] = fn
         return fn
