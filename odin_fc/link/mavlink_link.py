@@ -3,8 +3,9 @@
 Driven entirely by the control loop: :meth:`poll` drains the socket without blocking and runs every
 protocol (commands, parameters, plan upload/download, signing checks, heartbeat), :meth:`publish`
 streams telemetry. No thread, so no locks around the executor, the plan store or the parameters.
-Protocol timeouts use the wall clock (the ground station lives in real time), while command
-timestamps use the vehicle clock passed to :meth:`poll`.
+Everything runs on the vehicle clock passed to :meth:`poll` (simulated seconds in SITL lockstep,
+monotonic seconds on hardware): stream rates, protocol timeouts, liveness. So in SITL the link
+behaves the same at any speed-up, and a run is reproducible.
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ from __future__ import annotations
 import logging
 import math
 import struct
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -82,12 +82,15 @@ class MavlinkLink:
         plans: PlanStore,
         parameters: ParameterSource | None = None,
         config: LinkConfig | None = None,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Callable[[], float] | None = None,
     ) -> None:
         self.config = config or LinkConfig()
         self.plans = plans
         self.parameters = parameters
         self.counters = LinkCounters()
+        self._now = 0.0
+        # The vehicle clock by default: the time of the last poll() (one control tick).
+        clock = clock if clock is not None else self._vehicle_time
         self._clock = clock
         self._d = load_dialect()
         self._endpoint = UdpEndpoint(self.config.endpoint, self._make_parser, clock)
@@ -108,7 +111,6 @@ class MavlinkLink:
         self._saving: tuple[PendingSave, int, int] | None = None
         self._signing_reported = (0, 0)
         self._signing_report_at = clock()
-        self._now = 0.0
         # Said to every ground station that connects (at start-up nobody is listening yet).
         self._greeting: list[tuple[int, str]] = []
         if plans.load_error:
@@ -120,6 +122,9 @@ class MavlinkLink:
     def address(self) -> tuple[str, int]:
         """The (host, port) the link listens on."""
         return self._endpoint.address
+
+    def _vehicle_time(self) -> float:
+        return self._now
 
     def poll(self, now: float) -> list[OperatorCommand]:
         """Handle everything that arrived; return new operator commands for the executor."""

@@ -44,6 +44,8 @@ DEFAULT_RATES: dict[str, float] = {
     "ODOMETRY": 5.0,
 }
 
+#: Tolerance on a stream's due time (s): tick times are sums of floats, so 0.1 may come as 0.09999.
+_DUE_SLACK = 1e-6
 #: A sensor reading older than this (s, vehicle clock) counts as unhealthy in SYS_STATUS.
 SENSOR_STALE_AFTER = 0.5
 STATUSTEXT_CHUNK = 50
@@ -98,7 +100,7 @@ class LinkCounters:
 
 
 class TelemetryStreamer:
-    """Builds and sends telemetry messages; :meth:`publish` sends what is due at wall time ``now``."""
+    """Builds and sends telemetry messages; :meth:`publish` sends what is due at vehicle time ``now``."""
 
     def __init__(
         self,
@@ -113,7 +115,7 @@ class TelemetryStreamer:
         self._counters = counters
         self._plan = plan
         self.rates = dict(DEFAULT_RATES if rates is None else rates)
-        self._last_sent: dict[str, float] = {}
+        self._next_due: dict[str, float] = {}  # vehicle time each stream is next due
         self._last_heartbeat = -math.inf
         self._latest: VehicleTelemetry | None = None
         self._last_mode: Mode | None = None
@@ -129,7 +131,7 @@ class TelemetryStreamer:
 
     def heartbeat_due(self, now: float) -> bool:
         """True when a 1 Hz heartbeat is due."""
-        return now - self._last_heartbeat >= 1.0
+        return now - self._last_heartbeat >= 1.0 - _DUE_SLACK
 
     def send_heartbeat(self, now: float) -> None:
         """HEARTBEAT: submarine, custom_mode = executor Mode, SAFETY_ARMED when armed."""
@@ -160,13 +162,18 @@ class TelemetryStreamer:
         if telemetry.status.mode != self._last_mode:
             self._last_mode = telemetry.status.mode
             self.send_heartbeat(now)  # a mode change is shown at once, not up to 1 s later
-            self._last_sent.pop("MISSION_CURRENT", None)
-            self._last_sent.pop("ODIN_PLAN_STATUS", None)
+            self._next_due.pop("MISSION_CURRENT", None)
+            self._next_due.pop("ODIN_PLAN_STATUS", None)
         for name, rate in self.rates.items():
             if rate <= 0:
                 continue
-            if now - self._last_sent.get(name, -math.inf) >= 1.0 / rate:
-                self._last_sent[name] = now
+            due = self._next_due.get(name, -math.inf)
+            if now >= due - _DUE_SLACK:
+                # The next one is due one period after this one was *due*, not after now: a 10 Hz
+                # stream on a 50 Hz tick sends every 5th tick, not every 6th (no 1/6 slow drift).
+                # After a gap (first send, or a pause) it restarts from now rather than bursting.
+                period = 1.0 / rate
+                self._next_due[name] = due + period if now - due < period else now + period
                 getattr(self, f"_send_{name.lower()}")(telemetry)
 
     def statustext(self, severity: int, text: str) -> None:
