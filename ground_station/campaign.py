@@ -30,7 +30,7 @@ from rich.table import Table
 
 from ground_station.mission.replan import DEFAULT_REPLANNER
 from odin_fc.plan import Plan, load_plan
-from sim_bridge.faults import FaultEvent, FaultSpec
+from sim_bridge.faults import Anchor, FaultEvent, FaultSpec
 
 #: Moments of the plan (fractions of its duration) at which single failures are injected.
 DEFAULT_FRACTIONS = (0.25, 0.5, 0.75)
@@ -55,7 +55,7 @@ class CampaignCase:
     def faults(self) -> list[FaultEvent]:
         """The simulator fault events of this case."""
         spec = {"dead": FaultSpec.dead(), "silent": FaultSpec.silent()}[self.kind]
-        return [FaultEvent(self.at, i, spec) for i in self.thrusters]
+        return [FaultEvent(self.at, i, spec, Anchor.PLAYBACK) for i in self.thrusters]
 
 
 @dataclass(frozen=True)
@@ -83,9 +83,12 @@ class CaseResult:
     final_position_error_m: float | None = None
     final_depth_m: float | None = None
     consumption_As: float | None = None  # noqa: N815 (A·s, the unit)
-    recovery_wall_s: list[float] = field(default_factory=list)
-    replan_wall_s: list[float] = field(default_factory=list)  # solve + upload, per resumed recovery
-    wall_s: float = 0.0
+    # Vehicle seconds (the lockstep clock): identical run to run, whatever the machine does.
+    recovery_s: list[float] = field(default_factory=list)  # replan start to resume, per recovery
+    replan_s: list[float] = field(default_factory=list)  # replan + upload, per resumed recovery
+    # (vehicle s, thruster, kind) from the simulator's truth: when each fault really began
+    fault_onsets: list[tuple[float, int, str]] = field(default_factory=list)
+    wall_s: float = 0.0  # machine-dependent: kept in campaign.json only
     run_folder: str = ""
 
     @property
@@ -143,9 +146,10 @@ def run_case(case: CampaignCase, settings: CampaignSettings) -> CaseResult:
         case=case, verdict=str(s.get("verdict", "failed")), outcome=outcome.outcome.splitlines()[0],
         detections=detections, final_position_error_m=s.get("final_position_error_m"),
         final_depth_m=s.get("final_depth_m"), consumption_As=s.get("consumption_total_As"),
-        recovery_wall_s=[r["total_s"] for r in s.get("recoveries", []) if r.get("total_s") is not None],
-        replan_wall_s=[r["replan_s"] + (r.get("upload_s") or 0.0) for r in s.get("recoveries", [])
-                       if r.get("replan_s") is not None and r.get("resumed")],
+        recovery_s=[r["total_s"] for r in s.get("recoveries", []) if r.get("total_s") is not None],
+        replan_s=[r["replan_s"] + (r.get("upload_s") or 0.0) for r in s.get("recoveries", [])
+                  if r.get("replan_s") is not None and r.get("resumed")],
+        fault_onsets=[tuple(f) for f in s.get("fault_onsets", [])],
         wall_s=time.monotonic() - began, run_folder=str(folder),
     )
 
@@ -184,8 +188,8 @@ def _detected_text(r: CaseResult) -> str:
 
 
 def _md_row(r: CaseResult) -> str:
-    recovery = ", ".join(f"{s:.2f}" for s in r.recovery_wall_s) or "—"
-    replan = ", ".join(f"{s:.2f}" for s in r.replan_wall_s) or "—"
+    recovery = ", ".join(f"{s:.2f}" for s in r.recovery_s) or "—"
+    replan = ", ".join(f"{s:.2f}" for s in r.replan_s) or "—"
     return (f"| {r.case.name} | {_detected_text(r)} | {r.verdict} | {_num(r.final_position_error_m, '.3f')} "
             f"| {_num(r.final_depth_m, '.2f')} | {_num(r.consumption_As, '.1f')} | {replan} | {recovery} "
             f"| {'yes' if r.safe else 'NO'} |")
@@ -204,7 +208,7 @@ def summary_table(results: Sequence[CaseResult]) -> Table:
     for r in results:
         table.add_row(r.case.name, _detected_text(r), r.verdict, _num(r.final_position_error_m, ".3f"),
                       _num(r.final_depth_m, ".2f"), _num(r.consumption_As, ".1f"),
-                      ", ".join(f"{s:.2f}" for s in r.replan_wall_s) or "—", "yes" if r.safe else "NO")
+                      ", ".join(f"{s:.2f}" for s in r.replan_s) or "—", "yes" if r.safe else "NO")
     return table
 
 
@@ -224,14 +228,15 @@ def write_summary(results: Sequence[CaseResult], settings: CampaignSettings, out
     with open(out / "campaign.csv", "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(["case", "thrusters", "at_s", "detected", "verdict", "safe", "final_position_error_m",
-                    "final_depth_m", "consumption_As", "recovery_wall_s", "replan_wall_s", "outcome"])
+                    "final_depth_m", "consumption_As", "recovery_s", "replan_s", "fault_onsets", "outcome"])
         for r in results:
             w.writerow([r.case.name, ",".join(map(str, r.case.thrusters)), r.case.at, _detected_text(r),
                         r.verdict, r.safe, r.final_position_error_m, r.final_depth_m, r.consumption_As,
-                        ";".join(f"{s:.3f}" for s in r.recovery_wall_s),
-                        ";".join(f"{s:.3f}" for s in r.replan_wall_s), r.outcome])
+                        ";".join(f"{s:.3f}" for s in r.recovery_s),
+                        ";".join(f"{s:.3f}" for s in r.replan_s),
+                        ";".join(f"T{i} {k}@{t:.2f}" for t, i, k in r.fault_onsets), r.outcome])
     lines = ["| case | detected (latency) | outcome | final pos. error [m] | final depth [m] | "
-             "consumption [A·s] | replan+upload [s wall] | hold to resume [s wall] | safe |",
+             "consumption [A·s] | replan+upload [s] | replan to resume [s] | safe |",
              "|---|---|---|---|---|---|---|---|---|"]
     lines += [_md_row(r) for r in results]
     (out / "campaign.md").write_text("\n".join(lines) + "\n", encoding="utf-8")

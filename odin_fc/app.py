@@ -32,6 +32,7 @@ import numpy as np
 
 from odin_fc.allocator import Allocator
 from odin_fc.driver import ThrusterDriver
+from odin_fc.driver.node_status import NodeStatusPublisher
 from odin_fc.estimator import StateEstimator
 from odin_fc.executor import Executor, ExecutorOutput
 from odin_fc.ground_link import GroundLink, PlanSource, VehicleTelemetry
@@ -135,6 +136,7 @@ class FlightController:
         self.executor = Executor(self.params, self.plans, self.vehicle)
         self.allocator = Allocator(self.vehicle)
         self.driver = ThrusterDriver(self.params)
+        self.node_status = NodeStatusPublisher()
         self.health = HealthMonitor(self.params, self.vehicle)
         self.can_log = CandumpLogger(cfg.log_dir / "can.log") if cfg.log_dir else None
         self.cost = TickCost()  # CPU µs per tick (frames decoded + pipeline)
@@ -158,7 +160,8 @@ class FlightController:
 
         if not isinstance(self.plans, PlanStore):
             raise ValueError("mavlink: the MAVLink link needs the plan store (pass plans=None)")
-        return MavlinkLink(self.plans, self.params, LinkConfig(endpoint=self.config.mavlink))
+        link = LinkConfig(endpoint=self.config.mavlink, blocking_saves=self.config.lockstep)
+        return MavlinkLink(self.plans, self.params, link)
 
     def _plan_store(self) -> PlanSource:
         # The link's plan store keeps the one validated plan (atomically, across restarts).
@@ -242,6 +245,8 @@ class FlightController:
         self.health.observe_command(cmd)
         t4 = clock()
         for frame in self.driver.frames(cmd):
+            self._send(frame)
+        for frame in self.node_status.frames(now, out.status.mode, out.armed, out.unusable):
             self._send(frame)
         self.driver.update(now, out.armed)
         self.output, self.command = out, cmd

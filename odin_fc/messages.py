@@ -14,20 +14,7 @@ from enum import IntEnum
 import numpy as np
 
 from odin_fc.model.params import FloatArray
-
-
-class Mode(IntEnum):
-    """Executor modes; the value is the MAVLink custom_mode shown in HEARTBEAT."""
-
-    DISARMED = 0
-    ARMED = 1
-    DIVE = 2
-    SETTLE = 3
-    PLAYBACK = 4
-    PLAN_END_HOLD = 5
-    SURFACE = 6
-    ABORT = 7
-    FAULT_HOLD = 8
+from odin_fc.protocol.modes import Mode as Mode  # re-exported: the stages use it from here
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ from odin_fc.protocol.can.bus import BusSpecError
 from sim_bridge.can_server import CanServerError, RemoteCanServer
 from sim_bridge.esc import EscConfig
 from sim_bridge.faults import FaultError, FaultEvent, parse_fault
-from sim_bridge.launcher import FC_MODES, LaunchConfig, SitlVehicle
+from sim_bridge.launcher import CLOCK_MODES, FC_MODES, LaunchConfig, SitlVehicle
 from sim_bridge.sensors import SensorConfig
 from sim_bridge.simulator import SimConfig, SimError
 
@@ -80,8 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--out", type=Path, default=None,
                    help="run folder (default runs/sitl-<UTC time>): can.log, truth.npz/csv, summary.json")
     v.add_argument("--fault", type=_fault, action="append", default=[], metavar="N:KIND[=ARGS][@T]",
-                   help="schedule a thruster fault, e.g. 6:dead@12, 3:stuck=2.5@10, 2:weak=0.5@5, "
-                        "4:phantom=0.8,0.3@0, 5:silent@20, 6:clear@30 (repeatable)")
+                   help="schedule a thruster fault at vehicle time T, e.g. 6:dead@12, 3:stuck=2.5@10, "
+                        "2:weak=0.5@5, 4:phantom=0.8,0.3@0, 5:silent@20, 6:clear@30, or relative to a "
+                        "mission event seen on CAN: 6:dead@play+12, 7:dead@hold+5, 7:dead@replan+0.5 "
+                        "(repeatable)")
     v.add_argument("--period", type=_positive, default=0.02, help="control period, s (default 0.02 = 50 Hz)")
     v.add_argument("--physics-dt", type=_positive, default=0.005, help="RK4 substep, s (default 0.005)")
     v.add_argument("--esc-timeout", type=_positive, default=EscConfig.timeout,
@@ -98,6 +100,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve MAV_CMD_INJECT_FAILURE on this UDP address (e.g. 127.0.0.1:14560)")
     v.add_argument("--sync-timeout", type=_positive, default=10.0,
                    help="wall s to wait for the FC each tick before giving up (default 10)")
+    v.add_argument("--clock", choices=CLOCK_MODES, default="free",
+                   help="free (default): vehicle time runs on its own; gated: only as far as the ground "
+                        "station grants with ODIN_SIM_STEP on the fault endpoint (lockstep, reproducible)")
+    v.add_argument("--gate-timeout", type=_positive, default=600.0,
+                   help="gated clock: wall s without a grant before the run gives up (default 600)")
 
     s = sub.add_parser("can-server", help="host a CAN bus on 127.0.0.1 for separate processes")
     s.add_argument("--port", type=int, default=None, help="TCP port (default: a free one)")
@@ -121,7 +128,8 @@ def _vehicle(args: argparse.Namespace) -> int:
         )
         config = LaunchConfig(sim=sim, can=args.can, fc=args.fc, out=out, faults=args.fault,
                               mavlink=args.mavlink, plan=args.plan, state_dir=args.state_dir,
-                              fault_endpoint=args.fault_endpoint)
+                              fault_endpoint=args.fault_endpoint, clock=args.clock,
+                              gate_timeout=args.gate_timeout)
         vehicle = SitlVehicle(config)
     except (ValueError, BusSpecError, FaultError) as exc:
         print(f"odin-sim: {exc}", file=sys.stderr)

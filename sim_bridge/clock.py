@@ -10,7 +10,10 @@ gives the same result as an unpaced one.
 from __future__ import annotations
 
 import math
+import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -100,3 +103,107 @@ class Pacer:
                 lateness_max_ms=float(late.max()),
             )
         return out
+
+
+@dataclass(frozen=True)
+class ClockReport:
+    """Where a gated clock stopped (the content of MAVLink ODIN_SIM_CLOCK)."""
+
+    seq: int  # the last grant served
+    time_us: int  # vehicle time now: every tick before it has run
+    tick: int  # the next tick to run
+    state: int  # ClockState
+    fc_mode: int  # the FC's mode in its last FC_STATUS frame, 255 if none seen
+
+
+class ClockState:
+    """ODIN_SIM_CLOCK_STATE values (the dialect's enum)."""
+
+    FREE = 0
+    PAUSED = 1
+    PAUSED_ON_MODE_CHANGE = 2
+    ENDED = 3
+
+
+class GateTimeoutError(RuntimeError):
+    """No grant came for too long: the ground station that drives the clock is gone."""
+
+
+class ClockGate:
+    """Lockstep with a ground station: vehicle time runs only as far as it grants.
+
+    The ground station sends grants (``ODIN_SIM_STEP``: run until time T, optionally stop early at
+    a mode change of the flight controller); the simulator calls :meth:`pass_tick` before each tick
+    and blocks there while the tick is not granted. Each time it stops it reports where
+    (``on_pause``), after every frame and MAVLink message of the ticks before has been sent, so the
+    ground station reads all of them before it decides anything. Then everything the ground station
+    does lands at a defined vehicle time, and a mission is reproducible whatever the machine's speed.
+    The contract needs nothing simulated: a hardware-in-the-loop bench can serve the same grants.
+    """
+
+    def __init__(self, on_pause: Callable[[ClockReport], None], timeout: float = 600.0) -> None:
+        self._on_pause = on_pause
+        self._timeout = timeout  # wall s without any grant while paused -> GateTimeoutError
+        self._cond = threading.Condition()
+        self._seq = 0  # newest grant
+        self._until_us = 0
+        self._pause_on_mode = False
+        self._last_report: ClockReport | None = None
+        self.idle = 0.0  # wall s spent paused
+        self.pauses = 0
+
+    def grant(self, seq: int, until_us: int, pause_on_mode_change: bool) -> None:
+        """A grant from the ground station (any thread). A repeated ``seq`` re-sends the last report."""
+        with self._cond:
+            if seq <= self._seq:
+                report = self._last_report
+                if report is not None and report.seq == seq:
+                    self._on_pause(report)  # the answer was lost: say it again
+                return
+            self._seq, self._until_us, self._pause_on_mode = seq, int(until_us), pause_on_mode_change
+            self._cond.notify_all()
+
+    def pass_tick(self, tick: int, time_us: int, mode_changed: bool, fc_mode: int | None,
+                  stop: threading.Event | None) -> bool:
+        """Block until tick ``tick`` (at ``time_us``) is granted; False if ``stop`` was set meanwhile.
+
+        ``mode_changed``: the FC changed mode in the previous tick (stop there if the grant asks).
+        """
+        with self._cond:
+            paused_since: float | None = None
+            state = ClockState.PAUSED_ON_MODE_CHANGE if (mode_changed and self._pause_on_mode) else None
+            served = -1
+            while True:
+                if state is None and time_us >= self._until_us:
+                    state = ClockState.PAUSED
+                if state is None:
+                    break
+                if served != self._seq:  # report once per grant we stop at
+                    served = self._seq
+                    report = ClockReport(self._seq, time_us, tick, state, 255 if fc_mode is None else fc_mode)
+                    self._last_report = report
+                    self.pauses += 1
+                    self._on_pause(report)
+                    paused_since = paused_since or time.perf_counter()
+                    last_grant = time.perf_counter()
+                if stop is not None and stop.is_set():
+                    return False
+                self._cond.wait(0.1)
+                if self._seq != served:  # a new grant: run on unless it stops us right here
+                    state = None
+                    last_grant = time.perf_counter()
+                elif time.perf_counter() - last_grant > self._timeout:
+                    raise GateTimeoutError(
+                        f"no ODIN_SIM_STEP grant for {self._timeout:g} s at t = {time_us * 1e-6:.3f} s: "
+                        "the ground station driving the clock is gone")
+            if paused_since is not None:
+                self.idle += time.perf_counter() - paused_since
+            return True
+
+    def end(self, tick: int, time_us: int, fc_mode: int | None) -> None:
+        """Say that the run is over (no more time will pass)."""
+        with self._cond:
+            mode = 255 if fc_mode is None else fc_mode
+            report = ClockReport(self._seq, time_us, tick, ClockState.ENDED, mode)
+            self._last_report = report
+            self._on_pause(report)

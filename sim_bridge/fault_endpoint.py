@@ -20,6 +20,10 @@ GARBAGE (3)            unsupported
 
 param1 must be FAILURE_UNIT_SYSTEM_MOTOR (101); param3 is the thruster 1..8 (0 = all eight).
 Answers COMMAND_ACK (ACCEPTED, DENIED for bad values, UNSUPPORTED otherwise) plus a STATUSTEXT.
+
+With a gated clock (``odin-sim vehicle --clock gated``) the same component serves the lockstep with
+the ground station: ``ODIN_SIM_STEP`` grants vehicle time, ``ODIN_SIM_CLOCK`` says where the clock
+stopped (sim_bridge.clock.ClockGate, docs/sitl.md).
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from typing import Any, Protocol
 
 from odin_fc.model.params import N_THRUSTERS
 from odin_fc.protocol.mavlink import dialect as load_dialect
+from sim_bridge.clock import ClockGate, ClockReport
 from sim_bridge.faults import FaultError, FaultSpec
 
 log = logging.getLogger(__name__)
@@ -92,7 +97,15 @@ class FaultEndpoint:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fault-endpoint", daemon=True)
         self._last_heartbeat = 0.0
+        self._send_lock = threading.Lock()  # the simulator thread reports the clock through the same MAVLink
         self.applied: list[tuple[int, FaultSpec | None]] = []
+        self.gate: ClockGate | None = None  # set for a gated clock: ODIN_SIM_STEP grants go there
+
+    def send_clock(self, report: ClockReport) -> None:
+        """ODIN_SIM_CLOCK to every peer (the gate calls this each time the clock stops)."""
+        with self._send_lock:
+            self._mav.odin_sim_clock_send(report.seq, report.time_us, report.tick, report.state,
+                                          report.fc_mode)
 
     @property
     def address(self) -> tuple[str, int]:
@@ -129,8 +142,9 @@ class FaultEndpoint:
             now = time.monotonic()
             if now - self._last_heartbeat >= 1.0:
                 d = self._d
-                self._mav.heartbeat_send(d.MAV_TYPE_GENERIC, d.MAV_AUTOPILOT_INVALID, 0, 0,
-                                         d.MAV_STATE_ACTIVE)
+                with self._send_lock:
+                    self._mav.heartbeat_send(d.MAV_TYPE_GENERIC, d.MAV_AUTOPILOT_INVALID, 0, 0,
+                                             d.MAV_STATE_ACTIVE)
                 self._last_heartbeat = now
             try:
                 data, addr = self._sock.recvfrom(65535)
@@ -149,11 +163,20 @@ class FaultEndpoint:
             except Exception:  # garbage must never stop the simulator
                 continue
             for msg in messages:
-                if msg.get_type() == "COMMAND_LONG":
+                if msg.get_type() == "ODIN_SIM_STEP":
+                    self._on_step(msg)
+                elif msg.get_type() == "COMMAND_LONG":
                     try:
                         self._on_command(msg)
                     except Exception:
                         log.exception("fault endpoint: error handling a command")
+
+    def _on_step(self, msg: Any) -> None:
+        if self.gate is None or msg.target_system not in (0, self.system_id) \
+                or msg.target_component not in (0, self.component_id):
+            return
+        pause = bool(msg.flags & self._d.ODIN_SIM_STEP_PAUSE_ON_MODE_CHANGE)
+        self.gate.grant(int(msg.seq), int(msg.time_usec), pause)
 
     def _on_command(self, msg: Any) -> None:
         d = self._d
@@ -163,11 +186,12 @@ class FaultEndpoint:
         if msg.command == d.MAV_CMD_INJECT_FAILURE and int(msg.param1) == FAILURE_UNIT_SYSTEM_MOTOR:
             result, text = self._inject(int(msg.param2), int(msg.param3), float(msg.param4),
                                         float(msg.param5))
-        if text:
-            severity = d.MAV_SEVERITY_WARNING if result == d.MAV_RESULT_ACCEPTED else d.MAV_SEVERITY_ERROR
-            self._mav.statustext_send(severity, text[:50].encode("utf-8"))
-        self._mav.command_ack_send(int(msg.command), result, 0, 0, msg.get_srcSystem(),
-                                   msg.get_srcComponent())
+        with self._send_lock:
+            if text:
+                severity = d.MAV_SEVERITY_WARNING if result == d.MAV_RESULT_ACCEPTED else d.MAV_SEVERITY_ERROR
+                self._mav.statustext_send(severity, text[:50].encode("utf-8"))
+            self._mav.command_ack_send(int(msg.command), result, 0, 0, msg.get_srcSystem(),
+                                       msg.get_srcComponent())
 
     def _inject(self, failure_type: int, instance: int, param4: float, param5: float) -> tuple[int, str]:
         d = self._d

@@ -29,6 +29,7 @@ from enum import StrEnum
 import numpy as np
 
 from odin_fc.model.params import N_THRUSTERS
+from odin_fc.protocol.modes import Mode
 
 
 class FaultKind(StrEnum):
@@ -104,18 +105,42 @@ class FaultSpec:
         return self.kind.value
 
 
+class Anchor(StrEnum):
+    """What a fault's time counts from: vehicle time 0, or a mission event the simulator sees on CAN.
+
+    The flight controller's ``FC_STATUS`` frame carries its mode; the simulator notes the vehicle
+    time of the first switch of each kind, so a fault lands exactly (to one control tick) relative
+    to it, whatever the ground station or the wall clock do.
+    """
+
+    TIME = "t"  # absolute vehicle time
+    PLAYBACK = "play"  # the first switch into PLAYBACK (playback of the uploaded plan starts)
+    HOLD = "hold"  # the first switch into FAULT_HOLD (a thruster failure was detected)
+    REPLAN = "replan"  # the first switch FAULT_HOLD -> PLAYBACK (the replanned plan starts)
+
+
+#: Other names accepted for anchors on the command line.
+_ANCHOR_ALIASES = {"resume": Anchor.REPLAN, "playback": Anchor.PLAYBACK, "fault_hold": Anchor.HOLD}
+
+
 @dataclass(frozen=True)
 class FaultEvent:
-    """A scheduled or applied change: thruster 1..8 gets ``spec`` (None = cleared) at ``time``."""
+    """A scheduled or applied change: thruster 1..8 gets ``spec`` (None = cleared) at ``time``.
+
+    ``time`` counts from ``anchor`` (vehicle time 0 by default); applied events (the injector's
+    history) always carry the absolute vehicle time.
+    """
 
     time: float
     thruster: int
     spec: FaultSpec | None
+    anchor: Anchor = Anchor.TIME
 
     def describe(self) -> str:
-        """``N:kind[=args]@t``."""
+        """``N:kind[=args]@t`` or ``N:kind[=args]@anchor+t``, the syntax :func:`parse_fault` reads."""
         what = self.spec.describe() if self.spec else "clear"
-        return f"{self.thruster}:{what}@{self.time:g}"
+        when = f"{self.time:g}" if self.anchor is Anchor.TIME else f"{self.anchor.value}+{self.time:g}"
+        return f"{self.thruster}:{what}@{when}"
 
 
 @dataclass(frozen=True)
@@ -151,6 +176,9 @@ class FaultInjector:
         self._active: list[FaultSpec | None] = [None] * N_THRUSTERS
         self._schedule: list[FaultEvent] = []
         self._pending: list[tuple[int, FaultSpec | None]] = []  # from inject/clear, applied at next tick
+        self._waiting: list[FaultEvent] = []  # anchored on a mission event not seen yet
+        self.anchors: dict[Anchor, float] = {}  # vehicle time of each mission event seen
+        self._mode: int | None = None
         self._lock = threading.Lock()
         self.history: list[FaultEvent] = []  # what was applied, with the vehicle time
         self.version = 0  # bumps on every applied change
@@ -182,8 +210,49 @@ class FaultInjector:
             self._schedule.sort(key=lambda e: e.time)  # stable: same-time events keep their order
 
     def add(self, event: FaultEvent) -> None:
-        """Schedule a parsed :class:`FaultEvent`."""
-        self.schedule(event.time, event.thruster, event.spec)
+        """Schedule a parsed :class:`FaultEvent` (anchored ones once their mission event is seen)."""
+        if event.anchor is Anchor.TIME:
+            self.schedule(event.time, event.thruster, event.spec)
+            return
+        with self._lock:
+            seen = self.anchors.get(event.anchor)
+            if seen is None:
+                self._waiting.append(event)
+                return
+        self.schedule(seen + event.time, event.thruster, event.spec)
+
+    def note_mode(self, time: float, mode: int) -> None:
+        """The flight controller is in ``mode`` (a HEARTBEAT custom_mode number) at vehicle time ``time``.
+
+        Called by the simulator for every ``FC_STATUS`` frame; the first switch of each kind fixes
+        its anchor, and the faults waiting for it are scheduled from there.
+        """
+        with self._lock:
+            before, self._mode = self._mode, mode
+            if before == mode:
+                return
+            fired = []
+            if mode == Mode.PLAYBACK:
+                fired.append(Anchor.PLAYBACK)
+                if before == Mode.FAULT_HOLD:
+                    fired.append(Anchor.REPLAN)
+            elif mode == Mode.FAULT_HOLD:
+                fired.append(Anchor.HOLD)
+            due = []
+            for anchor in fired:
+                if anchor in self.anchors:
+                    continue
+                self.anchors[anchor] = time
+                due += [e for e in self._waiting if e.anchor is anchor]
+            self._waiting = [e for e in self._waiting if e not in due]
+        for event in due:
+            self.schedule(time + event.time, event.thruster, event.spec)
+
+    @property
+    def waiting(self) -> list[FaultEvent]:
+        """Anchored faults whose mission event has not happened (yet)."""
+        with self._lock:
+            return list(self._waiting)
 
     def active(self, thruster: int) -> FaultSpec | None:
         """The fault thruster ``thruster`` (1..8) has now (None when healthy)."""
@@ -221,15 +290,39 @@ class FaultInjector:
         )
 
 
-def parse_fault(text: str) -> FaultEvent:
-    """Parse ``N:KIND[=ARGS][@T]``, e.g. ``6:dead@12``, ``3:stuck=2.5@10``, ``2:weak=0.5``,
-    ``4:phantom=0.8,0.3@0`` (gain, bias N), ``5:silent@20``, ``6:clear@30``. No ``@T`` means t = 0."""
-    raw = text.strip()
-    head, at, when = raw.partition("@")
+def _parse_when(text: str, when: str, default_anchor: Anchor) -> tuple[float, Anchor]:
+    """``12`` (seconds from the default anchor), ``t=40``, ``play+12``, ``hold+5``, ``replan+0.5``."""
+    when = when.strip().lower()
+    anchor = default_anchor
+    if when.startswith("t="):
+        anchor, when = Anchor.TIME, when[2:]
+    elif when and not (when[0].isdigit() or when[0] in ".+-"):
+        name, plus, offset = when.partition("+")
+        name = name.strip()
+        try:
+            anchor = _ANCHOR_ALIASES.get(name) or Anchor(name)
+        except ValueError:
+            names = ", ".join(a.value for a in Anchor if a is not Anchor.TIME)
+            raise FaultError(f"fault {text!r}: unknown event {name!r} after '@' (use t=SECONDS, {names}, "
+                             "e.g. hold+5)") from None
+        when = offset if plus else "0"
     try:
-        time = float(when) if at else 0.0
+        time = float(when)
     except ValueError:
         raise FaultError(f"fault {text!r}: time after '@' must be seconds, got {when!r}") from None
+    return time, anchor
+
+
+def parse_fault(text: str, default_anchor: Anchor = Anchor.TIME) -> FaultEvent:
+    """Parse ``N:KIND[=ARGS][@WHEN]``, e.g. ``6:dead@12``, ``3:stuck=2.5@10``, ``2:weak=0.5``,
+    ``4:phantom=0.8,0.3@0`` (gain, bias N), ``5:silent@20``, ``6:clear@30``. No ``@WHEN`` means 0.
+
+    WHEN is seconds from ``default_anchor`` (``odin-sim``: vehicle time; ``odin-gs mission run``:
+    playback start), or explicit: ``t=40`` (vehicle time), ``play+12``, ``hold+5`` (first
+    FAULT_HOLD), ``replan+0.5`` (the replanned playback's start; also ``resume``)."""
+    raw = text.strip()
+    head, at, when = raw.partition("@")
+    time, anchor = _parse_when(text, when, default_anchor) if at else (0.0, default_anchor)
     num, colon, rest = head.partition(":")
     if not colon:
         raise FaultError(f"fault {text!r}: expected THRUSTER:KIND[=ARGS][@SECONDS], e.g. 6:dead@12")
@@ -262,4 +355,4 @@ def parse_fault(text: str) -> FaultEvent:
         spec = FaultSpec(FaultKind(kind_text))
     if not math.isfinite(time) or time < 0:
         raise FaultError(f"fault {text!r}: time must be >= 0 s")
-    return FaultEvent(time, _check_thruster(thruster), spec)
+    return FaultEvent(time, _check_thruster(thruster), spec, anchor)

@@ -32,11 +32,15 @@ import can
 from odin_fc.protocol.can.bus import open_bus, parse_spec
 from odin_fc.protocol.can.logger import CandumpLogger
 from sim_bridge.can_server import RemoteCanServer
+from sim_bridge.clock import ClockGate
 from sim_bridge.fault_endpoint import FaultEndpoint
 from sim_bridge.faults import FaultEvent, FaultInjector
 from sim_bridge.simulator import SimConfig, SimError, SimResult, Simulator
 
 FC_MODES = ("thread", "process", "none")
+#: ``free``: vehicle time runs on its own; ``gated``: only as far as the ground station grants
+#: (ODIN_SIM_STEP on the fault endpoint; sim_bridge.clock.ClockGate).
+CLOCK_MODES = ("free", "gated")
 
 
 class LockstepFC(Protocol):
@@ -64,10 +68,17 @@ class LaunchConfig:
     fault_endpoint: str | None = None  # HOST:PORT of the simulator's MAVLink fault-injection component
     fc_args: Sequence[str] = ()  # extra `odin-fc run` arguments (process mode)
     fc_start_timeout: float = 30.0  # wall s for a separate FC process to answer the first tick
+    clock: str = "free"  # "gated": lockstep with the ground station over the fault endpoint
+    gate_timeout: float = 600.0  # wall s without a grant before a gated run gives up
 
     def __post_init__(self) -> None:
         if self.fc not in FC_MODES:
             raise ValueError(f"fc: must be one of {', '.join(FC_MODES)}, got {self.fc!r}")
+        if self.clock not in CLOCK_MODES:
+            raise ValueError(f"clock: must be one of {', '.join(CLOCK_MODES)}, got {self.clock!r}")
+        if self.clock == "gated" and not self.fault_endpoint:
+            raise ValueError("clock 'gated' needs the fault endpoint (the grants arrive there): "
+                             "give fault_endpoint / --fault-endpoint HOST:PORT")
         parse_spec(self.can)  # fail early, with the reason, on a bad bus spec
         if self.out is not None and not isinstance(self.out, Path):
             self.out = Path(self.out)
@@ -153,14 +164,18 @@ class SitlVehicle:
         fc_error: list[BaseException] = []
         endpoint: FaultEndpoint | None = None
         try:
+            gate: ClockGate | None = None
             if cfg.fault_endpoint:
-                endpoint = FaultEndpoint(self.faults, cfg.fault_endpoint).start()
+                endpoint = FaultEndpoint(self.faults, cfg.fault_endpoint)
+                if cfg.clock == "gated":
+                    gate = endpoint.gate = ClockGate(endpoint.send_clock, cfg.gate_timeout)
+                endpoint.start()
             sim_cfg = cfg.sim
             if cfg.fc == "process":
                 # A fresh process imports numpy/casadi first: allow for it (tick 0 waits for the FC).
                 sim_cfg = replace(sim_cfg, sync_timeout=max(sim_cfg.sync_timeout, cfg.fc_start_timeout))
             # Built before the FC starts, so a bad configuration fails before anything runs.
-            sim = Simulator(sim_cfg, bus, faults=self.faults, log=log, announce=cfg.fc != "thread")
+            sim = Simulator(sim_cfg, bus, faults=self.faults, log=log, announce=cfg.fc != "thread", gate=gate)
             if cfg.fc == "thread":
                 fc_bus = open_bus(spec)
                 factory = self.fc_factory or _default_fc_factory(spec, cfg.mavlink, cfg.plan, cfg.state_dir)
@@ -230,6 +245,7 @@ class SitlVehicle:
             "fc_mode": cfg.fc,
             "sim_config": _jsonable(asdict(cfg.sim)),
             "scheduled_faults": [e.describe() for e in cfg.faults],
+            "clock": cfg.clock,
             **result.summary,
         }
         cost = getattr(getattr(self.fc, "cost", None), "summary", None)

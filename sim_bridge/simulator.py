@@ -24,6 +24,7 @@ import numpy as np
 
 from odin_fc.model.params import N_STATES, N_THRUSTERS, VehicleParams, default_params
 from odin_fc.protocol.can.codec import (
+    FC_STATUS_ID,
     FC_SYNC_ID,
     SITL_SYNC_ID,
     THRUSTER_CMD_BASE_ID,
@@ -31,7 +32,7 @@ from odin_fc.protocol.can.codec import (
     message_codec,
 )
 from odin_fc.protocol.can.logger import CandumpLogger
-from sim_bridge.clock import Pacer, SimClock
+from sim_bridge.clock import ClockGate, GateTimeoutError, Pacer, SimClock
 from sim_bridge.esc import EscBank, EscConfig
 from sim_bridge.faults import FaultInjector
 from sim_bridge.physics import Physics
@@ -101,6 +102,7 @@ class Simulator:
         log: CandumpLogger | None = None,
         fc_alive: Callable[[], bool] | None = None,
         announce: bool = False,
+        gate: ClockGate | None = None,
     ) -> None:
         self.config = config
         self.bus = bus
@@ -111,6 +113,10 @@ class Simulator:
         # A flight controller in another process may join the bus after tick 0 went out (frames sent
         # before a python-can-remote client connects are lost): repeat tick 0 until it answers.
         self.announce = announce
+        # Lockstep with the ground station (None: vehicle time runs free, paced or not).
+        self.gate = gate
+        self.fc_mode: int | None = None  # the FC's mode in its last FC_STATUS frame
+        self._mode_changed = False  # ... and it changed during the last tick
         self.clock = SimClock(config.period)
         self.physics = Physics(self.params, self.clock.period, config.physics_dt)
         self.substeps = self.physics.substeps
@@ -183,6 +189,11 @@ class Simulator:
             return None
         if msg.arbitration_id == FC_SYNC_ID:
             return int(sig["Tick"])
+        if msg.arbitration_id == FC_STATUS_ID:
+            mode = int(sig["Mode"])
+            if mode != self.fc_mode:
+                self.fc_mode, self._mode_changed = mode, True
+                self.faults.note_mode(t, mode)  # anchors faults timed from mission events
         return None
 
     def _await_fc(self, tick: int, t: float, resend: list[can.Message] | None = None) -> None:
@@ -240,6 +251,18 @@ class Simulator:
                 stopped_early = True
                 break
             t = self.clock.time(k)
+            if self.gate is not None:
+                idle = self.gate.idle
+                try:
+                    granted = self.gate.pass_tick(k, k * period_us, self._mode_changed, self.fc_mode, stop)
+                except GateTimeoutError as exc:
+                    raise SimError(str(exc)) from exc
+                if not granted:
+                    stopped_early = True
+                    break
+                self._mode_changed = False
+                if self.gate.idle != idle and k > 0:
+                    self.pacer.rebase(k)  # after a pause, pace on from now (no catch-up burst)
             fa = self.faults.update(t)
             self.pacer.wait_for_tick(k)
             if k % self.status_every == 0:
@@ -261,7 +284,11 @@ class Simulator:
             self.truth.record(k + 1, self.clock.time(k + 1), x, esc.mean_true_thrust, esc.mean_current,
                               esc.target, esc.energized, fa.codes, esc.fault_flags())
         self.state = x
-        wall = time.perf_counter() - wall_start - self.startup
+        if self.gate is not None:
+            ran = self.truth.rows - 1
+            self.gate.end(ran, ran * period_us, self.fc_mode)
+        paused = self.gate.idle if self.gate is not None else 0.0
+        wall = time.perf_counter() - wall_start - self.startup - paused
         cpu = time.process_time() - cpu_start - self._startup_cpu
         return SimResult(self.truth, self._summary(wall, cpu, stopped_early))
 

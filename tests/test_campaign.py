@@ -61,7 +61,7 @@ def test_summary_files_carry_every_row(tmp_path):
     results = [
         CaseResult(CampaignCase("T6@20", (6,), 20.0), "reached",
                    detections=[{"thruster": 6, "latency_s": 0.06}], final_position_error_m=0.01,
-                   final_depth_m=1.5, consumption_As=250.0, replan_wall_s=[1.6]),
+                   final_depth_m=1.5, consumption_As=250.0, replan_s=[1.6]),
         CaseResult(CampaignCase("T1,2,3@20", (1, 2, 3), 20.0), "surfaced",
                    detections=[{"thruster": 1, "latency_s": 0.04}, {"thruster": 2, "latency_s": None}]),
         CaseResult(CampaignCase("T4@10", (4,), 10.0), "failed"),
@@ -98,4 +98,4 @@ def test_one_case_campaign_through_the_sweep_executor(tmp_path, monkeypatch):
     assert r.verdict == "reached", r.outcome
     assert r.detections and 0 < r.detections[0]["latency_s"] <= 0.2
     assert r.final_position_error_m is not None and r.final_position_error_m < 0.5
-    assert r.replan_wall_s and r.consumption_As and r.consumption_As > 0
+    assert r.replan_s and r.consumption_As and r.consumption_As > 0

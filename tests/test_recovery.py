@@ -167,12 +167,12 @@ def mission_plan():
 def _run_mission(tmp_path, monkeypatch, plan_path, faults: list[str]):
     from ground_station.mission.runner import MissionOptions, MissionRunner
     from odin_fc.plan import load_plan
-    from sim_bridge.faults import parse_fault
+    from sim_bridge.faults import Anchor, parse_fault
 
     monkeypatch.setenv("HOME", str(tmp_path))
     monkeypatch.setenv("MPLBACKEND", "Agg")
     options = MissionOptions(plan_path=plan_path, plan=load_plan(plan_path), out=tmp_path / "run",
-                             faults=[parse_fault(f) for f in faults], end_hold=2.0, seed=5)
+                             faults=[parse_fault(f, Anchor.PLAYBACK) for f in faults], end_hold=2.0, seed=5)
     return MissionRunner(options).run()
 
 

@@ -17,14 +17,26 @@ from ground_station.mission.replan import DEFAULT_REPLANNER, REPLANNERS
 from ground_station.mission.runner import EXIT_BAD_INPUT, MissionOptions, MissionRunner, default_run_folder
 from odin_fc.plan import PlanError, load_plan
 from odin_fc.protocol.mavlink.signing import key_from_passphrase
-from sim_bridge.faults import FaultError, FaultEvent, parse_fault
+from sim_bridge.faults import Anchor, FaultError, FaultEvent, parse_fault
 
 
 def _fault(text: str) -> FaultEvent:
     try:
-        return parse_fault(text)
+        return parse_fault(text, default_anchor=Anchor.PLAYBACK)
     except FaultError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _latency(text: str) -> float | str:
+    if text == "measured":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds or 'measured', got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be >= 0 s, got {text!r}")
+    return value
 
 
 def _speedup(text: str) -> float:
@@ -58,14 +70,21 @@ def register(sub: Any) -> None:
                     "requested thruster faults and writes telemetry, CAN log, ground truth and a report.")
     run.add_argument("plan", type=Path, help="plan file (see plans/)")
     run.add_argument("--fault", type=_fault, action="append", default=[],
-                     metavar="N:KIND[=ARGS]@SECONDS",
-                     help="inject a thruster fault SECONDS after playback starts, e.g. 6:dead@12, "
-                          "3:stuck=2.5@5, 2:weak=0.5@8, 4:phantom=0.8,0.3@0, 5:silent@10 (repeatable)")
+                     metavar="N:KIND[=ARGS]@WHEN",
+                     help="a thruster fault the simulator applies on the vehicle clock: WHEN is seconds "
+                          "after playback starts (6:dead@12, 3:stuck=2.5@5, 2:weak=0.5@8, "
+                          "4:phantom=0.8,0.3@0, 5:silent@10), or after another mission event: "
+                          "7:dead@hold+5 (first FAULT_HOLD), 7:dead@replan+0.5 (replanned playback "
+                          "starts), 6:dead@t=40 (vehicle time) (repeatable)")
     pace = run.add_mutually_exclusive_group()
     pace.add_argument("--speedup", type=_speedup, default=None, metavar="X",
-                      help="run the vehicle clock X times faster than real time "
-                           "(default: as fast as possible)")
-    pace.add_argument("--realtime", action="store_true", help="run at real time")
+                      help="lockstep, but no faster than X times real time (default: as fast as possible)")
+    pace.add_argument("--realtime", action="store_true",
+                      help="real time on the wall clock, the ground station not in the lockstep "
+                           "(for real-time tests; not reproducible)")
+    run.add_argument("--replan-latency", type=_latency, default=3.0, metavar="S|measured",
+                     help="lockstep: vehicle seconds a replan takes, as the vehicle sees it (default 3); "
+                          "'measured': the real solve time x the speed-up (then runs differ)")
     run.add_argument("--signing-key", default=None, metavar="PASSPHRASE",
                      help="MAVLink 2 signing passphrase (key = SHA-256 of it, as MAVProxy)")
     run.add_argument("--out", type=Path, default=None, help="run folder (default runs/<time>-<plan>)")
@@ -115,6 +134,7 @@ def _run(args: argparse.Namespace) -> int:
     options = MissionOptions(
         plan_path=args.plan, plan=plan, out=args.out or default_run_folder(args.plan), faults=args.fault,
         speedup=1.0 if args.realtime else args.speedup, seed=args.seed,
+        lockstep=not args.realtime, replan_latency=args.replan_latency,
         signing_key=key_from_passphrase(args.signing_key) if args.signing_key else None,
         can=args.can, fc=args.fc, end_hold=args.end_hold, replanner=args.replanner,
         frame_drop=args.frame_drop, target_tolerance=args.tolerance,
@@ -138,8 +158,8 @@ def _run(args: argparse.Namespace) -> int:
             out.add_row(label, f"{summary[key]:.3f}")
     for seg in summary.get("recovery", {}).get("replanned_segments", []):
         out.add_row(f"replan {seg['segment']}",
-                    f"{seg['method']} without {seg['failed']}: solve {seg['replan_wall_s'] or 0:.2f} s, "
-                    f"upload {seg['upload_wall_s'] or 0:.2f} s, played {seg['plan_duration_s']:.1f} s from "
+                    f"{seg['method']} without {seg['failed']}: replan {seg['replan_s'] or 0:.2f} s, "
+                    f"upload {seg['upload_s'] or 0:.2f} s, played {seg['plan_duration_s']:.1f} s from "
                     f"t = {seg['start_s']:.2f} s")
     if "verdict" in summary:
         out.add_row("verdict", str(summary["verdict"]))

@@ -4,16 +4,20 @@ Wraps ``mavutil`` with the ODIN dialect: sends a GCS heartbeat (so a ``udpin`` v
 address) and keeps sending it while we wait, optionally signs everything (MAVLink 2, key =
 SHA-256 of a passphrase, as MAVProxy), optionally logs both directions to a .tlog, and keeps the
 latest message of each type and every STATUSTEXT for callers that want to show them.
+
+Time is the connection's :mod:`clock <ground_station.link.clock>`: the wall clock for a real
+vehicle, the SITL lockstep clock for a gated simulator (then every timeout, heartbeat period and
+log stamp is vehicle time, and waiting for an answer means letting the vehicle run a tick).
 """
 
 from __future__ import annotations
 
-import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from ground_station.link.clock import GroundClock, WallClock
 from ground_station.link.tlog import TlogWriter
 from odin_fc.protocol.mavlink import dialect as load_dialect
 from odin_fc.protocol.mavlink import mavlink_connection
@@ -42,8 +46,10 @@ class GroundConnection:
         component_id: int = GCS_COMPONENT_ID,
         target_system: int = 1,
         target_component: int = 1,
+        clock: GroundClock | None = None,
     ) -> None:
         self.d = load_dialect()
+        self.clock: GroundClock = clock if clock is not None else WallClock()
         try:
             self.conn = mavlink_connection(url, source_system=system_id, source_component=component_id)
         except (OSError, ValueError) as exc:
@@ -55,7 +61,7 @@ class GroundConnection:
         self.texts: deque[tuple[float, int, str]] = deque(maxlen=200)
         self._chunks: dict[int, str] = {}
         self._tlog: TlogWriter | None = None
-        self._last_heartbeat = 0.0
+        self._last_heartbeat = -float("inf")
         if signing_key is not None:
             if len(signing_key) != 32:
                 raise LinkError(f"signing key: expected 32 bytes, got {len(signing_key)}")
@@ -76,38 +82,57 @@ class GroundConnection:
 
     def _log_received(self, _conn: Any, msg: Any) -> None:
         if self._tlog is not None and msg.get_type() != "BAD_DATA":
-            self._tlog.write(msg)
+            self._tlog.write(msg, self.clock.stamp())
 
     def _log_sent(self, msg: Any) -> None:
         if self._tlog is not None:
-            self._tlog.write(msg)
+            self._tlog.write(msg, self.clock.stamp())
 
     def send_heartbeat(self) -> None:
         """GCS heartbeat (MAV_TYPE_GCS)."""
         d = self.d
         self.mav.heartbeat_send(d.MAV_TYPE_GCS, d.MAV_AUTOPILOT_INVALID, 0, 0, d.MAV_STATE_ACTIVE)
-        self._last_heartbeat = time.monotonic()
+        self._last_heartbeat = self.clock.now()
+
+    def heartbeat_if_due(self) -> None:
+        """Send the 1 Hz GCS heartbeat when it is due (on the connection's clock)."""
+        if self.clock.now() - self._last_heartbeat >= 1.0 - 1e-9:
+            self.send_heartbeat()
+
+    def _take(self) -> Any | None:
+        """The next valid message already received (None if none), recorded in latest/texts."""
+        while True:
+            msg = self.conn.recv_msg()
+            if msg is None:
+                return None
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                continue
+            self.latest[kind] = msg
+            if kind == "STATUSTEXT":
+                self._add_text(msg)
+            return msg
+
+    def drain(self) -> int:
+        """Read every message already received (hooks see each); returns how many."""
+        self.heartbeat_if_due()
+        n = 0
+        while self._take() is not None:
+            n += 1
+        return n
 
     def recv(self, timeout: float) -> Any | None:
         """The next valid message within ``timeout`` seconds (None if none); keeps the heartbeat going."""
-        deadline = time.monotonic() + max(timeout, 0.0)
+        deadline = self.clock.now() + max(timeout, 0.0)
         while True:
-            now = time.monotonic()
-            if now - self._last_heartbeat >= 1.0:
-                self.send_heartbeat()
-            msg = self.conn.recv_msg()
+            self.heartbeat_if_due()
+            msg = self._take()
             if msg is not None:
-                kind = msg.get_type()
-                if kind == "BAD_DATA":
-                    continue
-                self.latest[kind] = msg
-                if kind == "STATUSTEXT":
-                    self._add_text(msg)
                 return msg
-            remaining = deadline - now
+            remaining = deadline - self.clock.now()
             if remaining <= 0:
                 return None
-            self.conn.select(min(remaining, 0.05))
+            self.clock.idle(self.conn, min(remaining, 0.05))
 
     def _add_text(self, msg: Any) -> None:
         """Collect STATUSTEXT, joining MAVLink 2 chunks (same id; the last chunk is shorter than 50)."""
@@ -120,7 +145,7 @@ class GroundConnection:
             if len(str(msg.text)) >= 50:
                 self._chunks[ident] = text
                 return
-        self.texts.append((time.time(), int(msg.severity), text))
+        self.texts.append((self.clock.now(), int(msg.severity), text))
 
     def wait(
         self,
@@ -131,9 +156,9 @@ class GroundConnection:
     ) -> Any | None:
         """The first message of ``types`` (from the target, matching ``condition``) within ``timeout``."""
         wanted = {types} if isinstance(types, str) else set(types)
-        deadline = time.monotonic() + timeout
+        deadline = self.clock.now() + timeout
         while True:
-            remaining = deadline - time.monotonic()
+            remaining = deadline - self.clock.now()
             if remaining <= 0:
                 return None
             msg = self.recv(remaining)
@@ -156,8 +181,8 @@ class GroundConnection:
             self.target_system, self.target_component = msg.get_srcSystem(), msg.get_srcComponent()
         return msg
 
-    def last_text(self, since: float = 0.0) -> str:
-        """The most recent STATUSTEXT received after wall time ``since`` ("" if none)."""
+    def last_text(self, since: float = -float("inf")) -> str:
+        """The most recent STATUSTEXT received at or after ``since`` (connection clock; "" if none)."""
         for stamp, _sev, text in reversed(self.texts):
             if stamp >= since:
                 return text

@@ -8,7 +8,6 @@ fault endpoint in SITL).
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -46,7 +45,7 @@ def command_long(
 ) -> CommandOutcome:
     """Send COMMAND_LONG (retransmitted with ``confirmation`` + 1) until its COMMAND_ACK arrives."""
     p = [float(x) for x in params] + [0.0] * (7 - len(params))
-    began = time.time()
+    began = gc.clock.now()
     for confirmation in range(max(attempts, 1)):
         gc.mav.command_long_send(gc.target_system, gc.target_component, command, confirmation, *p)
         ack = gc.wait("COMMAND_ACK", timeout, lambda m: m.command == command)
@@ -104,28 +103,28 @@ def param_list(gc: GroundConnection, timeout: float = 10.0) -> dict[str, float]:
     gc.mav.param_request_list_send(gc.target_system, gc.target_component)
     values: dict[int, tuple[str, float]] = {}
     total: int | None = None
-    deadline = time.monotonic() + timeout
-    last_progress = time.monotonic()
+    deadline = gc.clock.now() + timeout
+    last_progress = gc.clock.now()
     while total is None or len(values) < total:
-        if time.monotonic() > deadline:
+        if gc.clock.now() > deadline:
             raise LinkError(f"parameter list incomplete: {len(values)}/{total if total is not None else '?'}")
         msg = gc.wait("PARAM_VALUE", 0.1)
         if msg is not None:
             total = int(msg.param_count)
             if 0 <= msg.param_index < total and msg.param_index not in values:
                 values[int(msg.param_index)] = (_name(msg), float(msg.param_value))
-                last_progress = time.monotonic()
+                last_progress = gc.clock.now()
             continue
         if total == 0:
             break
-        if time.monotonic() - last_progress > 0.5:
+        if gc.clock.now() - last_progress > 0.5:
             if total is None:
                 gc.mav.param_request_list_send(gc.target_system, gc.target_component)
             else:
                 for index in range(total):
                     if index not in values:
                         gc.mav.param_request_read_send(gc.target_system, gc.target_component, b"", index)
-            last_progress = time.monotonic()
+            last_progress = gc.clock.now()
     return {name: value for _, (name, value) in sorted(values.items())}
 
 

@@ -16,7 +16,6 @@ the identity too; the downloaded content must hash to it.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -108,13 +107,13 @@ def upload_plan(
     """
     wire = plan if isinstance(plan, WirePlan) else prepare_upload(plan)
     d = gc.d
-    start = time.monotonic()
+    start = gc.clock.now()
     sent = 0
     last_error: LinkError | None = None
     for attempt in range(1, max(attempts, 1) + 1):
         try:
             sent += _upload_once(gc, wire, progress, retries)
-            return UploadResult(wire.plan_id, wire.n_knots, time.monotonic() - start, attempt, sent)
+            return UploadResult(wire.plan_id, wire.n_knots, gc.clock.now() - start, attempt, sent)
         except PlanRejectedError as exc:
             if exc.result != d.MAV_MISSION_OPERATION_CANCELLED:
                 raise  # the plan itself was refused: retrying cannot help
@@ -126,7 +125,7 @@ def upload_plan(
 def _upload_once(gc: GroundConnection, wire: WirePlan, progress: Callable[[int, int], bool] | None,
                  max_retries: int) -> int:
     d = gc.d
-    began = time.time()
+    began = gc.clock.now()
 
     def send_count() -> None:
         gc.mav.mission_count_send(gc.target_system, gc.target_component, wire.n_knots, PLAN_MISSION_TYPE)
@@ -144,11 +143,11 @@ def _upload_once(gc: GroundConnection, wire: WirePlan, progress: Callable[[int, 
     retries = 0
     sent = 0
     answered: set[int] = set()
-    last_heard = time.monotonic()
+    last_heard = gc.clock.now()
     while True:
         msg = gc.wait(("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "ODIN_PLAN_STATUS"), 0.05,
                       for_us)
-        now = time.monotonic()
+        now = gc.clock.now()
         if msg is None:
             if now - last_heard > OVERALL_TIMEOUT:
                 retries += 1
@@ -204,9 +203,9 @@ def download_plan(gc: GroundConnection, *, window: int = DOWNLOAD_WINDOW) -> Wir
     items: dict[int, Any] = {}
     asked: dict[int, float] = {}
     next_seq = 0
-    last_progress = time.monotonic()
+    last_progress = gc.clock.now()
     while len(items) < count:
-        now = time.monotonic()
+        now = gc.clock.now()
         while len(asked) < window and next_seq < count:
             _request(gc, next_seq)
             asked[next_seq] = now
@@ -239,7 +238,7 @@ def download_plan(gc: GroundConnection, *, window: int = DOWNLOAD_WINDOW) -> Wir
             continue
         items[seq] = msg
         asked.pop(seq, None)
-        last_progress = time.monotonic()
+        last_progress = gc.clock.now()
     gc.mav.mission_ack_send(gc.target_system, gc.target_component, d.MAV_MISSION_ACCEPTED, PLAN_MISSION_TYPE)
     assert plan_id is not None  # set with the first item
     return _assemble(items, count, plan_id)

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from odin_fc.messages import Mode
+from odin_fc.protocol.modes import Mode
 
 #: "[12.34] ..." : the vehicle stamps its event texts with its own clock (seconds).
 _STAMP = re.compile(r"^\[(?P<t>-?\d+(?:\.\d+)?)\]\s*(?P<text>.*)$", re.S)
@@ -80,7 +80,18 @@ class TelemetryMonitor:
         self.armed = bool(msg.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
         if msg.custom_mode != self.mode:
             self.mode = int(msg.custom_mode)
-            self.phases.append((self.vehicle_time, mode_name(self.mode)))
+            self.phases.append((self._switch_time(mode_name(self.mode)), mode_name(self.mode)))
+
+    def _switch_time(self, name: str) -> float:
+        """Vehicle time of the switch into mode ``name``: the vehicle's own stamp on its "A -> B" event
+        (sent just before the heartbeat that shows the new mode), else the newest telemetry time."""
+        since = self.phases[-1][0] if self.phases else -math.inf
+        for when, text in reversed(self.events):
+            if when < since:
+                break
+            if text.rstrip().endswith(f"-> {name}") or f"-> {name} " in text or f"-> {name}:" in text:
+                return when
+        return self.vehicle_time
 
     def _on_attitude(self, msg: Any) -> None:
         self.attitude = (float(msg.roll), float(msg.pitch), float(msg.yaw))

@@ -10,7 +10,9 @@ Called by the mission runner when the vehicle reports FAULT_HOLD. Steps:
 3. upload the plan (the vehicle validates it and keeps the old one on any failure);
 4. if the failed set grew meanwhile (a second failure), start again; else RESUME_PLAYBACK.
 
-Every step is timed (wall clock) and written into a :class:`RecoveryRecord`.
+Every step is timed on the mission's clock and written into a :class:`RecoveryRecord`. In the SITL
+lockstep (``latency`` given) the vehicle does not run while the solver does; afterwards it runs the
+modelled latency, so the vehicle sees a replan of a defined length whatever the machine's speed.
 """
 
 from __future__ import annotations
@@ -28,9 +30,9 @@ from ground_station.link.operations import resume
 from ground_station.link.transfer import PlanRejectedError, upload_plan
 from ground_station.mission.monitor import TelemetryMonitor
 from ground_station.mission.replan import Replan, ReplanError, Replanner, replan
-from odin_fc.messages import Mode
 from odin_fc.model import VehicleParams
 from odin_fc.model.params import FloatArray
+from odin_fc.protocol.modes import Mode
 
 
 @dataclass
@@ -42,9 +44,10 @@ class RecoveryRecord:
     state: FloatArray | None = None  # mission frame, the state the replan starts from
     state_time: float | None = None
     method: str = ""
-    replan_seconds: float | None = None  # wall
-    upload_seconds: float | None = None  # wall
-    total_seconds: float | None = None  # wall, from FAULT_HOLD seen to RESUME accepted
+    replan_seconds: float | None = None  # mission clock: as the vehicle saw it (lockstep: the latency)
+    upload_seconds: float | None = None  # mission clock
+    total_seconds: float | None = None  # mission clock, from the replan's start to RESUME accepted
+    solve_wall_seconds: float | None = None  # wall s the solver took (machine-dependent)
     resume_time: float | None = None  # vehicle time playback of the new plan began
     replan: Replan | None = None
     attempts: int = 0
@@ -64,7 +67,8 @@ class Recovery:
                  target: FloatArray, plan_failed: tuple[int, ...], pump: Callable[[float], None],
                  params: VehicleParams | None = None, status: Callable[[str], None] | None = None,
                  state_wait: float = 5.0, max_attempts: int = 3, settle_speed: float = 0.02,
-                 settle_time: float = 20.0) -> None:
+                 settle_time: float = 20.0, latency: Callable[[float], float] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.gc = gc
         self.monitor = monitor
         self.replanner = replanner
@@ -77,6 +81,8 @@ class Recovery:
         self.max_attempts = max_attempts
         self.settle_speed = settle_speed  # m/s and rad/s: the hold has stopped the vehicle
         self.settle_time = settle_time  # vehicle s: take the state after this long in the hold anyway
+        self.latency = latency  # lockstep: solve wall s -> vehicle s the replan takes
+        self.clock = clock  # the mission's clock (vehicle s in lockstep)
 
     def _failed_now(self) -> tuple[int, ...]:
         return tuple(sorted(set(self.monitor.unusable) | set(self.plan_failed)))
@@ -89,7 +95,7 @@ class Recovery:
         stale by the time the plan starts. Taking it when the hold has (nearly) stopped the vehicle
         makes the two agree; whatever velocity is left is part of the replan's x0.
         """
-        wall_deadline = time.monotonic() + self.state_wait
+        deadline = self.clock() + self.state_wait
         while True:
             odo = self.monitor.odometry
             if odo is not None and odo[0] >= since:
@@ -97,14 +103,21 @@ class Recovery:
                           and float(np.linalg.norm(odo[1][9:12])) <= self.settle_speed)
                 if steady or odo[0] - since >= self.settle_time:
                     return odo
-            elif time.monotonic() > wall_deadline:
+            elif self.clock() > deadline:
                 return odo
             if not self.monitor.mode_is(Mode.FAULT_HOLD):
                 return odo
             self.pump(0.02)
 
     def _solve(self, state: FloatArray, failed: tuple[int, ...]) -> Replan:
-        """Replan in a worker thread while the link is pumped (heartbeat, telemetry)."""
+        """Replan; the vehicle meanwhile runs the modelled latency (lockstep) or the real time."""
+        if self.latency is not None:
+            # Lockstep: the vehicle is stopped while we solve; then it runs as long as the replan
+            # is modelled to take (the heartbeat goes on through the pump).
+            began = time.monotonic()
+            result = replan(self.replanner, state, self.target, failed, self.params)
+            self.pump(self.latency(time.monotonic() - began))
+            return result
         box: dict[str, Any] = {}
 
         def work() -> None:
@@ -124,7 +137,7 @@ class Recovery:
     def run(self, hold_time: float) -> RecoveryRecord:
         """Replan, upload and resume; the record says what happened (never raises for a bad outcome)."""
         rec = RecoveryRecord(hold_time=hold_time)
-        began = time.monotonic()
+        began = None
         while rec.attempts < self.max_attempts:
             rec.attempts += 1
             if not self.monitor.mode_is(Mode.FAULT_HOLD):
@@ -138,12 +151,17 @@ class Recovery:
             failed = self._failed_now()
             rec.failed = failed
             self.status(f"replanning without thrusters {list(failed)} ({self.replanner.name})")
+            solve_began = self.clock()
+            began = solve_began if began is None else began
+            wall = time.monotonic()
             try:
                 result = self._solve(rec.state, failed)
             except ReplanError as exc:
                 rec.error = f"replan failed: {exc}"
                 return rec
-            rec.replan, rec.method, rec.replan_seconds = result, result.method, result.seconds
+            rec.solve_wall_seconds = time.monotonic() - wall
+            rec.replan, rec.method = result, result.method
+            rec.replan_seconds = self.clock() - solve_began
             self.status(f"uploading the new plan ({result.plan.n_knots} knots)")
             try:
                 up = upload_plan(self.gc, result.plan)
@@ -157,7 +175,7 @@ class Recovery:
                 continue
             outcome = resume(self.gc)
             if outcome.accepted:
-                rec.total_seconds = time.monotonic() - began
+                rec.total_seconds = self.clock() - (began if began is not None else rec.hold_time)
                 # The vehicle's playback event has its own time; until it arrives use the telemetry clock.
                 rec.resume_time = self.monitor.vehicle_time
                 return rec

@@ -1,8 +1,15 @@
 """``odin-gs mission run``: one SITL mission end to end, over MAVLink only.
 
 Start the SITL vehicle → wait for its heartbeat → upload the plan → arm → start → follow the
-dive, settle and playback (inject the requested faults at their playback times) → let it hold
-at plan end → disarm → stop the vehicle → write the run folder and the report.
+dive, settle and playback → let it hold at plan end → disarm → stop the vehicle → write the run
+folder and the report. The simulator applies the requested faults itself, on the vehicle clock,
+relative to the mission events it sees on CAN (playback start, FAULT_HOLD, resume).
+
+By default the ground station is part of the SITL lockstep (ground_station.link.clock): vehicle
+time advances only as far as it grants, so every upload, command and heartbeat lands on a defined
+tick, a replan costs a modelled number of vehicle seconds (``replan_latency``), and the same plan,
+faults, seed and options give the same ``truth.npz`` and ``mission.json``, bit for bit. With
+``lockstep=False`` (``--realtime``) it runs on the wall clock against a free-running simulator.
 """
 
 from __future__ import annotations
@@ -18,16 +25,9 @@ from typing import Any
 
 import numpy as np
 
+from ground_station.link.clock import ClockError, GroundClock, LockstepClock
 from ground_station.link.connection import GroundConnection, LinkError
-from ground_station.link.operations import (
-    FAILURE_TYPES,
-    FAILURE_UNIT_SYSTEM_MOTOR,
-    abort,
-    arm,
-    command_long,
-    param_set,
-    start_mission,
-)
+from ground_station.link.operations import abort, arm, param_set, start_mission
 from ground_station.link.transfer import PlanRejectedError, upload_plan
 from ground_station.mission.monitor import TelemetryMonitor
 from ground_station.mission.recovery import Recovery, RecoveryRecord
@@ -36,9 +36,9 @@ from ground_station.mission.replan_service import ReplanService
 from ground_station.mission.vehicle_process import VehicleProcess, VehicleProcessConfig
 from ground_station.report import MissionRecord, write_report
 from ground_station.report.recovery import RecoveryInfo, ReplanSegment, fault_onsets
-from odin_fc.messages import Mode
 from odin_fc.plan import Plan
-from sim_bridge.faults import FaultEvent, FaultKind
+from odin_fc.protocol.modes import Mode
+from sim_bridge.faults import FaultEvent
 from sim_bridge.truth import load_truth
 
 #: Exit codes of ``odin-gs mission run``.
@@ -63,8 +63,12 @@ class MissionOptions:
     plan_path: Path
     plan: Plan
     out: Path
-    faults: list[FaultEvent] = field(default_factory=list)  # times are seconds after playback start
+    faults: list[FaultEvent] = field(default_factory=list)  # anchored: see sim_bridge.faults.Anchor
     speedup: float | None = None
+    lockstep: bool = True  # the ground station in the SITL lockstep (False: wall clock, --realtime)
+    # Vehicle seconds a replan takes as the vehicle sees it (lockstep): a number, or "measured" for
+    # the real solve time x the speed-up (1 when unpaced), which makes runs machine-dependent.
+    replan_latency: float | str = 3.0
     seed: int = 0
     signing_key: bytes | None = None
     can: str = "virtual:odin"
@@ -95,23 +99,6 @@ def default_run_folder(plan_path: Path) -> Path:
     return Path("runs") / f"{stamp}-{plan_path.stem}"
 
 
-def _fault_params(event: FaultEvent) -> tuple[str, float, float]:
-    """The MAV_CMD_INJECT_FAILURE failure type and params 4, 5 for one simulator fault."""
-    spec = event.spec
-    if spec is None:
-        return "ok", 0.0, 0.0
-    kind = spec.kind
-    if kind == FaultKind.DEAD:
-        return "off", 0.0, 0.0
-    if kind == FaultKind.STUCK:
-        return "stuck", float(spec.thrust), 0.0
-    if kind == FaultKind.WEAK:
-        return "slow", float(spec.gain), 0.0
-    if kind == FaultKind.PHANTOM:
-        return "wrong", float(spec.gain), float(spec.bias)
-    return "delayed", 0.0, 0.0  # silent
-
-
 class MissionRunner:
     """Runs one mission; ``on_update(monitor, status)`` is called a few times a second for display."""
 
@@ -120,10 +107,12 @@ class MissionRunner:
         self.options = options
         self.on_update = on_update or (lambda _m, _s: None)
         self.monitor = TelemetryMonitor()
-        self.injected: list[tuple[float, int, str]] = []
         self.recoveries: list[RecoveryRecord] = []
         self._replanner: ReplanService | None = None
         self.status = "starting the SITL vehicle"
+        self.clock: GroundClock | None = None  # the connection's, once connected
+        self.timing: dict[str, Any] = {}  # wall-clock figures: timing.json, not mission.json
+        self._wall_start = time.monotonic()
 
     def run(self) -> MissionOutcome:
         """Fly the mission and write the run folder; never raises for a mission that went wrong."""
@@ -131,21 +120,29 @@ class MissionRunner:
         opts.out.mkdir(parents=True, exist_ok=True)
         extra = ("--frame-drop", repr(opts.frame_drop)) if opts.frame_drop > 0 else ()
         vcfg = VehicleProcessConfig(out=opts.out / "vehicle", speedup=opts.speedup, seed=opts.seed,
-                                    can=opts.can, fc=opts.fc, extra_args=extra)
+                                    can=opts.can, fc=opts.fc, gated=opts.lockstep,
+                                    faults=tuple(e.describe() for e in opts.faults), extra_args=extra)
         outcome, code = "failed", EXIT_FAILED
         # its own process, started now: it builds and compiles while the vehicle dives, and a
         # solve (which holds the GIL) never stalls this process's link (replan_service.py)
         self._replanner = ReplanService(opts.replanner, opts.out / "replanner.log")
         vehicle = VehicleProcess(vcfg).start()
         try:
-            with GroundConnection(vcfg.vehicle_url, signing_key=opts.signing_key,
-                                  tlog=opts.out / "telemetry.tlog") as gc, \
-                 GroundConnection(vcfg.fault_url, signing_key=opts.signing_key,
+            with GroundConnection(vcfg.fault_url, signing_key=opts.signing_key,
                                   target_component=0) as fault_gc:
-                outcome, code = self._fly(gc, fault_gc, vehicle)
+                clock: GroundClock | None = None
+                if opts.lockstep:
+                    self._set_status("waiting for the simulator's clock")
+                    lockstep = LockstepClock(fault_gc)
+                    lockstep.start(timeout=opts.heartbeat_timeout)
+                    clock = self.clock = lockstep
+                with GroundConnection(vcfg.vehicle_url, signing_key=opts.signing_key,
+                                      tlog=opts.out / "telemetry.tlog", clock=clock) as gc:
+                    self.clock = gc.clock
+                    outcome, code = self._fly(gc, fault_gc, vehicle)
         except PlanRejectedError as exc:
             outcome, code = f"plan rejected by the vehicle: {exc}", EXIT_REJECTED
-        except LinkError as exc:
+        except (LinkError, ClockError) as exc:
             outcome = f"link failure: {exc}"
             tail = vehicle.log_tail()
             if tail:
@@ -164,10 +161,8 @@ class MissionRunner:
         self.on_update(self.monitor, text)
 
     def _pump(self, gc: GroundConnection, seconds: float) -> None:
-        """Read telemetry for ``seconds`` of wall time (the monitor sees it through its hook)."""
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            gc.recv(max(0.0, deadline - time.monotonic()))
+        """Let ``seconds`` pass on the mission's clock, reading telemetry (the monitor sees it)."""
+        gc.clock.pump(gc, seconds)
 
     def _watch(self, gc: GroundConnection) -> None:
         """Feed every message the connection receives to the monitor, whoever reads it."""
@@ -200,13 +195,17 @@ class MissionRunner:
             if not result.accepted:
                 return f"{step} refused: {result.result_name} {gc.last_text()}", EXIT_REJECTED
         self._set_status("mission started")
-        pending = sorted(opts.faults, key=lambda e: e.time)
-        started_wall = time.monotonic()
+        clock = gc.clock
+        started = clock.now()
         current_plan = opts.plan
         plan_started: float | None = None  # vehicle time the plan being flown started
         handled_holds = 0
+        # Lockstep: grants of up to 0.5 s, stopped early at each mode change; wall: poll often.
+        poll_step = 0.5 if clock.lockstep else 0.01
+        wait = 0.0
         while True:
-            self._pump(gc, 0.01)
+            self._pump(gc, wait)
+            wait = poll_step
             if not vehicle.alive():
                 return f"the vehicle process ended unexpectedly\n{vehicle.log_tail()}", EXIT_FAILED
             failsafe = self._failsafe_text()
@@ -216,7 +215,7 @@ class MissionRunner:
                 return "aborted by the vehicle: " + (mon.events[-1][1] if mon.events else ""), EXIT_FAILED
             if mon.mode_is(Mode.SURFACE, Mode.DISARMED) and failsafe:
                 return self._wait_surfaced(gc, f"surfaced (failsafe): {failsafe}")
-            if mon.mode_is(Mode.DISARMED) and time.monotonic() - started_wall > 2.0:
+            if mon.mode_is(Mode.DISARMED) and clock.now() - started > 2.0:
                 return "the vehicle disarmed during the mission", EXIT_FAILED
             play_start = mon.first_time_in(Mode.PLAYBACK)
             if play_start is None:
@@ -227,16 +226,6 @@ class MissionRunner:
                 self._set_status(f"{_mode(mon)}: diving to depth and settling")
                 continue
             plan_started = play_start if plan_started is None else plan_started
-            into = mon.vehicle_time - play_start
-            while pending and into >= pending[0].time:
-                event = pending.pop(0)
-                failure, p4, p5 = _fault_params(event)
-                params = (FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPES[failure], event.thruster, p4, p5)
-                res = command_long(fault_gc, fault_gc.d.MAV_CMD_INJECT_FAILURE, params)
-                when = play_start + event.time  # the simulator applies it at its next tick
-                self.injected.append((when, event.thruster, event.describe()))
-                note = f"injected {event.describe()}: {res.result_name}"
-                mon.events.append((mon.vehicle_time, note))
             holds = [t for t, text in mon.events if "-> FAULT_HOLD" in text]
             if mon.mode_is(Mode.FAULT_HOLD) and len(holds) > handled_holds:
                 handled_holds = len(holds)
@@ -247,7 +236,9 @@ class MissionRunner:
                     plan_started = rec.resume_time
                 continue
             end = self._plan_end_time()
-            if end is not None and mon.vehicle_time >= end + opts.end_hold:
+            if end is not None and mon.vehicle_time < end + opts.end_hold:
+                wait = min(poll_step, max(end + opts.end_hold - mon.vehicle_time, 1e-3))
+            if end is not None and mon.vehicle_time >= end + opts.end_hold - 1e-9:
                 arm(gc, False)
                 if self.recoveries:
                     return "completed: recovered from the thruster failure, new plan played to the end", \
@@ -279,8 +270,9 @@ class MissionRunner:
         """Follow a failsafe ascent until the vehicle is at the surface (depth telemetry) or ``limit``."""
         mon = self.monitor
         began = mon.vehicle_time
+        step = 0.5 if gc.clock.lockstep else 0.05
         while mon.vehicle_time - began < limit:
-            self._pump(gc, 0.05)
+            self._pump(gc, step)
             if not math.isnan(mon.depth) and mon.depth <= SURFACED_DEPTH:
                 self._pump(gc, 0.3)
                 return outcome, EXIT_SURFACED
@@ -293,13 +285,23 @@ class MissionRunner:
         if self._replanner is None:
             self._replanner = ReplanService(opts.replanner, opts.out / "replanner.log")
         recovery = Recovery(gc, self.monitor, self._replanner, opts.plan.xT,
-                            tuple(opts.plan.failed), lambda s: self._pump(gc, s), status=self._set_status)
+                            tuple(opts.plan.failed), lambda s: self._pump(gc, s), status=self._set_status,
+                            latency=self._replan_latency if gc.clock.lockstep else None,
+                            clock=gc.clock.now)
         rec = recovery.run(hold_time)
+        self.timing.setdefault("replan_solve_wall_s", []).append(rec.solve_wall_seconds)
         text = (f"recovery: {rec.method or opts.replanner} replan without {list(rec.failed)} in "
                 f"{rec.replan_seconds or 0:.2f} s, upload {rec.upload_seconds or 0:.2f} s, "
                 f"total {rec.total_seconds or 0:.2f} s" if rec.succeeded else f"recovery failed: {rec.error}")
-        self.monitor.events.append((self.monitor.vehicle_time, text))
+        self.monitor.events.append((gc.clock.now() if gc.clock.lockstep else self.monitor.vehicle_time, text))
         return rec
+
+    def _replan_latency(self, solve_wall_s: float) -> float:
+        """Vehicle seconds a replan takes, as the vehicle sees it (lockstep)."""
+        latency = self.options.replan_latency
+        if latency == "measured":
+            return solve_wall_s * (self.options.speedup or 1.0)
+        return float(latency)
 
     # --- the run folder ---------------------------------------------------------------------------
 
@@ -315,7 +317,7 @@ class MissionRunner:
             info = self._recovery_info()
             onsets = fault_onsets(truth["time"], truth["fault"]) if "fault" in truth else []
             # The injection times from the simulator's truth (the ground only knows when it asked).
-            faults = [(t, i, FAULT_NAMES.get(code, str(code))) for t, i, code in onsets] or self.injected
+            faults = [(t, i, FAULT_NAMES.get(code, str(code))) for t, i, code in onsets]
             record = MissionRecord(
                 plan=opts.plan,
                 truth_time=truth["time"], truth_state=truth["state"],
@@ -326,6 +328,7 @@ class MissionRunner:
                 telemetry_time=t_tel, telemetry_depth=depth_tel, telemetry_attitude=att_tel,
                 outcome=outcome, recovery=info, truth_fault=truth.get("fault"),
             )
+            summary["fault_onsets"] = [[float(t), int(i), k] for t, i, k in faults]
             summary.update(write_report(record, opts.out / "report"))
             summary.update(self._classify(outcome, summary, truth))
         else:
@@ -335,8 +338,15 @@ class MissionRunner:
                 summary.setdefault("files", []).append(f"vehicle/{name}")
         summary["consumed_As_telemetry"] = mon.consumed
         summary["events"] = [{"time": t, "text": s} for t, s in mon.events]
+        summary["clock"] = "lockstep" if opts.lockstep else "wall"
         (opts.out / "mission.json").write_text(json.dumps(summary, indent=1, default=_json_default),
                                                encoding="utf-8")
+        # What depends on the machine stays out of mission.json (identical run to run in lockstep).
+        timing = dict(self.timing, wall_s=time.monotonic() - self._wall_start)
+        if isinstance(self.clock, LockstepClock):
+            timing.update(grants=self.clock.grants, waiting_for_simulator_wall_s=self.clock.wall_waiting)
+        (opts.out / "timing.json").write_text(json.dumps(timing, indent=1, default=_json_default),
+                                              encoding="utf-8")
         return summary
 
 

@@ -7,6 +7,7 @@ loopback. The simulator's own MAVLink component (fault injection) gets a second 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import signal
 import socket
 import subprocess
@@ -36,6 +37,8 @@ class VehicleProcessConfig:
     fc: str = "thread"  # "thread" (in the simulator's process) or "process" (its own OS process)
     mavlink_port: int = field(default_factory=free_udp_port)
     fault_port: int = field(default_factory=free_udp_port)
+    gated: bool = True  # lockstep with the ground station (--clock gated); False: free-running
+    faults: tuple[str, ...] = ()  # --fault specs the simulator schedules itself (vehicle clock)
     extra_args: tuple[str, ...] = ()
 
     @property
@@ -47,6 +50,14 @@ class VehicleProcessConfig:
     def fault_url(self) -> str:
         """Where the ground station reaches the simulator's fault-injection component."""
         return f"udpout:{LOOPBACK}:{self.fault_port}"
+
+
+def _die_with_parent() -> None:
+    """In the child: get SIGINT when the ground station dies (even by SIGKILL), so no SITL vehicle is
+    left running, armed, with nobody watching (Linux prctl PR_SET_PDEATHSIG; elsewhere a no-op)."""
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGINT)  # 1 = PR_SET_PDEATHSIG
 
 
 class VehicleProcess:
@@ -69,6 +80,10 @@ class VehicleProcess:
         ]
         if cfg.speedup is not None:
             cmd += ["--speedup", repr(cfg.speedup)]
+        if cfg.gated:
+            cmd += ["--clock", "gated"]
+        for fault in cfg.faults:
+            cmd += ["--fault", fault]
         return cmd + list(cfg.extra_args)
 
     def start(self) -> VehicleProcess:
@@ -76,7 +91,7 @@ class VehicleProcess:
         self.config.out.mkdir(parents=True, exist_ok=True)
         self._log = open(self.config.out / "vehicle.log", "wb")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen(self.command(), stdin=subprocess.DEVNULL, stdout=self._log,
-                                     stderr=subprocess.STDOUT)
+                                     stderr=subprocess.STDOUT, preexec_fn=_die_with_parent)
         return self
 
     def alive(self) -> bool:

@@ -111,8 +111,8 @@ def segment_summaries(record: MissionRecord, info: RecoveryInfo, out_dir: Path,
         row: dict[str, Any] = {
             "segment": k, "failed": list(seg.failed), "method": seg.method, "hold_time_s": seg.hold_time,
             "start_s": seg.start, "end_s": seg.end, "plan_duration_s": seg.plan.duration,
-            "plan_knots": seg.plan.n_knots, "replan_wall_s": seg.replan_seconds,
-            "upload_wall_s": seg.upload_seconds, "recovery_wall_s": seg.total_seconds,
+            "plan_knots": seg.plan.n_knots, "replan_s": seg.replan_seconds,
+            "upload_s": seg.upload_seconds, "recovery_s": seg.total_seconds,
             "predicted_consumption_As": seg.plan.predicted_consumption,
         }
         cmp = compare_playback(sub, params)

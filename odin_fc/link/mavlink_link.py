@@ -57,6 +57,10 @@ class LinkConfig:
     item_timeout: float = 0.25
     max_retries: int = 5
     rates: tuple[tuple[str, float], ...] = tuple(DEFAULT_RATES.items())
+    # Lockstep (SITL): wait for an uploaded plan to be on disk within the tick, so the upload is
+    # acknowledged at a defined vehicle time (the wall time a write takes must not change a run).
+    # On hardware the write runs beside the control loop and is acknowledged when it is done.
+    blocking_saves: bool = False
 
     def __post_init__(self) -> None:
         if self.signing_key is not None and len(self.signing_key) != 32:
@@ -419,7 +423,11 @@ class MavlinkLink:
 
     def _check_saving(self) -> None:
         """Acknowledge the upload whose plan finished writing (ACCEPTED only once it is on disk)."""
-        if self._saving is None or not self._saving[0].done():
+        if self._saving is None:
+            return
+        if self.config.blocking_saves:
+            self._saving[0].wait()
+        if not self._saving[0].done():
             return
         job, system, component = self._saving
         self._saving = None

@@ -55,6 +55,7 @@ SENSOR_ACCEL_ID = 0x312
 SENSOR_ATTITUDE_ID = 0x321
 SITL_SYNC_ID = 0x7F0
 FC_SYNC_ID = 0x7F1
+FC_STATUS_ID = 0x500
 
 #: Signals that are rolling counters: they wrap modulo 2**bits instead of being clamped.
 _WRAPPING_SIGNALS = frozenset({"Counter", "Tick"})

@@ -131,6 +131,27 @@
         <description>Written by hand.</description>
       </entry>
     </enum>
+    <enum name="ODIN_SIM_STEP_FLAGS" bitmask="true">
+      <description>Options of an ODIN_SIM_STEP grant.</description>
+      <entry value="1" name="ODIN_SIM_STEP_PAUSE_ON_MODE_CHANGE">
+        <description>Stop early, after the first tick in which the flight controller changed mode (seen on CAN in its FC_STATUS frame), so the ground station reacts at that tick.</description>
+      </entry>
+    </enum>
+    <enum name="ODIN_SIM_CLOCK_STATE">
+      <description>What the simulator's clock is doing.</description>
+      <entry value="0" name="ODIN_SIM_CLOCK_STATE_FREE">
+        <description>Not gated: vehicle time runs on its own (as fast as possible or paced).</description>
+      </entry>
+      <entry value="1" name="ODIN_SIM_CLOCK_STATE_PAUSED">
+        <description>Gated and stopped at the granted time: every frame and MAVLink message of the ticks before time_usec has been sent.</description>
+      </entry>
+      <entry value="2" name="ODIN_SIM_CLOCK_STATE_PAUSED_ON_MODE_CHANGE">
+        <description>Gated and stopped before the granted time because the flight controller changed mode in the last tick.</description>
+      </entry>
+      <entry value="3" name="ODIN_SIM_CLOCK_STATE_ENDED">
+        <description>The run has ended (duration reached, stopped, or failed); no more time will pass.</description>
+      </entry>
+    </enum>
   </enums>
   <messages>
     <message id="290" name="ESC_INFO">
@@ -176,6 +197,22 @@
       <field type="uint16_t" name="n_knots">Knots of that plan; 0: no plan.</field>
       <field type="uint8_t" name="result" enum="MAV_MISSION_RESULT" invalid="UINT8_MAX">Trigger MISSION_ACK: the result of that ack. Otherwise: the result of the last upload since boot, UINT8_MAX if none.</field>
       <field type="uint8_t" name="mission_state" enum="MISSION_STATE">Playback state, as in MISSION_CURRENT.mission_state.</field>
+    </message>
+    <message id="50210" name="ODIN_SIM_STEP">
+      <description>SITL lockstep with the ground station: lets the simulator's clock run up to time_usec of vehicle time (simulator component, MAV_COMP_ID_USER1). A simulator started with a gated clock does not pass a granted time; it answers every grant with ODIN_SIM_CLOCK when it stops. The same contract lets a ground station drive a hardware-in-the-loop bench. A grant at or before the current time is answered at once (a clock query).</description>
+      <field type="uint8_t" name="target_system">System ID</field>
+      <field type="uint8_t" name="target_component">Component ID</field>
+      <field type="uint32_t" name="seq">Grant number, echoed in ODIN_SIM_CLOCK.</field>
+      <field type="uint64_t" name="time_usec" units="us">Vehicle time up to which the clock may run.</field>
+      <field type="uint8_t" name="flags" enum="ODIN_SIM_STEP_FLAGS" display="bitmask">Options.</field>
+    </message>
+    <message id="50211" name="ODIN_SIM_CLOCK">
+      <description>The simulator's clock, sent when it stops at a grant (answering ODIN_SIM_STEP) and when the run ends.</description>
+      <field type="uint32_t" name="seq">The last ODIN_SIM_STEP grant number served.</field>
+      <field type="uint64_t" name="time_usec" units="us">Vehicle time now: every tick before it has run.</field>
+      <field type="uint32_t" name="tick">The next control tick to run.</field>
+      <field type="uint8_t" name="state" enum="ODIN_SIM_CLOCK_STATE">What the clock is doing.</field>
+      <field type="uint8_t" name="fc_mode">The flight controller's mode in its last FC_STATUS frame (HEARTBEAT custom_mode numbers); UINT8_MAX if none seen.</field>
     </message>
   </messages>
 </mavlink>

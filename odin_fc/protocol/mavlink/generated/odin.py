@@ -466,6 +466,28 @@ enums["ODIN_PLAN_CRITERION"][4] = EnumEntry("ODIN_PLAN_CRITERION_MANUAL", """Wri
 ODIN_PLAN_CRITERION_ENUM_END = 5
 enums["ODIN_PLAN_CRITERION"][5] = EnumEntry("ODIN_PLAN_CRITERION_ENUM_END", """""")
 
+# ODIN_SIM_STEP_FLAGS
+enums["ODIN_SIM_STEP_FLAGS"] = Enum()
+enums["ODIN_SIM_STEP_FLAGS"].bitmask = True
+ODIN_SIM_STEP_PAUSE_ON_MODE_CHANGE = 1
+enums["ODIN_SIM_STEP_FLAGS"][1] = EnumEntry("ODIN_SIM_STEP_PAUSE_ON_MODE_CHANGE", """Stop early, after the first tick in which the flight controller changed mode (seen on CAN in its FC_STATUS frame), so the ground station reacts at that tick.""")
+ODIN_SIM_STEP_FLAGS_ENUM_END = 2
+enums["ODIN_SIM_STEP_FLAGS"][2] = EnumEntry("ODIN_SIM_STEP_FLAGS_ENUM_END", """""")
+
+# ODIN_SIM_CLOCK_STATE
+enums["ODIN_SIM_CLOCK_STATE"] = Enum()
+enums["ODIN_SIM_CLOCK_STATE"].bitmask = False
+ODIN_SIM_CLOCK_STATE_FREE = 0
+enums["ODIN_SIM_CLOCK_STATE"][0] = EnumEntry("ODIN_SIM_CLOCK_STATE_FREE", """Not gated: vehicle time runs on its own (as fast as possible or paced).""")
+ODIN_SIM_CLOCK_STATE_PAUSED = 1
+enums["ODIN_SIM_CLOCK_STATE"][1] = EnumEntry("ODIN_SIM_CLOCK_STATE_PAUSED", """Gated and stopped at the granted time: every frame and MAVLink message of the ticks before time_usec has been sent.""")
+ODIN_SIM_CLOCK_STATE_PAUSED_ON_MODE_CHANGE = 2
+enums["ODIN_SIM_CLOCK_STATE"][2] = EnumEntry("ODIN_SIM_CLOCK_STATE_PAUSED_ON_MODE_CHANGE", """Gated and stopped before the granted time because the flight controller changed mode in the last tick.""")
+ODIN_SIM_CLOCK_STATE_ENDED = 3
+enums["ODIN_SIM_CLOCK_STATE"][3] = EnumEntry("ODIN_SIM_CLOCK_STATE_ENDED", """The run has ended (duration reached, stopped, or failed); no more time will pass.""")
+ODIN_SIM_CLOCK_STATE_ENUM_END = 4
+enums["ODIN_SIM_CLOCK_STATE"][4] = EnumEntry("ODIN_SIM_CLOCK_STATE_ENUM_END", """""")
+
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
 enums["HL_FAILURE_FLAG"].bitmask = True
@@ -6414,6 +6436,8 @@ MAVLINK_MSG_ID_ESC_INFO = 290
 MAVLINK_MSG_ID_ESC_STATUS = 291
 MAVLINK_MSG_ID_ODIN_PLAN_ITEM = 50200
 MAVLINK_MSG_ID_ODIN_PLAN_STATUS = 50201
+MAVLINK_MSG_ID_ODIN_SIM_STEP = 50210
+MAVLINK_MSG_ID_ODIN_SIM_CLOCK = 50211
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6821,6 +6845,97 @@ class MAVLink_odin_plan_status_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_odin_plan_status_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_odin_sim_step_message(MAVLink_message):
+    """
+    SITL lockstep with the ground station: lets the simulator's clock
+    run up to time_usec of vehicle time (simulator component,
+    MAV_COMP_ID_USER1). A simulator started with a gated clock does
+    not pass a granted time; it answers every grant with
+    ODIN_SIM_CLOCK when it stops. The same contract lets a ground
+    station drive a hardware-in-the-loop bench. A grant at or before
+    the current time is answered at once (a clock query).
+    """
+
+    id = MAVLINK_MSG_ID_ODIN_SIM_STEP
+    msgname = "ODIN_SIM_STEP"
+    fieldnames = ["target_system", "target_component", "seq", "time_usec", "flags"]
+    ordered_fieldnames = ["time_usec", "seq", "target_system", "target_component", "flags"]
+    fieldtypes = ["uint8_t", "uint8_t", "uint32_t", "uint64_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {"flags": "bitmask"}
+    fieldenums_by_name: Dict[str, str] = {"flags": "ODIN_SIM_STEP_FLAGS"}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us"}
+    native_format = bytearray(b"<QIBBB")
+    orders = [2, 3, 1, 0, 4]
+    lengths = [1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0]
+    crc_extra = 60
+    unpacker = struct.Struct("<QIBBB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, target_system: int, target_component: int, seq: int, time_usec: int, flags: int):
+        MAVLink_message.__init__(self, MAVLink_odin_sim_step_message.id, MAVLink_odin_sim_step_message.msgname)
+        self._fieldnames = MAVLink_odin_sim_step_message.fieldnames
+        self._instance_field = MAVLink_odin_sim_step_message.instance_field
+        self._instance_offset = MAVLink_odin_sim_step_message.instance_offset
+        self.target_system = target_system
+        self.target_component = target_component
+        self.seq = seq
+        self.time_usec = time_usec
+        self.flags = flags
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.seq, self.target_system, self.target_component, self.flags), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_odin_sim_step_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_odin_sim_clock_message(MAVLink_message):
+    """
+    The simulator's clock, sent when it stops at a grant (answering
+    ODIN_SIM_STEP) and when the run ends.
+    """
+
+    id = MAVLINK_MSG_ID_ODIN_SIM_CLOCK
+    msgname = "ODIN_SIM_CLOCK"
+    fieldnames = ["seq", "time_usec", "tick", "state", "fc_mode"]
+    ordered_fieldnames = ["time_usec", "seq", "tick", "state", "fc_mode"]
+    fieldtypes = ["uint32_t", "uint64_t", "uint32_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {"state": "ODIN_SIM_CLOCK_STATE"}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us"}
+    native_format = bytearray(b"<QIIBB")
+    orders = [1, 0, 2, 3, 4]
+    lengths = [1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0]
+    crc_extra = 159
+    unpacker = struct.Struct("<QIIBB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, seq: int, time_usec: int, tick: int, state: int, fc_mode: int):
+        MAVLink_message.__init__(self, MAVLink_odin_sim_clock_message.id, MAVLink_odin_sim_clock_message.msgname)
+        self._fieldnames = MAVLink_odin_sim_clock_message.fieldnames
+        self._instance_field = MAVLink_odin_sim_clock_message.instance_field
+        self._instance_offset = MAVLink_odin_sim_clock_message.instance_offset
+        self.seq = seq
+        self.time_usec = time_usec
+        self.tick = tick
+        self.state = state
+        self.fc_mode = fc_mode
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.seq, self.tick, self.state, self.fc_mode), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_odin_sim_clock_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16900,6 +17015,8 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_ESC_STATUS: MAVLink_esc_status_message,
     MAVLINK_MSG_ID_ODIN_PLAN_ITEM: MAVLink_odin_plan_item_message,
     MAVLINK_MSG_ID_ODIN_PLAN_STATUS: MAVLink_odin_plan_status_message,
+    MAVLINK_MSG_ID_ODIN_SIM_STEP: MAVLink_odin_sim_step_message,
+    MAVLINK_MSG_ID_ODIN_SIM_CLOCK: MAVLink_odin_sim_clock_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17667,6 +17784,72 @@ class MAVLink(object):
 
         """
         self.send(self.odin_plan_status_encode(target_system, target_component, trigger, mission_type, plan_id, n_knots, result, mission_state), force_mavlink1=force_mavlink1)
+
+    def odin_sim_step_encode(self, target_system: int, target_component: int, seq: int, time_usec: int, flags: int) -> MAVLink_odin_sim_step_message:
+        """
+        SITL lockstep with the ground station: lets the simulator's clock run
+        up to time_usec of vehicle time (simulator component,
+        MAV_COMP_ID_USER1). A simulator started with a gated clock
+        does not pass a granted time; it answers every grant with
+        ODIN_SIM_CLOCK when it stops. The same contract lets a ground
+        station drive a hardware-in-the-loop bench. A grant at or
+        before the current time is answered at once (a clock query).
+
+        target_system             : System ID (type:uint8_t)
+        target_component          : Component ID (type:uint8_t)
+        seq                       : Grant number, echoed in ODIN_SIM_CLOCK. (type:uint32_t)
+        time_usec                 : Vehicle time up to which the clock may run. [us] (type:uint64_t)
+        flags                     : Options. (type:uint8_t, values:ODIN_SIM_STEP_FLAGS)
+
+        """
+        return MAVLink_odin_sim_step_message(target_system, target_component, seq, time_usec, flags)
+
+    def odin_sim_step_send(self, target_system: int, target_component: int, seq: int, time_usec: int, flags: int, force_mavlink1: bool = False) -> None:
+        """
+        SITL lockstep with the ground station: lets the simulator's clock run
+        up to time_usec of vehicle time (simulator component,
+        MAV_COMP_ID_USER1). A simulator started with a gated clock
+        does not pass a granted time; it answers every grant with
+        ODIN_SIM_CLOCK when it stops. The same contract lets a ground
+        station drive a hardware-in-the-loop bench. A grant at or
+        before the current time is answered at once (a clock query).
+
+        target_system             : System ID (type:uint8_t)
+        target_component          : Component ID (type:uint8_t)
+        seq                       : Grant number, echoed in ODIN_SIM_CLOCK. (type:uint32_t)
+        time_usec                 : Vehicle time up to which the clock may run. [us] (type:uint64_t)
+        flags                     : Options. (type:uint8_t, values:ODIN_SIM_STEP_FLAGS)
+
+        """
+        self.send(self.odin_sim_step_encode(target_system, target_component, seq, time_usec, flags), force_mavlink1=force_mavlink1)
+
+    def odin_sim_clock_encode(self, seq: int, time_usec: int, tick: int, state: int, fc_mode: int) -> MAVLink_odin_sim_clock_message:
+        """
+        The simulator's clock, sent when it stops at a grant (answering
+        ODIN_SIM_STEP) and when the run ends.
+
+        seq                       : The last ODIN_SIM_STEP grant number served. (type:uint32_t)
+        time_usec                 : Vehicle time now: every tick before it has run. [us] (type:uint64_t)
+        tick                      : The next control tick to run. (type:uint32_t)
+        state                     : What the clock is doing. (type:uint8_t, values:ODIN_SIM_CLOCK_STATE)
+        fc_mode                   : The flight controller's mode in its last FC_STATUS frame (HEARTBEAT custom_mode numbers); UINT8_MAX if none seen. (type:uint8_t)
+
+        """
+        return MAVLink_odin_sim_clock_message(seq, time_usec, tick, state, fc_mode)
+
+    def odin_sim_clock_send(self, seq: int, time_usec: int, tick: int, state: int, fc_mode: int, force_mavlink1: bool = False) -> None:
+        """
+        The simulator's clock, sent when it stops at a grant (answering
+        ODIN_SIM_STEP) and when the run ends.
+
+        seq                       : The last ODIN_SIM_STEP grant number served. (type:uint32_t)
+        time_usec                 : Vehicle time now: every tick before it has run. [us] (type:uint64_t)
+        tick                      : The next control tick to run. (type:uint32_t)
+        state                     : What the clock is doing. (type:uint8_t, values:ODIN_SIM_CLOCK_STATE)
+        fc_mode                   : The flight controller's mode in its last FC_STATUS frame (HEARTBEAT custom_mode numbers); UINT8_MAX if none seen. (type:uint8_t)
+
+        """
+        self.send(self.odin_sim_clock_encode(seq, time_usec, tick, state, fc_mode), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """
