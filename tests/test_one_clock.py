@@ -18,7 +18,7 @@ import pytest
 from ground_station.cli import main
 from odin_fc.protocol.modes import Mode
 from sim_bridge.clock import ClockGate, ClockReport, ClockState, GateTimeoutError
-from sim_bridge.faults import Anchor, FaultError, FaultInjector, FaultSpec, parse_fault
+from sim_bridge.faults import Anchor, FaultError, FaultInjector, parse_fault
 
 PLANS = Path(__file__).resolve().parents[1] / "plans"
 STPP_PLAN = PLANS / "stpp2-ct2.json"
