@@ -187,12 +187,16 @@ def _detected_text(r: CaseResult) -> str:
     return ", ".join(parts)
 
 
+def _onsets_text(r: CaseResult) -> str:
+    return ", ".join(f"T{i} {t:.2f}" for t, i, _kind in r.fault_onsets) or "—"
+
+
 def _md_row(r: CaseResult) -> str:
     recovery = ", ".join(f"{s:.2f}" for s in r.recovery_s) or "—"
     replan = ", ".join(f"{s:.2f}" for s in r.replan_s) or "—"
     return (f"| {r.case.name} | {_detected_text(r)} | {r.verdict} | {_num(r.final_position_error_m, '.3f')} "
             f"| {_num(r.final_depth_m, '.2f')} | {_num(r.consumption_As, '.1f')} | {replan} | {recovery} "
-            f"| {'yes' if r.safe else 'NO'} |")
+            f"| {'yes' if r.safe else 'NO'} | {_onsets_text(r)} |")
 
 
 def _num(value: float | None, fmt: str) -> str:
@@ -236,8 +240,8 @@ def write_summary(results: Sequence[CaseResult], settings: CampaignSettings, out
                         ";".join(f"{s:.3f}" for s in r.replan_s),
                         ";".join(f"T{i} {k}@{t:.2f}" for t, i, k in r.fault_onsets), r.outcome])
     lines = ["| case | detected (latency) | outcome | final pos. error [m] | final depth [m] | "
-             "consumption [A·s] | replan+upload [s] | replan to resume [s] | safe |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "consumption [A·s] | replan+upload [s] | replan to resume [s] | safe | onset [s, vehicle] |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     lines += [_md_row(r) for r in results]
     (out / "campaign.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     return doc

@@ -99,3 +99,31 @@ def test_one_case_campaign_through_the_sweep_executor(tmp_path, monkeypatch):
     assert r.detections and 0 < r.detections[0]["latency_s"] <= 0.2
     assert r.final_position_error_m is not None and r.final_position_error_m < 0.5
     assert r.replan_s and r.consumption_As and r.consumption_As > 0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1200)
+def test_campaign_table_is_the_same_with_one_or_two_workers(tmp_path, monkeypatch):
+    """The lockstep clock makes every case machine-independent: same table, 1 or 2 workers."""
+    from pathlib import Path
+
+    from ground_station.sweep import open_executor
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    plan_path = Path(__file__).resolve().parents[1] / "plans" / "stpp2-ct2.json"
+    cases = [CampaignCase("T6@12", (6,), 12.0), CampaignCase("T1@20", (1,), 20.0),
+             CampaignCase("T2,3@15", (2, 3), 15.0)]
+    tables = []
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        settings = CampaignSettings(plan_path=str(plan_path), out=str(out), end_hold=1.0)
+        with open_executor(None, workers) as executor:
+            results = run_campaign(cases, settings, executor)
+        write_summary(results, settings, out)
+        assert all(r.verdict != "error" for r in results), [r.outcome for r in results]
+        tables.append(((out / "campaign.md").read_text(), (out / "campaign.csv").read_text()))
+    assert tables[0] == tables[1]
+    # Rows carry the true onsets (the simulator's truth), exactly at the requested playback times.
+    for r in results:
+        assert [i for _t, i, _k in r.fault_onsets] == list(r.case.thrusters)
