@@ -303,8 +303,8 @@ def _parse_when(text: str, when: str, default_anchor: Anchor) -> tuple[float, An
             anchor = _ANCHOR_ALIASES.get(name) or Anchor(name)
         except ValueError:
             names = ", ".join(a.value for a in Anchor if a is not Anchor.TIME)
-            raise FaultError(f"fault {text!r}: unknown event {name!r} after '@' (use t=SECONDS, {names}, "
-                             "e.g. hold+5)") from None
+            raise FaultError(f"fault {text!r}: after '@' give seconds, t=SECONDS or EVENT+SECONDS; unknown "
+                             f"event {name!r} (events: {names}; e.g. 12, t=40, hold+5)") from None
         when = offset if plus else "0"
     try:
         time = float(when)

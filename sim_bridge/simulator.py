@@ -39,7 +39,10 @@ from sim_bridge.physics import Physics
 from sim_bridge.sensors import SensorConfig, SensorSuite
 from sim_bridge.truth import TruthRecorder
 
-_CLOCK_IDS = frozenset({SITL_SYNC_ID, FC_SYNC_ID})
+# Frames the simulated bus loss (frame_drop) spares: the lockstep clock, and the FC's status, which
+# the simulator reads to time faults from mission events (a lost one would shift a fault by up to
+# the 1 s repeat period). All three are part of the test rig's bookkeeping, not of what is tested.
+_CLOCK_IDS = frozenset({SITL_SYNC_ID, FC_SYNC_ID, FC_STATUS_ID})
 _CMD_INDEX = {THRUSTER_CMD_BASE_ID + i: i - 1 for i in range(1, N_THRUSTERS + 1)}
 
 

@@ -164,7 +164,7 @@ def test_can_log_records_both_directions(tmp_path):
     received = [ln for ln in lines if ln.endswith(" R")]
     sent = [ln for ln in lines if ln.endswith(" T")]
     assert len(received) == 13  # 4 sensor + 8 ESC status + the unknown frame
-    assert len(sent) == 16  # 8 commands this tick + 8 zero-thrust frames at close
+    assert len(sent) == 17  # 8 commands + FC_STATUS (first tick: a change) this tick, 8 zero-thrust at close
 
 
 def test_silent_depth_sensor_aborts_the_dive(rig):

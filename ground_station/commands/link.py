@@ -254,7 +254,7 @@ def run_param(args: argparse.Namespace) -> int:
         if args.action == "get":
             print(f"{args.name} {param_get(gc, args.name):g}")
             return 0
-        began = time.time()
+        began = gc.clock.now()
         now = param_set(gc, args.name, args.value)
         if now != float(args.value):
             reason = gc.last_text(began)
