@@ -30,7 +30,7 @@ from rich.table import Table
 
 from ground_station.mission.replan import DEFAULT_REPLANNER
 from odin_fc.plan import Plan, load_plan
-from sim_bridge.faults import Anchor, FaultEvent, FaultSpec
+from sim_bridge.faults import Anchor, FaultEvent, FaultSpec, parse_fault
 
 #: Moments of the plan (fractions of its duration) at which single failures are injected.
 DEFAULT_FRACTIONS = (0.25, 0.5, 0.75)
@@ -45,17 +45,33 @@ class CampaignError(ValueError):
 
 @dataclass(frozen=True)
 class CampaignCase:
-    """One mission of the campaign: which thrusters die when (seconds after playback start)."""
+    """One mission of the campaign: which thrusters fail when (seconds after playback start).
+
+    ``specs`` (``--fault`` texts of ``mission run``, e.g. ``3:stuck=-1.2@t=31.5``, ``7:weak=0.4@hold+2``)
+    override ``at``/``kind`` when given (Monte Carlo cases); ``seed`` overrides the campaign's noise seed.
+    """
 
     name: str
     thrusters: tuple[int, ...]
     at: float
     kind: str = "dead"
+    specs: tuple[str, ...] = ()
+    seed: int | None = None
 
     def faults(self) -> list[FaultEvent]:
         """The simulator fault events of this case."""
+        if self.specs:
+            return [parse_fault(text, Anchor.PLAYBACK) for text in self.specs]
         spec = {"dead": FaultSpec.dead(), "silent": FaultSpec.silent()}[self.kind]
         return [FaultEvent(self.at, i, spec, Anchor.PLAYBACK) for i in self.thrusters]
+
+    def fault_args(self) -> list[str]:
+        """The faults as ``mission run`` options."""
+        args = []
+        for event in self.faults():
+            args += ["--fault", event.describe() if event.anchor is not Anchor.TIME
+                     else event.describe().replace("@", "@t=")]
+        return args
 
 
 @dataclass(frozen=True)
@@ -131,7 +147,8 @@ def run_case(case: CampaignCase, settings: CampaignSettings) -> CaseResult:
         plan = load_plan(Path(settings.plan_path))
         options = MissionOptions(
             plan_path=Path(settings.plan_path), plan=plan, out=folder, faults=case.faults(),
-            speedup=settings.speedup, seed=settings.seed, end_hold=settings.end_hold,
+            speedup=settings.speedup, seed=settings.seed if case.seed is None else case.seed,
+            end_hold=settings.end_hold,
             replanner=settings.replanner, frame_drop=settings.frame_drop, target_tolerance=settings.tolerance,
         )
         outcome = MissionRunner(options).run()

@@ -4,12 +4,17 @@
     odin-gs campaign --plan plans/x.json --workers 2 --out runs/c
     odin-gs campaign --scheduler tcp://127.0.0.1:8786 --out runs/c  # on a Dask cluster
     odin-gs campaign --singles 6 --at 0.5 --sets none --out runs/one  # one case
+    odin-gs campaign --random 1000 --seed 7 --out runs/mc           # Monte Carlo, resumable journal
+    odin-gs campaign --random 20 --scheduler local --out runs/mc20  # ... on a Dask LocalCluster
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +33,15 @@ from ground_station.campaign import (
     write_summary,
 )
 from ground_station.mission.replan import DEFAULT_REPLANNER, REPLANNERS
+from ground_station.montecarlo import (
+    KINDS,
+    DrawOptions,
+    Journal,
+    draw_cases,
+    plot_outcomes,
+    statistics,
+    statistics_markdown,
+)
 from odin_fc.model import default_params
 from odin_fc.plan import PlanError, load_plan, save_plan
 
@@ -56,9 +70,46 @@ def register(sub: Any) -> None:
     p.add_argument("--tolerance", type=float, default=0.5, help="target tolerance, m (default 0.5)")
     p.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="Dask scheduler (tcp://host:port) instead of the local pool")
-    p.add_argument("--seed", type=int, default=0, help="sensor noise seed (default 0)")
+                   help="Dask scheduler (tcp://host:port) instead of the local pool; 'local': a Dask "
+                        "LocalCluster of --workers processes on 127.0.0.1")
+    p.add_argument("--seed", type=int, default=0,
+                   help="sensor noise seed; with --random also the seed of the draw (default 0)")
+    p.add_argument("--random", type=int, default=None, metavar="N",
+                   help="Monte Carlo: N random cases (failure set, kind, severity, onset anywhere in the "
+                        "mission) instead of the table; results stream to OUT/journal.jsonl and a rerun "
+                        "with the same options resumes where it stopped")
+    p.add_argument("--weights", default="1,1,1", metavar="W1,W2,W3",
+                   help="--random: relative weights of failure sets of 1, 2, 3 thrusters (default 1,1,1)")
+    p.add_argument("--kinds", default=",".join(KINDS), metavar="KINDS",
+                   help=f"--random: fault kinds to draw from (default {','.join(KINDS)})")
     p.set_defaults(func=_run)
+
+
+def _weights(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise CampaignError(f"--weights: '{text}' is not three numbers") from None
+    if len(values) != 3:
+        raise CampaignError(f"--weights: three weights (1, 2, 3 thrusters), got '{text}'")
+    return values[0], values[1], values[2]
+
+
+@contextlib.contextmanager
+def _executor(args: argparse.Namespace) -> Iterator[Any]:
+    """The local pool, a Dask cluster at --scheduler, or (--scheduler local) a Dask LocalCluster."""
+    from ground_station.sweep import open_executor
+
+    if args.scheduler != "local":
+        with open_executor(args.scheduler, args.workers) as executor:
+            yield executor
+        return
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                      host="127.0.0.1", dashboard_address=None) as cluster, \
+            open_executor(cluster.scheduler_address, args.workers) as executor:
+        yield executor
 
 
 def _singles(text: str) -> list[int]:
@@ -101,8 +152,6 @@ def _plan(args: argparse.Namespace) -> Path:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ground_station.sweep import open_executor
-
     console = Console(stderr=True)
     try:
         if not 0.0 <= args.frame_drop < 1.0:
@@ -117,7 +166,16 @@ def _run(args: argparse.Namespace) -> int:
     except (CampaignError, PlanError, OSError) as exc:
         console.print(f"[red]odin-gs campaign: {exc}[/red]")
         return 2
-    cases = default_cases(plan, fractions, sets, singles, args.kind)
+    try:
+        if args.random is not None:
+            draw = DrawOptions(seed=args.seed, set_weights=_weights(args.weights),
+                               kinds=tuple(k.strip() for k in args.kinds.split(",") if k.strip()))
+            cases = draw_cases(plan, args.random, draw)
+        else:
+            cases = default_cases(plan, fractions, sets, singles, args.kind)
+    except CampaignError as exc:
+        console.print(f"[red]odin-gs campaign: {exc}[/red]")
+        return 2
     if not cases:
         console.print("[red]odin-gs campaign: no case to run (--singles and --sets are both empty)[/red]")
         return 2
@@ -126,17 +184,43 @@ def _run(args: argparse.Namespace) -> int:
                                 tolerance=args.tolerance, seed=args.seed)
     console.print(f"{len(cases)} missions, plan {plan_path} ({plan.duration:.1f} s), "
                   f"{'Dask ' + args.scheduler if args.scheduler else f'{args.workers} local workers'}")
-    done = [0]
+    journal: Journal | None = None
+    todo = cases
+    if args.random is not None:
+        try:
+            journal = Journal(args.out, settings, {"random": args.random, "weights": args.weights,
+                                                   "kinds": args.kinds})
+        except CampaignError as exc:
+            console.print(f"[red]odin-gs campaign: {exc}[/red]")
+            return 2
+        todo = [c for c in cases if c.name not in journal.done]
+        if len(todo) < len(cases):
+            console.print(f"resuming {journal.path}: {len(cases) - len(todo)} of {len(cases)} cases done")
+    done = [len(cases) - len(todo)]
 
     def progress(result: Any) -> None:
+        if journal is not None:
+            journal.record(result)  # on disk before anything else: a crash loses nothing finished
         done[0] += 1
         console.print(f"[{done[0]}/{len(cases)}] {result.case.name}: {result.verdict} "
                       f"({result.wall_s:.0f} s wall) {result.outcome[:80]}")
 
-    with open_executor(args.scheduler, args.workers) as executor:
-        results = run_campaign(cases, settings, executor, on_result=progress)
+    with _executor(args) as executor:
+        ran = run_campaign(todo, settings, executor, on_result=progress) if todo else []
+    results = [journal.done[c.name] for c in cases] if journal is not None else ran
     doc = write_summary(results, settings, args.out)
-    console.print(summary_table(results))
+    if journal is not None:
+        stats = statistics(results, settings)
+        doc["monte_carlo"] = stats
+        (args.out / "campaign.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
+        md = (args.out / "campaign.md").read_text(encoding="utf-8")
+        (args.out / "campaign.md").write_text(statistics_markdown(stats) + "\n" + md, encoding="utf-8")
+        plot_outcomes(results, args.out / "campaign.png")
+        low, high = stats["safe_rate_ci95"]
+        console.print(f"safe rate {100 * stats['safe_rate']:.1f} % "
+                      f"(95 % CI {100 * low:.1f}–{100 * high:.1f} %)")
+    else:
+        console.print(summary_table(results))
     console.print(f"{doc['safe']}/{doc['cases']} safe; summary in {args.out / 'campaign.md'}")
     print(args.out / "campaign.json", file=sys.stdout)
     return 0 if doc["safe"] == doc["cases"] else 1
