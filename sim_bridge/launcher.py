@@ -46,8 +46,8 @@ CLOCK_MODES = ("free", "gated")
 class LockstepFC(Protocol):
     """What the launcher needs from an in-process flight controller (odin_fc.app.FlightController)."""
 
-    def run_lockstep(self, stop: threading.Event) -> Any:
-        """Serve SITL ticks until ``stop`` is set."""
+    def run_lockstep(self, stop: threading.Event, timeout_s: float = ...) -> Any:
+        """Serve SITL ticks until ``stop`` is set (or no tick comes for ``timeout_s`` wall seconds)."""
 
 
 FcFactory = Callable[[can.BusABC], LockstepFC]
@@ -184,7 +184,9 @@ class SitlVehicle:
 
                 def serve() -> None:
                     try:
-                        fc.run_lockstep(fc_stop)
+                        # No wall-clock give-up of its own: this launcher stops it (a gated clock may
+                        # stand still for as long as the ground station solves a replan).
+                        fc.run_lockstep(fc_stop, timeout_s=math.inf)
                     except BaseException as exc:
                         fc_error.append(exc)
 
