@@ -15,6 +15,13 @@ Two ways to be clocked:
   reproducible and as fast as the two programs allow.
 - **free-running** (hardware): a fixed-rate timer at ``rate_hz``; vehicle time is monotonic seconds.
 
+No frame can stop the loop: unknown ids and malformed frames (wrong DLC, extended or remote) are
+counted; sensor and ESC readings are checked by their stages; a frame on one of the FC's own ids
+(``THRUSTER_CMD_i``, ``FC_SYNC``) from another node is counted as foreign; ``SITL_SYNC`` is accepted
+only as tick 0 first, then the next tick (or a repeat of the last one, answered again without a
+second step) with the period of tick 0: a random Tick or PeriodUs is refused and counted. Each kind
+of refusal is an event at its 1st, 10th, 100th... occurrence (``frame_errors`` has the counts).
+
 The per-tick cost is measured (``FlightController.cost``: CPU time of the FC thread for decoding
 the tick's frames and running the pipeline; ``stage_cost()`` splits it by stage) and logged at exit.
 """
@@ -36,17 +43,32 @@ from odin_fc.estimator import StateEstimator
 from odin_fc.executor import Executor, ExecutorOutput
 from odin_fc.ground_link import GroundLink, PlanSource, VehicleTelemetry
 from odin_fc.health import HealthMonitor
-from odin_fc.messages import CommandResult, ExecutorStatus, OperatorCommand, StateEstimate, ThrustCommand
+from odin_fc.messages import (
+    SENSOR_NAMES,
+    CommandResult,
+    ExecutorStatus,
+    OperatorCommand,
+    SensorStatus,
+    StateEstimate,
+    ThrustCommand,
+    VehicleEvent,
+)
 from odin_fc.model import VehicleModel, VehicleParams, default_params
 from odin_fc.model.params import N_THRUSTERS
 from odin_fc.parameters import Parameters
 from odin_fc.plan import load_plan
 from odin_fc.protocol.can.bus import open_bus
-from odin_fc.protocol.can.codec import decode, encode, thruster_of
+from odin_fc.protocol.can.codec import decode, encode, is_known_id, thruster_of
 from odin_fc.protocol.can.logger import CandumpLogger
 from odin_fc.sensors import SensorInput
 
 log = logging.getLogger(__name__)
+
+#: SITL_SYNC periods the FC accepts (µs): the 1..1000 Hz of ``FcConfig.rate_hz``.
+SYNC_PERIOD_US = (1_000, 1_000_000)
+#: Frames on the FC's own ids: another node sending them is a conflict worth reporting.
+_OWN_FRAMES = frozenset({f"THRUSTER_CMD_{i}" for i in range(1, N_THRUSTERS + 1)} | {"FC_SYNC"})
+MAV_SEVERITY_WARNING = 4
 
 
 @dataclass
@@ -130,11 +152,11 @@ class FlightController:
                 self.bus.shutdown()
             raise
         model = VehicleModel(self.vehicle)
-        self.sensors = SensorInput(self.vehicle)
+        self.sensors = SensorInput(self.vehicle, self.params)
         self.estimator = StateEstimator(self.params, model)
         self.executor = Executor(self.params, self.plans, self.vehicle)
         self.allocator = Allocator(self.vehicle)
-        self.driver = ThrusterDriver(self.params)
+        self.driver = ThrusterDriver(self.params, self.vehicle)
         self.health = HealthMonitor(self.params, self.vehicle)
         self.can_log = CandumpLogger(cfg.log_dir / "can.log") if cfg.log_dir else None
         self.cost = TickCost()  # CPU µs per tick (frames decoded + pipeline)
@@ -144,10 +166,18 @@ class FlightController:
         self.estimate: StateEstimate | None = None
         self.command: ThrustCommand | None = None
         self.output: ExecutorOutput | None = None
-        self.unknown_frames = 0
+        self.unknown_frames = 0  # ids not in odin.dbc
+        #: Refused or odd frames by kind: malformed, foreign, sync (refused SITL_SYNC), status-stale,
+        #: status-implausible, error (a frame that raised while being handled).
+        self.frame_errors: dict[str, int] = {}
+        self.sync_repeats = 0
         self.link_errors = 0
         self._lock = threading.RLock()
-        self._pending_sync: tuple[int, int] | None = None
+        self._pending_sync: tuple[int, int, bool] | None = None  # (tick, period µs, repeat)
+        self._period_us: int | None = None  # PeriodUs of tick 0: every later SITL_SYNC must match
+        self._events: list[VehicleEvent] = []
+        self._health_src: tuple[object, object] | None = None
+        self._sensor_health: tuple[SensorStatus, ...] = ()
         self._rx_time = 0.0  # s spent decoding frames since the last tick (part of the tick's cost)
         self.stage_time = dict.fromkeys(("rx", "estimator", "executor", "allocator", "driver", "link"), 0.0)
 
@@ -175,23 +205,76 @@ class FlightController:
     # --- frames -------------------------------------------------------------------------------
 
     def handle_frame(self, msg: can.Message) -> None:
-        """Route one received frame to its stage (sensor, ESC status) or note a SITL_SYNC."""
-        if self.can_log is not None:
-            self.can_log.log(msg, self.now, received=True)
+        """Route one received frame to its stage (sensor, ESC status) or note a SITL_SYNC.
+
+        Never raises: whatever a frame holds, it is used, refused and counted, or ignored.
+        """
+        try:
+            if self.can_log is not None:
+                self.can_log.log(msg, self.now, received=True)
+            self._route(msg)
+        except Exception as exc:  # a frame must never stop the flight controller
+            self._frame_error("error", f"frame {msg!r} raised {exc!r}")
+
+    def _route(self, msg: can.Message) -> None:
         decoded = decode(msg)
         if decoded is None:
-            self.unknown_frames += 1  # not in odin.dbc, or malformed: counted, never fatal
+            if is_known_id(msg.arbitration_id):
+                self._frame_error("malformed", f"id 0x{msg.arbitration_id:X} with {len(msg.data)} data "
+                                  f"bytes{' (extended id)' if msg.is_extended_id else ''}"
+                                  f"{' (remote frame)' if msg.is_remote_frame else ''}")
+            else:
+                self.unknown_frames += 1  # not in odin.dbc: counted, never fatal
             return
         name, signals = decoded
         if self.sensors.handle(name, signals, self.now):
             return
         if self.driver.handle(name, signals, self.now):
-            status = self.driver.status[(thruster_of(name) or 1) - 1]
-            if status is not None:
+            i = thruster_of(name) or 1
+            status = self.driver.status[i - 1]
+            verdict = self.driver.verdict
+            if verdict == "fresh" and status is not None:
                 self.health.observe_status(status)
+            elif verdict == "stale":
+                self.health.observe_stale(i)
+                self._frame_error("status-stale", f"{name} repeated counter {int(signals['Counter'])}")
+            else:
+                self._frame_error("status-implausible", f"{name}: thrust {signals['Thrust']:.3f} N, "
+                                  f"current {signals['Current']:.3f} A")
             return
         if name == "SITL_SYNC":
-            self._pending_sync = (int(signals["Tick"]), int(signals["PeriodUs"]))
+            self._note_sync(int(signals["Tick"]), int(signals["PeriodUs"]))
+        elif name in _OWN_FRAMES:
+            self._frame_error("foreign", f"{name} from another node (the FC sends this id)")
+
+    def _note_sync(self, tick: int, period_us: int) -> None:
+        """Accept SITL_SYNC only as the lockstep protocol allows (docs/sitl.md)."""
+        lo, hi = SYNC_PERIOD_US
+        reason = None
+        repeat = False
+        if not lo <= period_us <= hi:
+            reason = f"period {period_us} us outside [{lo}, {hi}] us"
+        elif self._period_us is None:
+            if tick != 0:
+                reason = f"tick {tick} before tick 0"
+        elif period_us != self._period_us:
+            reason = f"period {period_us} us, the run's is {self._period_us} us"
+        elif tick == self.tick:
+            repeat = True  # the simulator repeats tick 0 until it hears FC_SYNC(0)
+        elif tick != (self.tick + 1) & 0xFFFFFFFF:
+            reason = f"tick {tick} is not the next tick {self.tick + 1}"
+        if reason is not None:
+            self._frame_error("sync", f"SITL_SYNC refused: {reason}")
+            return
+        self._pending_sync = (tick, period_us, repeat)
+
+    def _frame_error(self, kind: str, detail: str) -> None:
+        n = self.frame_errors.get(kind, 0) + 1
+        self.frame_errors[kind] = n
+        if n in (1, 10, 100, 1000, 10_000, 100_000) or n % 1_000_000 == 0:
+            text = f"CAN: {n} frame(s) refused as {kind} (latest: {detail})"
+            log.warning("%s", text)
+            self._events.append(VehicleEvent(self.now, MAV_SEVERITY_WARNING, text))
 
     def _drain(self) -> None:
         t0 = time.thread_time()
@@ -314,9 +397,28 @@ class FlightController:
             consumed_charge=self.driver.consumed_charge,
             current=self.driver.total_current(),
             unusable_thrusters=tuple(sorted(out.unusable)) if out is not None else (),
-            events=tuple(self.executor.drain_events()),
+            events=(*self._drain_events(), *self.sensors.drain_events(), *self.estimator.drain_events(),
+                    *self.executor.drain_events()),
             plan_origin=ex.plan_origin(),
+            sensor_health=self._merged_sensor_health(),
         )
+
+    def _drain_events(self) -> list[VehicleEvent]:
+        out, self._events = self._events, []
+        return out
+
+    def _merged_sensor_health(self) -> tuple[SensorStatus, ...]:
+        """Per channel: the sensor checks' status, else the innovation gate's (rebuilt on change)."""
+        checks = self.sensors.latest.health if self.sensors.latest is not None else ()
+        gated = self.estimator.gated_status(self.now)
+        src = self._health_src
+        if src is None or src[0] is not checks or src[1] is not gated:
+            self._health_src = (checks, gated)
+            by_name = {h.sensor: h for h in gated}
+            by_name.update({h.sensor: h for h in checks if not h.healthy})
+            self._sensor_health = tuple(by_name.get(n) or next(
+                (h for h in checks if h.sensor == n), SensorStatus(n)) for n in SENSOR_NAMES)
+        return self._sensor_health
 
     def submit(self, cmd: OperatorCommand) -> CommandResult:
         """Hand one operator command to the executor (in-process use, tests); returns its answer."""
@@ -345,10 +447,15 @@ class FlightController:
                 self.handle_frame(msg)
                 if self._pending_sync is None:
                     continue
-                tick, period_us = self._pending_sync
+                tick, period_us, repeat = self._pending_sync
                 self._pending_sync = None
                 last = time.monotonic()
+                if repeat:  # this tick's commands are on the bus already: answer again, no second step
+                    self.sync_repeats += 1
+                    self._send(encode("FC_SYNC", timestamp=self.now, Tick=tick))
+                    continue
                 self.tick = tick
+                self._period_us = period_us
                 self._rx_time = time.thread_time() - rx_start
                 self._run(tick * period_us * 1e-6)
                 self._send(encode("FC_SYNC", timestamp=self.now, Tick=tick))

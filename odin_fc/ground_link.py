@@ -17,6 +17,7 @@ from odin_fc.messages import (
     ExecutorStatus,
     OperatorCommand,
     SensorSample,
+    SensorStatus,
     StateEstimate,
     ThrustCommand,
     ThrusterStatus,
@@ -43,6 +44,9 @@ class VehicleTelemetry:
     # Earth-frame estimate where the mission's first playback started: the origin of the plan frame
     # that ODOMETRY reports in (None before playback). Added for the fault recovery (replanning).
     plan_origin: FloatArray | None = None
+    # Per sensor channel (messages.SENSOR_NAMES): refused by the sensor checks or the estimator's
+    # innovation gate recently, or silent (SYS_STATUS health bits).
+    sensor_health: tuple[SensorStatus, ...] = ()
 
 
 class PlanSource(Protocol):

@@ -9,7 +9,7 @@ the vehicle clock (simulated time in SITL).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import IntEnum
+from enum import IntEnum, StrEnum
 
 import numpy as np
 
@@ -30,9 +30,39 @@ class Mode(IntEnum):
     FAULT_HOLD = 8
 
 
+class SensorFault(StrEnum):
+    """Why a sensor reading was refused (odin_fc.sensors checks, odin_fc.estimator gate)."""
+
+    NON_FINITE = "non-finite"  # NaN or infinity in a signal
+    RANGE = "out-of-range"  # outside the SNS_*_MAX limits of what the vehicle can experience
+    RATE = "rate"  # changed faster since the last accepted reading than physics allows
+    INNOVATION = "innovation"  # inconsistent with the estimate (Mahalanobis gate of the EKF)
+    SILENT = "silent"  # no accepted reading for longer than SENSOR_TIMEOUT_S
+
+
+#: The four sensor channels, in the order of :attr:`SensorSample.health` (field names of SensorSample).
+SENSOR_NAMES = ("depth", "attitude", "gyro", "accel")
+
+
+@dataclass(frozen=True)
+class SensorStatus:
+    """Health of one sensor channel: healthy, or the last reason a reading was refused."""
+
+    sensor: str  # one of SENSOR_NAMES
+    healthy: bool = True
+    fault: SensorFault | None = None  # the latest refusal's kind while unhealthy
+    reason: str = ""  # a sentence with the value and the limit
+    rejected: int = 0  # readings refused since start (all kinds)
+    since: float | None = None  # vehicle time the sensor became unhealthy
+
+
 @dataclass(frozen=True)
 class SensorSample:
-    """One set of onboard sensor readings (what the vehicle can measure, not the truth)."""
+    """One set of onboard sensor readings (what the vehicle can measure, not the truth).
+
+    Every field holds only readings that passed the sensor checks (odin_fc.sensors); ``health``
+    says, per channel (SENSOR_NAMES order), whether readings are being refused and why.
+    """
 
     time: float
     depth: float | None = None  # m, positive down, from the pressure sensor
@@ -40,6 +70,7 @@ class SensorSample:
     gyro: FloatArray | None = None  # rad/s, body (p, q, r)
     accel: FloatArray | None = None  # m/s², body specific force
     attitude: FloatArray | None = None  # rad, (roll, pitch, yaw) from the attitude reference (AHRS)
+    health: tuple[SensorStatus, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -64,6 +95,10 @@ class StateEstimate:
     state: FloatArray  # (x, y, z, φ, θ, ψ, u, v, w, p, q, r)
     sigma: FloatArray  # 12, standard deviations
     horizontal_dead_reckoned: bool = True  # x, y have no onboard sensor: integrated from the model
+    # Sensor channels whose readings the innovation gate refused recently (SNS_UNHEALTHY_S), as
+    # SensorStatus with fault INNOVATION; healthy channels are not listed.
+    gated: tuple[SensorStatus, ...] = ()
+    resets: int = 0  # filter resets since start (non-finite/absurd state, or a long gate lock-out)
 
 
 @dataclass(frozen=True)

@@ -119,24 +119,31 @@ def test_accelerometer_can_be_switched_off():
     est = StateEstimator(params, MODEL)
     est.step(SensorSample(0.0, depth=1.0, attitude=np.zeros(3)))
     updates = est.updates
-    # A wildly wrong accelerometer reading is ignored when the accelerometer is off.
-    e = est.step(SensorSample(0.02, accel=np.array([50.0, 0.0, 0.0])))
-    assert e is not None and abs(e.state[6]) < 1e-3
+    # A wrong accelerometer reading (a surge of 0.2 m/s², 4 sigma: inside the innovation gate) is
+    # ignored when the accelerometer is off, and moves the surge speed when it is on.
+    wrong = np.array([0.2, 0.0, -9.8])
+    e = est.step(SensorSample(0.02, accel=wrong))
+    assert e is not None and abs(e.state[6]) < 1e-4
     assert est.updates == updates  # predicted only
     params.set("EKF_USE_ACCEL", 1)
-    e = est.step(SensorSample(0.04, accel=np.array([50.0, 0.0, 0.0])))
-    assert e is not None and abs(e.state[6]) > 1e-3 and est.updates == updates + 1
+    e = est.step(SensorSample(0.04, accel=wrong))
+    assert e is not None and abs(e.state[6]) > 5e-4 and est.updates == updates + 1
+    assert est.gate_rejections["accel"] == 0
 
 
-def test_a_diverged_filter_reinitialises_instead_of_flying_on_nan():
+def test_a_diverged_filter_resets_from_the_readings_instead_of_flying_on_nan():
     est = StateEstimator(Parameters(), MODEL)
     est.step(SensorSample(0.0, depth=1.0, attitude=np.zeros(3)))
     est.set_thrust(np.full(8, np.nan))  # a broken thrust input poisons the prediction
-    assert est.step(SensorSample(0.02, depth=1.0, attitude=np.zeros(3))) is None
-    assert est.resets == 1 and not est.initialized
+    e = est.step(SensorSample(0.02, depth=1.2, attitude=np.array([0.0, 0.0, 0.3])))
+    assert est.resets == 1 and est.initialized
+    assert e is not None and np.all(np.isfinite(e.state)) and np.all(np.isfinite(e.sigma))
+    assert e.state[2] == pytest.approx(1.2) and e.state[5] == pytest.approx(0.3)  # the latest readings
+    events = est.drain_events()
+    assert len(events) == 1 and "non-finite" in events[0].text
     est.set_thrust(np.zeros(8))
-    e = est.step(SensorSample(0.04, depth=1.1, attitude=np.zeros(3)))
-    assert e is not None and e.state[2] == pytest.approx(1.1)
+    e = est.step(SensorSample(0.04, depth=1.2, attitude=np.array([0.0, 0.0, 0.3])))
+    assert e is not None and e.state[2] == pytest.approx(1.2, abs=0.01) and est.resets == 1
 
 
 def test_the_surface_is_a_floor_for_the_estimate():

@@ -2,7 +2,12 @@
 
 - Each command frame carries the setpoint (N), the arm flag and a rolling 8-bit counter per
   thruster (+1 a frame; the ESC drops a frame that repeats the counter as stale).
-- Status frames become :class:`ThrusterStatus` messages (latest per thruster).
+- Status frames become :class:`ThrusterStatus` messages (latest per thruster). A status frame that
+  repeats the previous Counter of its ESC is stale (docs/can-protocol.md: a frozen ESC keeps sending
+  the same frame): it is counted (``stale_status``) and not used, so an ESC that only repeats itself
+  goes silent for the health monitor. A frame whose thrust is outside the thruster's Table II bounds
+  by more than ``ESC_CHK_MARGIN``, or whose current is beyond what that thrust can draw, cannot be a
+  real reading (a corrupt or spoofed frame): it is dropped and counted (``rejected_status``).
 - The consumed charge (A·s, the paper's criterion) is integrated from the ESC-reported currents
   (zero-order hold between status frames) while armed; it restarts at each arming.
 - :meth:`ThrusterDriver.faults` is the original, flags-and-silence-only watchdog (a thruster is
@@ -21,6 +26,7 @@ import numpy as np
 
 from odin_fc.ground_link import ParameterSource
 from odin_fc.messages import ThrustCommand, ThrusterStatus
+from odin_fc.model import VehicleParams, default_params
 from odin_fc.model.params import N_THRUSTERS
 from odin_fc.protocol.can.codec import EscFault, encode_thruster_command, thruster_of
 
@@ -35,9 +41,16 @@ ARM_GRACE = 0.5
 class ThrusterDriver:
     """Owns the command counters, the latest ESC statuses and the charge integral."""
 
-    def __init__(self, tunables: ParameterSource) -> None:
+    def __init__(self, tunables: ParameterSource, vehicle: VehicleParams | None = None) -> None:
         self.tunables = tunables
+        v = vehicle or default_params()
+        self._lo = [float(x) for x in v.thrust_min]
+        self._hi = [float(x) for x in v.thrust_max]
+        self._amps_per_n = max(float(v.current_per_newton_negative), float(v.current_per_newton_positive))
         self._counter = [0] * N_THRUSTERS
+        self._status_counter: list[int | None] = [None] * N_THRUSTERS
+        self.stale_status = [0] * N_THRUSTERS  # status frames repeating the previous counter
+        self.rejected_status = [0] * N_THRUSTERS  # implausible status frames dropped
         self.status: list[ThrusterStatus | None] = [None] * N_THRUSTERS
         self._fault_streak = [0] * N_THRUSTERS
         self._last_status_time = [-np.inf] * N_THRUSTERS
@@ -45,6 +58,7 @@ class ThrusterDriver:
         self._charge_time: float | None = None
         self._armed_since: float | None = None
         self.frames_sent = 0
+        self.verdict = ""  # of the last status frame handled: "fresh", "stale" or "implausible"
 
     # --- commands -----------------------------------------------------------------------------
 
@@ -63,15 +77,33 @@ class ThrusterDriver:
     # --- status -------------------------------------------------------------------------------
 
     def handle(self, name: str, signals: Mapping[str, float], now: float) -> bool:
-        """Take one decoded frame; False when it is not an ESC status frame."""
+        """Take one decoded frame; False when it is not an ESC status frame.
+
+        True for every status frame; :attr:`verdict` says whether it was used ("fresh") or dropped
+        ("stale": repeated counter, "implausible": thrust or current impossible).
+        """
         i = thruster_of(name)
         if i is None or not name.startswith("THRUSTER_STATUS_"):
             return False
+        counter = int(signals["Counter"])
+        if self._status_counter[i - 1] == counter:
+            self.stale_status[i - 1] += 1  # a frozen ESC repeats its last frame: not news
+            self.verdict = "stale"
+            return True
+        self._status_counter[i - 1] = counter
+        thrust, current = float(signals["Thrust"]), float(signals["Current"])
+        margin = self.tunables.get("ESC_CHK_MARGIN")
+        lo, hi = self._lo[i - 1] - margin, self._hi[i - 1] + margin
+        if not (lo <= thrust <= hi and 0.0 <= current <= self._amps_per_n * (max(-lo, hi) + margin)):
+            self.rejected_status[i - 1] += 1
+            self.verdict = "implausible"
+            return True
+        self.verdict = "fresh"
         flags = int(signals["FaultFlags"])
         self.status[i - 1] = ThrusterStatus(
-            time=now, thruster=i, thrust=float(signals["Thrust"]), rpm=float(signals["Rpm"]),
-            current=float(signals["Current"]), temperature=float(signals["Temperature"]),
-            fault_flags=flags, counter=int(signals["Counter"]),
+            time=now, thruster=i, thrust=thrust, rpm=float(signals["Rpm"]),
+            current=current, temperature=float(signals["Temperature"]),
+            fault_flags=flags, counter=counter,
         )
         self._last_status_time[i - 1] = now
         self._fault_streak[i - 1] = self._fault_streak[i - 1] + 1 if flags & HARD_FAULTS else 0

@@ -12,7 +12,9 @@ fault kind         evidence                                                     
                    the next while the expected output moves at least ``HLTH_STUCK_DLT``
 ``thrust``         |reported − expected| > ``HLTH_THR_ABS`` + ``HLTH_THR_REL``·|expected|     ``HLTH_MIS_N``
 ``current``        |current − Amps(expected)| > ``HLTH_CUR_ABS`` + ``HLTH_CUR_REL``·Amps     ``HLTH_MIS_N``
-``silent``         no status frame for more than ``HLTH_SILENT_S`` while armed                (time)
+``silent``         no fresh status frame for more than ``HLTH_SILENT_S`` while armed: none   (time)
+                   at all, or only frames repeating the previous Counter (a frozen ESC; the
+                   driver drops them as stale, :meth:`HealthMonitor.observe_stale`)
 =================  ========================================================================  ===============
 
 Consecutive means consecutive *received* frames: a frame lost on the bus neither confirms nor
@@ -80,6 +82,7 @@ class _Track:
     evidence_since: float | None = None
     previous: tuple[float, float] | None = None  # (reported, expected) of the previous frame
     fault: ThrusterHealth | None = None
+    stale: int = 0  # stale (repeated-counter) frames since the last fresh one
 
 
 class HealthMonitor:
@@ -113,6 +116,10 @@ class HealthMonitor:
         """One decoded ESC status frame (it is checked at the next :meth:`update`)."""
         self._pending.append(status)
 
+    def observe_stale(self, thruster: int) -> None:
+        """A status frame of ``thruster`` (1..8) that repeated the previous counter (not used)."""
+        self._tracks[thruster - 1].stale += 1
+
     def observe_command(self, cmd: ThrustCommand) -> None:
         """The command sent this tick: the ESC output now moves towards it (first-order lag)."""
         for i in range(N_THRUSTERS):
@@ -144,6 +151,7 @@ class HealthMonitor:
         for st in pending:
             tr = self._tracks[st.thruster - 1]
             tr.last_frame = max(tr.last_frame, st.time)
+            tr.stale = 0
             if watching and tr.fault is None:
                 self._check_frame(tr, st, now)
         if watching:
@@ -157,9 +165,11 @@ class HealthMonitor:
                     continue
                 if tr.last_frame >= self._armed_since:
                     if now - tr.last_frame > silent_after:
+                        frozen = (f", only {tr.stale} stale frames repeating the last counter (frozen ESC)"
+                                  if tr.stale else "")
                         self._declare(tr, k + 1, now, FaultKind.SILENT, tr.last_frame,
-                                      f"no ESC status for {now - tr.last_frame:.2f} s "
-                                      f"(> HLTH_SILENT_S {silent_after:.2f} s)")
+                                      f"no fresh ESC status for {now - tr.last_frame:.2f} s "
+                                      f"(> HLTH_SILENT_S {silent_after:.2f} s){frozen}")
                 elif now > startup_deadline:
                     self._declare(tr, k + 1, now, FaultKind.SILENT, self._armed_since,
                                   f"no ESC status since arming {now - self._armed_since:.2f} s ago")

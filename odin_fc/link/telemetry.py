@@ -244,9 +244,11 @@ class TelemetryStreamer:
         healthy = 0
         s = t.sensors
         fresh = s is not None and t.time - s.time <= SENSOR_STALE_AFTER
+        # A channel whose readings are being refused (checks, innovation gate) is not healthy.
+        refused = {"pressure" if h.sensor == "depth" else h.sensor for h in t.sensor_health if not h.healthy}
         for bit, name in bits.items():
             present |= bit
-            if fresh and getattr(s, name) is not None:
+            if fresh and getattr(s, name) is not None and name not in refused:
                 healthy |= bit
         if not t.unusable_thrusters and all(x is not None for x in t.thrusters):
             healthy |= d.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS

@@ -304,6 +304,11 @@ def _raise_signal_mismatch(name: str, spec: MessageCodec, signals: Mapping[str, 
     raise CodecError(f"{name}: {'; '.join(parts)} (signals are {list(spec.signal_names)})")
 
 
+def is_known_id(arbitration_id: int) -> bool:
+    """True when ``arbitration_id`` is the id of a message in the database."""
+    return arbitration_id in _specs()[1]
+
+
 def decode_strict(msg: can.Message) -> tuple[str, dict[str, Any]] | None:
     """Decode a frame into (message name, physical signal values); None for ids not in the database.
 
