@@ -171,8 +171,11 @@ class HealthMonitor:
                                       f"no fresh ESC status for {now - tr.last_frame:.2f} s "
                                       f"(> HLTH_SILENT_S {silent_after:.2f} s){frozen}")
                 elif now > startup_deadline:
+                    frozen = (f", only {tr.stale} stale frames repeating the last counter (frozen ESC)"
+                              if tr.stale else "")
                     self._declare(tr, k + 1, now, FaultKind.SILENT, self._armed_since,
-                                  f"no ESC status since arming {now - self._armed_since:.2f} s ago")
+                                  f"no fresh ESC status since arming {now - self._armed_since:.2f} s ago"
+                                  f"{frozen}")
         self.health = tuple(
             tr.fault if tr.fault is not None else ThrusterHealth(now, k + 1, True)
             for k, tr in enumerate(self._tracks))

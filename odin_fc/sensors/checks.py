@@ -81,7 +81,8 @@ def _rate(values: tuple[float, ...], last: tuple[float, ...] | None, dt: float, 
     """Refusal when any component moved more than ``rate·max(dt, floor) + allowance`` since ``last``."""
     if last is None:
         return None
-    allowed = rate * max(dt, RATE_DT_FLOOR) + allowance
+    dt = max(dt, RATE_DT_FLOOR)
+    allowed = rate * dt + allowance
     for i, (v, w) in enumerate(zip(values, last, strict=True)):
         d = v - w
         if angles is not None and angles[i]:
