@@ -148,3 +148,39 @@ def test_random_frames_of_every_kind_never_raise_inside_the_fc(rig):
     assert fc.frame_errors.get("error", 0) == 0, fc.frame_errors
     assert fc.frame_errors["malformed"] > 100 and fc.unknown_frames > 10
     assert fc.estimate is not None and np.all(np.isfinite(fc.estimate.state))
+
+
+# --- reports --------------------------------------------------------------------------------------
+
+
+def test_sys_status_health_bit_is_cleared_for_a_refused_sensor():
+    from odin_fc.ground_link import VehicleTelemetry
+    from odin_fc.link.telemetry import LinkCounters, TelemetryStreamer
+    from odin_fc.messages import ExecutorStatus, Mode, SensorFault, SensorSample, SensorStatus
+    from odin_fc.protocol.mavlink import dialect
+
+    d = dialect()
+    sent = []
+
+    class Mav:
+        def __getattr__(self, name):
+            return lambda *a, **k: sent.append((name, a))
+
+    streamer = TelemetryStreamer(Mav(), d, LinkCounters(), lambda: None, {"SYS_STATUS": 2.0})
+    reading = SensorSample(1.0, depth=1.0, pressure=1.1e5, gyro=np.zeros(3), accel=np.zeros(3),
+                           attitude=np.zeros(3))
+    bits = {"depth": d.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE, "gyro": d.MAV_SYS_STATUS_SENSOR_3D_GYRO,
+            "accel": d.MAV_SYS_STATUS_SENSOR_3D_ACCEL, "attitude": d.MAV_SYS_STATUS_AHRS}
+    for bad in (None, "depth", "gyro", "accel", "attitude"):
+        health = tuple(SensorStatus(n) if n != bad else
+                       SensorStatus(n, False, SensorFault.RANGE, "refused", 3, 0.5) for n in bits)
+        tel = VehicleTelemetry(time=1.0, status=ExecutorStatus(1.0, Mode.DIVE, None, 0.0), estimate=None,
+                               sensors=reading, command=None, thrusters=(None,) * 8, consumed_charge=0.0,
+                               current=0.0, sensor_health=health)
+        sent.clear()
+        streamer._send_sys_status(tel)
+        (args,) = [a for name, a in sent if name == "sys_status_send"]
+        present, healthy = args[0], args[2]
+        for name, bit in bits.items():
+            assert present & bit
+            assert bool(healthy & bit) == (name != bad), (bad, name)
