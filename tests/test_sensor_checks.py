@@ -127,3 +127,22 @@ def test_a_bad_reading_that_slipped_through_cannot_lock_the_channel_out():
     # 1 rad/s step: refused while 20 rad/s² x dt + noise < 1 rad/s, i.e. for the first ~50 ms.
     assert accepted[0] is False and accepted[-1] is True
     assert accepted.index(True) in (2, 3)
+
+
+def test_an_intermittent_channel_is_announced_at_most_every_event_interval():
+    from odin_fc.sensors.input import EVENT_INTERVAL
+
+    sensors = SensorInput(P, Parameters())
+    warnings = []
+    for k, t in enumerate(np.arange(0.0, 25.0, 0.04), start=1):
+        bad = any(abs(t - b) < 0.02 for b in (1.0, 4.0, 7.0, 14.0))  # four short episodes
+        frame = {**_depth_frame(1.0, k), "Pressure": 4.0e8} if bad else _depth_frame(1.0, k)
+        sensors.handle("SENSOR_DEPTH", frame, float(t))
+        sensors.sample(float(t))
+        warnings += [(round(float(t), 2), e.text) for e in sensors.drain_events() if "depth" in e.text]
+    assert EVENT_INTERVAL == 10.0
+    unhealthy = [(t, w) for t, w in warnings if "unhealthy" in w]
+    assert [t for t, _ in unhealthy] == [1.0, 14.0]  # 4 s and 7 s are within 10 s of the warning at 1 s
+    assert "(4 readings refused so far, 2 episodes since the last report)" in unhealthy[1][1]
+    recovered = [t for t, w in warnings if "healthy again" in w]
+    assert len(recovered) == 2 and recovered[0] > 2.0 and recovered[1] > 15.0  # announced episodes only

@@ -37,6 +37,9 @@ CHANNEL_OF = {"SENSOR_DEPTH": "depth", "SENSOR_GYRO": "gyro", "SENSOR_ACCEL": "a
               "SENSOR_ATTITUDE": "attitude"}
 MAV_SEVERITY_WARNING = 4
 MAV_SEVERITY_INFO = 6
+#: A channel that keeps flipping (an intermittent bad node) is announced at most this often (s);
+#: the episodes in between still show in SensorSample.health / SYS_STATUS and are counted.
+EVENT_INTERVAL = 10.0
 
 
 @dataclass
@@ -66,6 +69,9 @@ class _Channel:
     refusal: Refusal | None = None
     refused_at: float = -np.inf
     unhealthy_since: float | None = None
+    announced: bool = False  # the current/last unhealthy episode was announced by an event
+    last_warning: float = -np.inf
+    quiet_episodes: int = 0  # unhealthy episodes not announced since the last warning
     status: SensorStatus | None = None  # cached, rebuilt when the health or the count changes
 
 
@@ -188,7 +194,7 @@ class SensorInput:
             if refusal is None and not silent:
                 if st is not None and st.healthy and st.rejected == ch.rejected:
                     continue
-                if ch.unhealthy_since is not None:
+                if ch.unhealthy_since is not None and ch.announced:
                     self._events.append(VehicleEvent(now, MAV_SEVERITY_INFO, (
                         f"sensor {ch.name} healthy again ({ch.rejected} readings refused so far)")))
                 ch.unhealthy_since = None
@@ -205,10 +211,18 @@ class SensorInput:
                 continue
             if ch.unhealthy_since is None:
                 ch.unhealthy_since = now
-                # One event per episode, not per refusal: a flood of bad frames is one warning.
-                self._events.append(VehicleEvent(now, MAV_SEVERITY_WARNING, (
-                    f"sensor {ch.name} unhealthy: {fault.value}: {reason} "
-                    f"({ch.rejected} readings refused so far)")))
+                # One event per episode, not per refusal (a flood of bad frames is one warning), and
+                # at most one every EVENT_INTERVAL per channel.
+                ch.announced = now - ch.last_warning >= EVENT_INTERVAL
+                if ch.announced:
+                    n = ch.quiet_episodes
+                    quiet = f", {n} episodes since the last report" if n else ""
+                    self._events.append(VehicleEvent(now, MAV_SEVERITY_WARNING, (
+                        f"sensor {ch.name} unhealthy: {fault.value}: {reason} "
+                        f"({ch.rejected} readings refused so far{quiet})")))
+                    ch.last_warning, ch.quiet_episodes = now, 0
+                else:
+                    ch.quiet_episodes += 1
             ch.status = SensorStatus(ch.name, False, fault, reason, ch.rejected, ch.unhealthy_since)
             changed = True
         if changed or not self._status:
