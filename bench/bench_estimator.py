@@ -29,8 +29,9 @@ def estimator_step(steps: int = 3000) -> dict[str, float]:
     est = StateEstimator(Parameters(), VehicleModel())
     rng = np.random.default_rng(0)
     est.set_thrust(np.array([0, -0.75, 0, -0.75, 0, -0.75, 0, -0.75]))
+    level = np.array([0, 0, -9.8])
     samples = [SensorSample(k * 0.02, depth=1.0 + rng.normal(0, 0.002), attitude=rng.normal(0, 0.002, 3),
-                            gyro=rng.normal(0, 0.002, 3), accel=np.array([0, 0, -9.8]) + rng.normal(0, 0.02, 3))
+                            gyro=rng.normal(0, 0.002, 3), accel=level + rng.normal(0, 0.02, 3))
                for k in range(steps)]
     for s in samples[:200]:  # warm-up
         est.step(s)
@@ -39,7 +40,8 @@ def estimator_step(steps: int = 3000) -> dict[str, float]:
         t0 = time.perf_counter()
         est.step(s)
         times.append(time.perf_counter() - t0)
-    return {"step_p50_us": statistics.median(times) * 1e6, "step_p90_us": float(np.percentile(times, 90)) * 1e6}
+    return {"step_p50_us": statistics.median(times) * 1e6,
+            "step_p90_us": float(np.percentile(times, 90)) * 1e6}
 
 
 def mission_tick() -> dict[str, float]:
