@@ -27,6 +27,7 @@ from odin_fc.ground_link import ParameterSource
 from odin_fc.messages import SENSOR_NAMES, SensorFault, SensorSample, SensorStatus, VehicleEvent
 from odin_fc.model import VehicleParams, default_params
 from odin_fc.model.params import FloatArray
+from odin_fc.parameters import Parameters
 from odin_fc.sensors.checks import Limits, Refusal, check_accel, check_attitude, check_depth, check_gyro
 
 log = logging.getLogger(__name__)
@@ -80,11 +81,7 @@ class SensorInput:
 
     def __init__(self, vehicle: VehicleParams | None = None, params: ParameterSource | None = None) -> None:
         self.vehicle = vehicle or default_params()
-        if params is None:
-            from odin_fc.parameters import Parameters
-
-            params = Parameters()
-        self.tunables = params
+        self.tunables: ParameterSource = params if params is not None else Parameters()  # the defaults
         self.health = SensorHealth()
         self._limits = Limits.from_params(params)
         self._channels = {n: _Channel(n) for n in SENSOR_NAMES}
