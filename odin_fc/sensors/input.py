@@ -83,7 +83,7 @@ class SensorInput:
         self.vehicle = vehicle or default_params()
         self.tunables: ParameterSource = params if params is not None else Parameters()  # the defaults
         self.health = SensorHealth()
-        self._limits = Limits.from_params(params)
+        self._limits = Limits.from_params(self.tunables)
         self._channels = {n: _Channel(n) for n in SENSOR_NAMES}
         self._counters: dict[str, int] = {}
         self._gyro: list[FloatArray] = []
