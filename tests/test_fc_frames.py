@@ -184,3 +184,23 @@ def test_sys_status_health_bit_is_cleared_for_a_refused_sensor():
         for name, bit in bits.items():
             assert present & bit
             assert bool(healthy & bit) == (name != bad), (bad, name)
+
+
+def test_driver_drops_stale_and_implausible_status_frames():
+    from odin_fc.driver import ThrusterDriver
+    from odin_fc.parameters import Parameters
+
+    drv = ThrusterDriver(Parameters(), P)
+
+    def status(counter: int, thrust: float = -1.0) -> str:
+        frame = {"Thrust": thrust, "Rpm": -700, "Current": 0.44, "Temperature": 20.0, "FaultFlags": 0,
+                 "Counter": counter}
+        assert drv.handle("THRUSTER_STATUS_3", frame, 0.0)
+        return drv.verdict
+
+    assert status(7) == "fresh" and drv.status[2].thrust == -1.0
+    assert status(7) == "stale"  # the same counter again: a frozen ESC
+    assert status(8, thrust=-30.0) == "implausible"  # thruster 3 cannot push beyond -18.56 - 2 N
+    assert status(8, thrust=9.5) == "implausible"  # nor pull beyond 7.16 + 2 N
+    assert status(8) == "fresh"  # the implausible frames' counter 8 was not kept
+    assert drv.status[2].counter == 8 and drv.stale_status[2] == 1 and drv.rejected_status[2] == 2

@@ -6,8 +6,8 @@
   repeats the previous Counter of its ESC is stale (docs/can-protocol.md: a frozen ESC keeps sending
   the same frame): it is counted (``stale_status``) and not used, so an ESC that only repeats itself
   goes silent for the health monitor. A frame whose thrust is outside the thruster's Table II bounds
-  by more than ``ESC_CHK_MARGIN``, or whose current is beyond what that thrust can draw, cannot be a
-  real reading (a corrupt or spoofed frame): it is dropped and counted (``rejected_status``).
+  by more than ``ESC_CHK_MARGIN`` cannot be a real reading (a corrupt or spoofed frame): it is dropped
+  and counted (``rejected_status``).
 - The consumed charge (A·s, the paper's criterion) is integrated from the ESC-reported currents
   (zero-order hold between status frames) while armed; it restarts at each arming.
 - :meth:`ThrusterDriver.faults` is the original, flags-and-silence-only watchdog (a thruster is
@@ -46,7 +46,6 @@ class ThrusterDriver:
         v = vehicle or default_params()
         self._lo = [float(x) for x in v.thrust_min]
         self._hi = [float(x) for x in v.thrust_max]
-        self._amps_per_n = max(float(v.current_per_newton_negative), float(v.current_per_newton_positive))
         self._counter = [0] * N_THRUSTERS
         self._status_counter: list[int | None] = [None] * N_THRUSTERS
         self.stale_status = [0] * N_THRUSTERS  # status frames repeating the previous counter
@@ -90,14 +89,15 @@ class ThrusterDriver:
             self.stale_status[i - 1] += 1  # a frozen ESC repeats its last frame: not news
             self.verdict = "stale"
             return True
-        self._status_counter[i - 1] = counter
         thrust, current = float(signals["Thrust"]), float(signals["Current"])
         margin = self.tunables.get("ESC_CHK_MARGIN")
-        lo, hi = self._lo[i - 1] - margin, self._hi[i - 1] + margin
-        if not (lo <= thrust <= hi and 0.0 <= current <= self._amps_per_n * (max(-lo, hi) + margin)):
+        # Only the thrust: a current beyond the law is real evidence (a stall, OVERCURRENT) for the
+        # health monitor, not a reason to drop the frame.
+        if not self._lo[i - 1] - margin <= thrust <= self._hi[i - 1] + margin:
             self.rejected_status[i - 1] += 1
             self.verdict = "implausible"
-            return True
+            return True  # its counter is not kept: a corrupt frame cannot make the next real one stale
+        self._status_counter[i - 1] = counter
         self.verdict = "fresh"
         flags = int(signals["FaultFlags"])
         self.status[i - 1] = ThrusterStatus(
