@@ -83,6 +83,9 @@ def _rate(values: tuple[float, ...], last: tuple[float, ...] | None, dt: float, 
         return None
     dt = max(dt, RATE_DT_FLOOR)
     allowed = rate * dt + allowance
+    # The common case in plain comparisons (this runs for every sensor frame).
+    if angles is None and all(-allowed <= v - w <= allowed for v, w in zip(values, last, strict=True)):
+        return None
     for i, (v, w) in enumerate(zip(values, last, strict=True)):
         d = v - w
         if angles is not None and angles[i]:
@@ -91,6 +94,11 @@ def _rate(values: tuple[float, ...], last: tuple[float, ...] | None, dt: float, 
             return Refusal(SensorFault.RATE, f"{what} moved {abs(d):.3g} {unit} in {dt:.3f} s "
                                              f"(allowed {allowed:.3g})")
     return None
+
+
+def _within(values: tuple[float, ...], bound: float) -> bool:
+    """All |v| ≤ bound (False for NaN)."""
+    return all(-bound <= v <= bound for v in values)
 
 
 def check_depth(depth: float, water_temp: float, last: tuple[float, ...] | None, dt: float,
@@ -127,22 +135,19 @@ def check_attitude(att: tuple[float, float, float], last: tuple[float, ...] | No
 def check_gyro(rates: tuple[float, float, float], last: tuple[float, ...] | None, dt: float,
                lim: Limits) -> Refusal | None:
     """Body rates (rad/s)."""
-    bad = _finite(rates, "gyro")
-    if bad is not None:
-        return bad
-    if max(abs(v) for v in rates) > lim.gyro_max:
-        return Refusal(SensorFault.RANGE, f"gyro ({rates[0]:.4g}, {rates[1]:.4g}, {rates[2]:.4g}) rad/s "
-                                          f"beyond +-{lim.gyro_max:g} rad/s")
-    return _rate(rates, last, dt, lim.gyro_rate, lim.noise_gyro, "gyro", "rad/s")
+    if _within(rates, lim.gyro_max):
+        return _rate(rates, last, dt, lim.gyro_rate, lim.noise_gyro, "gyro", "rad/s")
+    # Out of range or NaN (a NaN fails every comparison): say which.
+    return _finite(rates, "gyro") or Refusal(
+        SensorFault.RANGE, f"gyro ({rates[0]:.4g}, {rates[1]:.4g}, {rates[2]:.4g}) rad/s "
+                           f"beyond +-{lim.gyro_max:g} rad/s")
 
 
 def check_accel(force: tuple[float, float, float], last: tuple[float, ...] | None, dt: float,
                 lim: Limits) -> Refusal | None:
     """Body specific force (m/s²)."""
-    bad = _finite(force, "accel")
-    if bad is not None:
-        return bad
-    if max(abs(v) for v in force) > lim.acc_max:
-        return Refusal(SensorFault.RANGE, f"accel ({force[0]:.4g}, {force[1]:.4g}, {force[2]:.4g}) m/s^2 "
-                                          f"beyond +-{lim.acc_max:g} m/s^2")
-    return _rate(force, last, dt, lim.acc_rate, lim.noise_acc, "accel", "m/s^2")
+    if _within(force, lim.acc_max):
+        return _rate(force, last, dt, lim.acc_rate, lim.noise_acc, "accel", "m/s^2")
+    return _finite(force, "accel") or Refusal(
+        SensorFault.RANGE, f"accel ({force[0]:.4g}, {force[1]:.4g}, {force[2]:.4g}) m/s^2 "
+                           f"beyond +-{lim.acc_max:g} m/s^2")
