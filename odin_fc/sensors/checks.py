@@ -83,9 +83,15 @@ def _rate(values: tuple[float, ...], last: tuple[float, ...] | None, dt: float, 
         return None
     dt = max(dt, RATE_DT_FLOOR)
     allowed = rate * dt + allowance
-    # The common case in plain comparisons (this runs for every sensor frame).
-    if angles is None and all(-allowed <= v - w <= allowed for v, w in zip(values, last, strict=True)):
-        return None
+    # The common case in plain comparisons, unrolled (this runs for every sensor frame).
+    if angles is None:
+        if len(values) == 3:
+            x, y, z = values
+            a, b, c = last
+            if -allowed <= x - a <= allowed and -allowed <= y - b <= allowed and -allowed <= z - c <= allowed:
+                return None
+        elif -allowed <= values[0] - last[0] <= allowed:
+            return None
     for i, (v, w) in enumerate(zip(values, last, strict=True)):
         d = v - w
         if angles is not None and angles[i]:
@@ -97,8 +103,9 @@ def _rate(values: tuple[float, ...], last: tuple[float, ...] | None, dt: float, 
 
 
 def _within(values: tuple[float, ...], bound: float) -> bool:
-    """All |v| ≤ bound (False for NaN)."""
-    return all(-bound <= v <= bound for v in values)
+    """All three |v| ≤ bound (False for NaN)."""
+    x, y, z = values
+    return -bound <= x <= bound and -bound <= y <= bound and -bound <= z <= bound
 
 
 def check_depth(depth: float, water_temp: float, last: tuple[float, ...] | None, dt: float,

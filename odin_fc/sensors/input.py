@@ -84,6 +84,12 @@ class SensorInput:
         self.tunables: ParameterSource = params if params is not None else Parameters()  # the defaults
         self.health = SensorHealth()
         self._limits = Limits.from_params(self.tunables)
+        # Rebuild the limits only after a parameter change when the store can say so (Parameters does).
+        subscribe = getattr(self.tunables, "subscribe", None)
+        self._limits_stale = not callable(subscribe)  # True: re-read every tick
+        self._limits_changed = False
+        if callable(subscribe):
+            subscribe(self._on_parameter)
         self._channels = {n: _Channel(n) for n in SENSOR_NAMES}
         self._counters: dict[str, int] = {}
         self._gyro: list[FloatArray] = []
@@ -172,8 +178,13 @@ class SensorInput:
             attitude=k.attitude if s.attitude is None else s.attitude,
             health=s.health,
         )
-        self._limits = Limits.from_params(self.tunables)  # parameter changes apply from the next tick
+        if self._limits_stale or self._limits_changed:  # parameter changes apply from the next tick
+            self._limits = Limits.from_params(self.tunables)
+            self._limits_changed = False
         return s
+
+    def _on_parameter(self, name: str, value: float) -> None:
+        self._limits_changed = True
 
     def drain_events(self) -> list[VehicleEvent]:
         """Health changes since the last call (for STATUSTEXT)."""
