@@ -113,3 +113,12 @@ def test_random_readings_never_make_the_filter_raise_or_go_non_finite():
         if e is not None:
             assert np.all(np.isfinite(e.state)) and np.all(np.isfinite(e.sigma))
     assert sum(est.gate_rejections.values()) > 100
+
+
+def test_non_finite_readings_never_start_the_filter():
+    est = StateEstimator(Parameters(), MODEL)
+    assert est.step(SensorSample(0.0, depth=float("nan"), attitude=ATT)) is None
+    assert est.step(SensorSample(0.02, depth=1.0, attitude=np.array([0.0, np.inf, 0.0]))) is None
+    assert not est.initialized
+    e = est.step(SensorSample(0.04, depth=1.0, attitude=ATT))
+    assert e is not None and np.all(np.isfinite(e.state))

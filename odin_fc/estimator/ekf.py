@@ -158,8 +158,8 @@ class StateEstimator:
     # --- filter -------------------------------------------------------------------------------
 
     def _try_initialize(self, s: SensorSample) -> None:
-        if s.depth is None or s.attitude is None:
-            return
+        if s.depth is None or s.attitude is None or not _finite(s.depth, s.attitude, s.gyro):
+            return  # (the sensor stage refuses non-finite readings; this is for direct callers)
         self._start(s.time, s.depth, s.attitude, s.gyro)
         log.info("estimator initialised at t=%.3f s: depth %.3f m, attitude %s rad",
                  s.time, s.depth, np.round(s.attitude, 4).tolist())
@@ -215,7 +215,7 @@ class StateEstimator:
         self.resets += 1
         self.last_reset_reason = reason
         timeout = self.tunables.get("SENSOR_TIMEOUT_S")
-        fresh = {k: v for k, (t, v) in self._latest.items() if now - t <= timeout}
+        fresh = {k: v for k, (t, v) in self._latest.items() if now - t <= timeout and _finite(v)}
         x = self.ekf.x
         xy = (float(x[0]), float(x[1])) if np.all(np.isfinite(x[:2])) else (0.0, 0.0)
         if "depth" in fresh and "attitude" in fresh:
@@ -391,6 +391,11 @@ class _Layout:
             sigma = dict(zip(("depth", "att", "gyro", "accel"), key, strict=True))
             self._r = np.diag(np.array([sigma[k] for k in self.noise_keys]) ** 2)
         return self._r
+
+
+def _finite(*values: FloatArray | float | None) -> bool:
+    """True when every given value (scalars, arrays; None is skipped) is finite."""
+    return all(v is None or bool(np.all(np.isfinite(v))) for v in values)
 
 
 def _mahalanobis3(s: list[list[float]], y: list[float]) -> float:
