@@ -16,6 +16,7 @@ Every run writes into its output folder: ``can.log`` (candump -L, vehicle clock)
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import subprocess
@@ -46,8 +47,8 @@ CLOCK_MODES = ("free", "gated")
 class LockstepFC(Protocol):
     """What the launcher needs from an in-process flight controller (odin_fc.app.FlightController)."""
 
-    def run_lockstep(self, stop: threading.Event, timeout_s: float = ...) -> Any:
-        """Serve SITL ticks until ``stop`` is set (or no tick comes for ``timeout_s`` wall seconds)."""
+    def run_lockstep(self, stop: threading.Event) -> Any:
+        """Serve SITL ticks until ``stop`` is set (a ``timeout_s`` keyword, if taken, gets inf)."""
 
 
 FcFactory = Callable[[can.BusABC], LockstepFC]
@@ -182,11 +183,14 @@ class SitlVehicle:
                 self.fc = factory(fc_bus)
                 fc = self.fc
 
+                # No wall-clock give-up of its own: this launcher stops it (a gated clock may stand
+                # still for as long as the ground station solves a replan). Simple stubs take no timeout.
+                takes_timeout = "timeout_s" in inspect.signature(fc.run_lockstep).parameters
+                no_timeout = {"timeout_s": math.inf} if takes_timeout else {}
+
                 def serve() -> None:
                     try:
-                        # No wall-clock give-up of its own: this launcher stops it (a gated clock may
-                        # stand still for as long as the ground station solves a replan).
-                        fc.run_lockstep(fc_stop, timeout_s=math.inf)
+                        fc.run_lockstep(fc_stop, **no_timeout)
                     except BaseException as exc:
                         fc_error.append(exc)
 

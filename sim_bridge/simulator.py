@@ -209,6 +209,7 @@ class Simulator:
         want = tick & 0xFFFFFFFF
         start = time.perf_counter()
         deadline = start + self.config.sync_timeout
+        resent = start
         while True:
             msg = bus.recv(0.5)
             if msg is not None:
@@ -221,12 +222,15 @@ class Simulator:
                         self.fc_response.append(now - start)
                         self.wait_time += now - start
                     return
-                if time.perf_counter() <= deadline:
-                    continue  # other traffic: keep reading (the deadline still applies)
+            # Every 0.5 s of wall time, whatever else is on the bus (a late FC must not wait for a
+            # silence that another node's traffic may never leave).
+            if resend and time.perf_counter() - resent >= 0.5:
+                self._send(resend)
+                resent = time.perf_counter()
+            if msg is not None and time.perf_counter() <= deadline:
+                continue  # other traffic: keep reading (the deadline still applies)
             if self._stop is not None and self._stop.is_set():
                 raise _StoppedError
-            if resend and msg is None:
-                self._send(resend)
             if self.fc_alive is not None and not self.fc_alive():
                 raise SimError(f"the flight controller stopped before answering tick {tick} (t = {t:.3f} s)")
             if time.perf_counter() > deadline:

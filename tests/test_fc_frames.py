@@ -43,7 +43,7 @@ def _answers(hw: can.BusABC, wait: float) -> tuple[list[int], int]:
         if msg.arbitration_id == FC_SYNC_ID:
             ticks.append(int(decode(msg)[1]["Tick"]))
             break
-        cmds += 1
+        cmds += int(0x101 <= msg.arbitration_id <= 0x108)  # not FC_STATUS, sent at changes and 1 Hz
     return ticks, cmds
 
 
