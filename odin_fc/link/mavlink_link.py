@@ -13,13 +13,16 @@ from __future__ import annotations
 import logging
 import math
 import struct
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ClassVar
 
 from odin_fc.ground_link import ParameterSource, VehicleTelemetry
 from odin_fc.link.plan_store import PendingSave, PlanStore
 from odin_fc.link.plan_upload import PlanReceiver, UploadError
+from odin_fc.link.signing import NEW_STREAM_WINDOW_S, LinkSigning, Verdict
 from odin_fc.link.telemetry import DEFAULT_RATES, LinkCounters, TelemetryStreamer
 from odin_fc.link.udp import UdpEndpoint
 from odin_fc.messages import CommandKind, CommandResult, Mode, OperatorCommand
@@ -32,7 +35,6 @@ from odin_fc.protocol.mavlink.plan_items import (
     plan_from_wire,
     wire_plan,
 )
-from odin_fc.protocol.mavlink.signing import signing_timestamp
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +55,9 @@ class LinkConfig:
     system_id: int = 1
     component_id: int = 1  # MAV_COMP_ID_AUTOPILOT1
     signing_key: bytes | None = None  # 32 bytes: accept only packets signed with it
+    signing_state: Path | None = None  # file keeping the signing timestamp and streams (FC state dir)
+    new_stream_window: float = NEW_STREAM_WINDOW_S  # s a new signed stream may lag the link's newest
+    gcs_system_id: int = 255  # only this system's GCS heartbeats count as "ground heard" (0: any)
     window: int = 64  # plan knots requested ahead
     item_timeout: float = 0.25
     max_retries: int = 5
@@ -63,6 +68,10 @@ class LinkConfig:
             raise ValueError(f"signing_key: expected 32 bytes, got {len(self.signing_key)}")
         if not 1 <= self.system_id <= 255 or not 1 <= self.component_id <= 255:
             raise ValueError("system_id/component_id: expected 1..255")
+        if not 0 <= self.gcs_system_id <= 255:
+            raise ValueError("gcs_system_id: expected 0..255")
+        if not (math.isfinite(self.new_stream_window) and self.new_stream_window >= 0):
+            raise ValueError("new_stream_window: expected a finite number >= 0")
 
 
 @dataclass
@@ -83,6 +92,7 @@ class MavlinkLink:
         parameters: ParameterSource | None = None,
         config: LinkConfig | None = None,
         clock: Callable[[], float] | None = None,
+        wall_clock: Callable[[], float] = time.time,
     ) -> None:
         self.config = config or LinkConfig()
         self.plans = plans
@@ -95,12 +105,13 @@ class MavlinkLink:
         self._d = load_dialect()
         self._endpoint = UdpEndpoint(self.config.endpoint, self._make_parser, clock)
         self._mav = self._d.MAVLink(self._endpoint, self.config.system_id, self.config.component_id)
+        # One signing state for the whole link (streams by sysid/compid/link id, not by address).
+        self._signing: LinkSigning | None = None
         if self.config.signing_key is not None:
-            s = self._mav.signing
-            s.secret_key = self.config.signing_key
-            s.sign_outgoing = True
-            s.link_id = 0
-            s.timestamp = signing_timestamp()
+            self._signing = LinkSigning(self.config.signing_key, self.config.signing_state, wall_clock,
+                                        self.config.new_stream_window)
+            self._signing.setup_sender(self._mav)
+        self._gcs_heard = -math.inf  # link clock of the last valid GCS heartbeat
         self._receiver = PlanReceiver(self._mav, clock, self._d, self.config.window,
                                       self.config.item_timeout, self.config.max_retries)
         self._telemetry = TelemetryStreamer(self._mav, self._d, self.counters, plans.current,
@@ -109,7 +120,7 @@ class MavlinkLink:
         self._param_queue: list[int] = []
         self._wire_cache: tuple[int, WirePlan] | None = None
         self._saving: tuple[PendingSave, int, int] | None = None
-        self._signing_reported = (0, 0)
+        self._signing_reported = (0, 0, 0)
         self._signing_report_at = clock()
         # Said to every ground station that connects (at start-up nobody is listening yet).
         self._greeting: list[tuple[int, str]] = []
@@ -129,6 +140,7 @@ class MavlinkLink:
     def poll(self, now: float) -> list[OperatorCommand]:
         """Handle everything that arrived; return new operator commands for the executor."""
         self._now = now
+        self._stamp_outgoing()
         commands: list[OperatorCommand] = []
         for parser, datagram in self._endpoint.receive():
             try:
@@ -138,8 +150,9 @@ class MavlinkLink:
                 continue
             for msg in messages:
                 if msg.get_type() == "BAD_DATA":
-                    if "signature" not in str(getattr(msg, "reason", "")):
-                        self.counters.malformed += 1
+                    self.counters.malformed += 1
+                    continue
+                if not self._authentic(msg):
                     continue
                 try:
                     self._handle(msg, commands)
@@ -176,42 +189,59 @@ class MavlinkLink:
 
     def publish(self, telemetry: VehicleTelemetry) -> None:
         """Stream the latest telemetry at the configured rates."""
+        self._stamp_outgoing()
         self._telemetry.publish(telemetry, self._clock())
 
     def ground_silence(self) -> float:
-        """Seconds (link clock) since any ground station was last heard; inf if none ever was."""
-        heard = [seen for seen, _parser in self._endpoint._peers.values()]
-        return self._clock() - max(heard) if heard else math.inf
+        """Seconds (link clock) since a ground station's valid HEARTBEAT; inf if none ever came.
+
+        Only a HEARTBEAT of MAV_TYPE_GCS from ``gcs_system_id`` (ArduPilot's SYSID_MYGCS rule),
+        signed with the key when signing is on, counts: junk, or packets of any other kind, do not.
+        """
+        return self._clock() - self._gcs_heard
+
+    @property
+    def signing(self) -> LinkSigning | None:
+        """The link's signing state (None: signing off)."""
+        return self._signing
 
     def close(self) -> None:
-        """Close the socket."""
+        """Save the signing state, close the socket."""
+        if self._signing is not None:
+            self._signing.save()
         self._endpoint.close()
 
     # --- dispatch --------------------------------------------------------------------------------
 
     def _make_parser(self) -> Any:
+        # One parser per peer address (framing state), without a key: signatures are checked by
+        # the link's one LinkSigning (see _authentic), never per address.
         parser = self._d.MAVLink(None, self.config.system_id, self.config.component_id)
         parser.robust_parsing = True
-        key = self.config.signing_key
-        if key is not None:
-            s = parser.signing
-            s.secret_key = key
-            s.sign_outgoing = False
-            s.timestamp = signing_timestamp()
-            seen_bad = [0]
-
-            def reject(mav: Any, msg_id: int) -> bool:
-                # pymavlink also asks this callback about *wrongly signed* packets (after counting
-                # them in badsig_count): tell the two apart, and accept neither.
-                if mav.signing.badsig_count != seen_bad[0]:
-                    seen_bad[0] = mav.signing.badsig_count
-                    self.counters.rejected_bad_signature += 1
-                else:
-                    self.counters.rejected_unsigned += 1
-                return False
-
-            s.allow_unsigned_callback = reject
         return parser
+
+    def _stamp_outgoing(self) -> None:
+        if self._signing is not None:
+            self._signing.stamp_outgoing(self._mav)
+
+    def _authentic(self, msg: Any) -> bool:
+        """Signing (when on) accepts ``msg``; counts rejections by kind. Notes GCS heartbeats."""
+        if self._signing is not None:
+            verdict = self._signing.check(msg.get_msgbuf())
+            if verdict is not Verdict.OK:
+                c = self.counters
+                if verdict is Verdict.UNSIGNED:
+                    c.rejected_unsigned += 1
+                elif verdict is Verdict.BAD_SIGNATURE:
+                    c.rejected_bad_signature += 1
+                else:
+                    c.rejected_replay += 1
+                return False
+        if msg.get_type() == "HEARTBEAT" and msg.type == self._d.MAV_TYPE_GCS:
+            wanted = self.config.gcs_system_id
+            if wanted in (0, msg.get_srcSystem()):
+                self._gcs_heard = self._clock()
+        return True
 
     def _for_us(self, msg: Any) -> bool:
         system = getattr(msg, "target_system", 0)
@@ -498,12 +528,14 @@ class MavlinkLink:
 
     def _report_signing(self) -> None:
         now = self._clock()
-        counts = (self.counters.rejected_unsigned, self.counters.rejected_bad_signature)
+        c = self.counters
+        counts = (c.rejected_unsigned, c.rejected_bad_signature, c.rejected_replay)
         if counts != self._signing_reported and now - self._signing_report_at >= SIGNING_REPORT_PERIOD:
             self._signing_reported, self._signing_report_at = counts, now
             self._telemetry.statustext(
                 self._d.MAV_SEVERITY_WARNING,
-                f"signing: rejected {counts[0]} unsigned, {counts[1]} badly signed packets",
+                f"signing: rejected {counts[0]} unsigned, {counts[1]} badly signed, "
+                f"{counts[2]} replayed packets",
             )
 
     # --- MAVLink FTP: not offered ------------------------------------------------------------

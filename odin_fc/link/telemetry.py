@@ -94,7 +94,8 @@ class LinkCounters:
 
     malformed: int = 0  # datagrams/packets that did not parse (CRC, length, garbage)
     rejected_unsigned: int = 0  # signing on: packets without a signature
-    rejected_bad_signature: int = 0  # signing on: wrong key, replayed or stale timestamp
+    rejected_bad_signature: int = 0  # signing on: wrong key (or a forged/corrupted signature)
+    rejected_replay: int = 0  # signing on: right key, but a timestamp already seen or too old
     uploads_failed: int = 0
     ignored_not_for_us: int = 0  # addressed to another system/component
 
@@ -260,7 +261,7 @@ class TelemetryStreamer:
             65535, max(min(current_ca, 32767), -1), -1,
             0, min(c.malformed, 65535),
             min(c.rejected_unsigned, 65535), min(c.rejected_bad_signature, 65535),
-            min(c.uploads_failed, 65535), 0,
+            min(c.uploads_failed, 65535), min(c.rejected_replay, 65535),
         )
 
     def _send_attitude(self, t: VehicleTelemetry) -> None:
