@@ -61,8 +61,12 @@ class FcConfig:
     log_dir: Path | None = None  # candump log of every frame (can.log)
     params_file: Path | None = None  # overrides state_dir/params.json
     plan_file: Path | None = None  # a plan to load into the store at start (instead of an upload)
+    # MAVLink 2 signing key (32 bytes); None: the key stored in state_dir (signing.key), if any.
+    signing_key: bytes | None = None
 
     def __post_init__(self) -> None:
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ValueError(f"signing_key: expected 32 bytes, got {len(self.signing_key)}")
         if not (np.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 1000.0):
             raise ValueError(f"rate_hz: must be between 1 and 1000 Hz, got {self.rate_hz}")
         for name in ("state_dir", "log_dir", "params_file", "plan_file"):
@@ -155,10 +159,17 @@ class FlightController:
         if not self.config.mavlink:
             return None
         from odin_fc.link import LinkConfig, MavlinkLink, PlanStore
+        from odin_fc.link.signing import STATE_FILE, stored_key
 
         if not isinstance(self.plans, PlanStore):
             raise ValueError("mavlink: the MAVLink link needs the plan store (pass plans=None)")
-        return MavlinkLink(self.plans, self.params, LinkConfig(endpoint=self.config.mavlink))
+        cfg = self.config
+        assert cfg.mavlink is not None
+        key = cfg.signing_key if cfg.signing_key is not None else stored_key(cfg.state_dir)
+        state = cfg.state_dir / STATE_FILE if cfg.state_dir is not None and key is not None else None
+        log.info("ground link %s: MAVLink 2 signing %s", cfg.mavlink, "on" if key is not None else "off")
+        return MavlinkLink(self.plans, self.params,
+                           LinkConfig(endpoint=cfg.mavlink, signing_key=key, signing_state=state))
 
     def _plan_store(self) -> PlanSource:
         # The link's plan store keeps the one validated plan (atomically, across restarts).

@@ -22,6 +22,7 @@ from pathlib import Path
 from types import FrameType
 
 from odin_fc.app import FcConfig, FlightController
+from odin_fc.link.signing import add_key_options, key_from_options
 from odin_fc.parameters import ParameterValueError
 from odin_fc.plan import PlanError
 from odin_fc.protocol.can.bus import BusSpecError
@@ -53,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--plan", type=Path, default=None, help="plan file to load into the store at start")
     run.add_argument("--sync-timeout", type=float, default=3600.0,
                      help="--lockstep: stop when no SITL_SYNC arrives for this many seconds (default 3600)")
+    add_key_options(run)
     run.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return parser
 
@@ -63,9 +65,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
+        key = key_from_options(args.signing_key_file, args.signing_passphrase, args.state_dir)
         config = FcConfig(can=args.can, mavlink=args.mavlink, rate_hz=args.rate, lockstep=args.lockstep,
                           state_dir=args.state_dir, log_dir=args.log_dir, params_file=args.params,
-                          plan_file=args.plan)
+                          plan_file=args.plan, signing_key=key)
         fc = FlightController(config)
     except (BusSpecError, PlanError, ParameterValueError, ValueError, OSError) as exc:
         print(f"odin-fc: {exc}", file=sys.stderr)

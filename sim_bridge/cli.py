@@ -22,6 +22,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from types import FrameType
 
+from odin_fc.link.signing import add_key_options, key_from_options
 from odin_fc.protocol.can.bus import BusSpecError
 from sim_bridge.can_server import CanServerError, RemoteCanServer
 from sim_bridge.esc import EscConfig
@@ -98,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve MAV_CMD_INJECT_FAILURE on this UDP address (e.g. 127.0.0.1:14560)")
     v.add_argument("--sync-timeout", type=_positive, default=10.0,
                    help="wall s to wait for the FC each tick before giving up (default 10)")
+    add_key_options(v)  # the FC finds the key in --state-dir (required with these options)
 
     s = sub.add_parser("can-server", help="host a CAN bus on 127.0.0.1 for separate processes")
     s.add_argument("--port", type=int, default=None, help="TCP port (default: a free one)")
@@ -108,6 +110,10 @@ def _vehicle(args: argparse.Namespace) -> int:
     speedup = 1.0 if args.realtime else args.speedup
     out = args.out or Path("runs") / datetime.now(UTC).strftime("sitl-%Y%m%d-%H%M%S")
     try:
+        if (args.signing_key_file or args.signing_passphrase) and args.state_dir is None:
+            raise ValueError("--signing-key-file/--signing-passphrase need --state-dir "
+                             "(the FC keeps its key there)")
+        key_from_options(args.signing_key_file, args.signing_passphrase, args.state_dir)
         sim = SimConfig(
             duration=None if args.forever else args.duration,
             period=args.period,

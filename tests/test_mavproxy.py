@@ -163,3 +163,28 @@ def test_mavproxy_with_the_same_signing_key(tmp_path):
     passphrase = "odin-lab-key"  # MAVProxy takes the first word only
     _run_session(tmp_path, key_from_passphrase(passphrase),
                  f"set flushlogs True; signing key {passphrase}; arm throttle")
+
+
+def test_mavproxy_without_the_key_cannot_arm_a_signed_vehicle(tmp_path):
+    home = tmp_path / "home"
+    home.mkdir()
+    key = key_from_passphrase("odin-lab-key")
+    with running_vehicle(tmp_path, signing_key=key) as vehicle:
+        mp = MavProxy(vehicle.link.address[1], home, "set flushlogs True; arm throttle")
+        try:
+            mp.expect(r"Detected vehicle 1:1")  # telemetry is readable, commands are not accepted
+            assert not mp.until("arm throttle", lambda: vehicle.executor.mode == Mode.ARMED, timeout=6.0)
+            assert vehicle.executor.handled == []
+            assert vehicle.link.counters.rejected_unsigned > 0
+        finally:
+            mp.close()
+    # And with a wrong key: rejected as badly signed.
+    with running_vehicle(tmp_path, signing_key=key) as vehicle:
+        cmd = "set flushlogs True; signing key wrong-key; arm throttle"
+        mp = MavProxy(vehicle.link.address[1], home, cmd)
+        try:
+            assert not _wait(lambda: vehicle.executor.mode == Mode.ARMED, 6.0)
+            assert vehicle.executor.handled == []
+            assert vehicle.link.counters.rejected_bad_signature > 0
+        finally:
+            mp.close()

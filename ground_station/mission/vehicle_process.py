@@ -7,6 +7,7 @@ loopback. The simulator's own MAVLink component (fault injection) gets a second 
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import socket
 import subprocess
@@ -37,6 +38,7 @@ class VehicleProcessConfig:
     mavlink_port: int = field(default_factory=free_udp_port)
     fault_port: int = field(default_factory=free_udp_port)
     extra_args: tuple[str, ...] = ()
+    signing_key: bytes | None = None  # MAVLink 2 signing key of the vehicle (None: unsigned)
 
     @property
     def vehicle_url(self) -> str:
@@ -69,11 +71,23 @@ class VehicleProcess:
         ]
         if cfg.speedup is not None:
             cmd += ["--speedup", repr(cfg.speedup)]
+        if cfg.signing_key is not None:
+            # A file, not the command line: other users can read a process's arguments.
+            cmd += ["--signing-key-file", str(self.key_file)]
         return cmd + list(cfg.extra_args)
+
+    @property
+    def key_file(self) -> Path:
+        """Where :meth:`start` writes the signing key for the vehicle (owner-only)."""
+        return self.config.out / "signing.key"
 
     def start(self) -> VehicleProcess:
         """Start the process; its output goes to ``out/vehicle.log``."""
         self.config.out.mkdir(parents=True, exist_ok=True)
+        if self.config.signing_key is not None:
+            fd = os.open(self.key_file, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(self.config.signing_key.hex() + "\n")
         self._log = open(self.config.out / "vehicle.log", "wb")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen(self.command(), stdin=subprocess.DEVNULL, stdout=self._log,
                                      stderr=subprocess.STDOUT)

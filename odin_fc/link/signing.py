@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from odin_fc.files import atomic_write_text
-from odin_fc.protocol.mavlink.signing import signing_timestamp
+from odin_fc.protocol.mavlink.signing import key_from_passphrase, signing_timestamp
 
 log = logging.getLogger(__name__)
 
@@ -92,6 +92,35 @@ def stored_key(state_dir: str | Path | None) -> bytes | None:
         return None
     path = Path(state_dir) / KEY_FILE
     return load_key(path) if path.exists() else None
+
+
+def add_key_options(parser: Any) -> None:
+    """``--signing-key-file`` / ``--signing-passphrase`` (for ``odin-fc run`` and ``odin-sim vehicle``)."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--signing-key-file", type=Path, default=None, metavar="FILE",
+                       help="MAVLink 2 signing key: 32 raw bytes or 64 hex digits; stored in the state dir")
+    group.add_argument("--signing-passphrase", default=None, metavar="PASS",
+                       help="MAVLink 2 signing key = SHA-256 of PASS (as MAVProxy's 'signing key PASS'); "
+                            "stored in the state dir")
+
+
+def key_from_options(key_file: Path | None, passphrase: str | None, state_dir: Path | None) -> bytes | None:
+    """The key the options name (ValueError if unusable), stored into ``state_dir`` when there is one.
+
+    Without options: None (the FC then uses the key already stored in its state dir, if any).
+    """
+    if key_file is not None:
+        try:
+            key = load_key(key_file)
+        except OSError as exc:
+            raise ValueError(f"signing key file {key_file}: {exc.strerror}") from exc
+    elif passphrase is not None:
+        key = key_from_passphrase(passphrase)
+    else:
+        return None
+    if state_dir is not None:
+        store_key(state_dir, key)
+    return key
 
 
 class LinkSigning:
