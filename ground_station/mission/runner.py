@@ -131,7 +131,7 @@ class MissionRunner:
         opts.out.mkdir(parents=True, exist_ok=True)
         extra = ("--frame-drop", repr(opts.frame_drop)) if opts.frame_drop > 0 else ()
         vcfg = VehicleProcessConfig(out=opts.out / "vehicle", speedup=opts.speedup, seed=opts.seed,
-                                    can=opts.can, fc=opts.fc, extra_args=extra)
+                                    can=opts.can, fc=opts.fc, extra_args=extra, signing_key=opts.signing_key)
         outcome, code = "failed", EXIT_FAILED
         # its own process, started now: it builds and compiles while the vehicle dives, and a
         # solve (which holds the GIL) never stalls this process's link (replan_service.py)
