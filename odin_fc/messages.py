@@ -28,6 +28,7 @@ class Mode(IntEnum):
     SURFACE = 6
     ABORT = 7
     FAULT_HOLD = 8
+    LINK_HOLD = 9  # link-loss failsafe (FS_GCS_ENABLE 1): holding depth and attitude
 
 
 @dataclass(frozen=True)

@@ -128,12 +128,25 @@ DEFINITIONS: tuple[ParamDef, ...] = (
     _p("HLTH_STUCK_EPS", 0.01, 0.0, 5.0, "Stuck check: reported thrust moves less than this (N) a frame"),
     _p("HLTH_STUCK_DLT", 0.025, 0.001, 30.0, "Stuck check: ...while the expected moves this (N) a frame"),
     # failsafes of the recovery (docs/fault-recovery.md)
-    _p("FS_ACTION", 1, 0, 1, "Failsafe when no replan comes or the link is lost: 0 hold, 1 surface",
+    _p("FS_ACTION", 1, 0, 1, "Failsafe when no replan comes in FAULT_HOLD: 0 hold, 1 surface",
        integer=True),
+    _p("FS_GCS_ENABLE", 2, 0, 2, "Link-loss failsafe in every armed mode (after FS_LINK_S): 0 continue "
+       "(warn only), 1 hold depth and attitude, 2 surface", integer=True),
     _p("FS_REPLAN_S", 120.0, 1.0, 3600.0, "Failsafe: FAULT_HOLD this long (s, vehicle) without a resume"),
-    _p("FS_LINK_S", 10.0, 1.0, 600.0, "Failsafe: no ground station heard for this long (s, link clock)"),
+    _p("FS_LINK_S", 10.0, 1.0, 600.0, "Link-loss failsafe: no GCS heartbeat for this long (s, link clock)"),
     _p("FS_CTRL_MARGIN", 0.1, 0.0, 50.0, "Controllability: least force (N) left in each direction (sec 2.5)"),
 )
+
+
+#: Parameters that change the thruster geometry or the failsafes: refused over the link while
+#: armed (THR_UNUSABLE during playback would silently zero a thruster of the open-loop plan).
+LOCKED_WHEN_ARMED_PREFIXES = ("FS_",)
+LOCKED_WHEN_ARMED_NAMES = frozenset({"THR_UNUSABLE", "FAULT_DETECT"})
+
+
+def locked_when_armed(name: str) -> bool:
+    """True for parameters that must not change while the vehicle is armed."""
+    return name in LOCKED_WHEN_ARMED_NAMES or name.startswith(LOCKED_WHEN_ARMED_PREFIXES)
 
 
 class Parameters:

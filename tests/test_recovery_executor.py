@@ -92,9 +92,11 @@ def test_failsafe_hold_keeps_holding_and_tells_once(params):
 
 def test_link_loss_in_the_hold_takes_the_failsafe(params):
     params.set("FS_LINK_S", 3.0)
+    params.set("FS_GCS_ENABLE", 0)
     ex = in_playback(params)
-    ex.note_link(100.0, 2.5)  # silent link while playing back open loop: no reaction needed
+    ex.note_link(100.0, 2.5)  # FS_GCS_ENABLE 0: the open-loop playback goes on, with a warning
     assert ex.mode == Mode.PLAYBACK
+    params.set("FS_GCS_ENABLE", 2)
     ex.report_faults({6: "dead"}, 3.0)
     ex.step(3.0, est_at(3.0))
     ex.note_link(2.0, 4.0)

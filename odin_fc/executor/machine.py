@@ -8,7 +8,10 @@
     any state --ABORT--> ABORT (thrusters to zero, disarmed: ODIN is positively buoyant and rises)
     any state --DISARM--> DISARMED
     DIVE/SETTLE/PLAYBACK --thruster fault--> FAULT_HOLD --RESUME_PLAYBACK (a plan that avoids it)--> PLAYBACK
-    FAULT_HOLD --no plan in FS_REPLAN_S, or link lost FS_LINK_S--> failsafe (FS_ACTION: hold | SURFACE)
+    FAULT_HOLD --no plan in FS_REPLAN_S--> failsafe (FS_ACTION: hold | SURFACE)
+    any armed mode --no GCS heartbeat for FS_LINK_S--> FS_GCS_ENABLE: continue | LINK_HOLD | SURFACE
+                                                       (ARMED at the surface: disarmed)
+    LINK_HOLD --RESUME_PLAYBACK (a plan from here)--> PLAYBACK
     any armed mode --failure leaves it uncontrollable (§2.5)--> ABORT ("FAILSAFE surface", by buoyancy)
 
 Closed-loop modes (DIVE, SETTLE, the holds, SURFACE) send a :class:`WrenchRequest`; PLAYBACK sends
@@ -53,7 +56,11 @@ SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
 #: An estimate older than this (s) is no estimate: closed-loop modes abort.
 ESTIMATE_TIMEOUT = 1.0
 
-CLOSED_LOOP = frozenset({Mode.DIVE, Mode.SETTLE, Mode.PLAN_END_HOLD, Mode.FAULT_HOLD, Mode.SURFACE})
+CLOSED_LOOP = frozenset({Mode.DIVE, Mode.SETTLE, Mode.PLAN_END_HOLD, Mode.FAULT_HOLD, Mode.LINK_HOLD,
+                         Mode.SURFACE})
+#: FS_GCS_ENABLE values (ArduSub's FS_GCS_ENABLE, reduced to what an open-loop plan allows).
+FS_GCS_CONTINUE, FS_GCS_HOLD, FS_GCS_SURFACE = 0, 1, 2
+_HOLDS = frozenset({Mode.PLAN_END_HOLD, Mode.FAULT_HOLD, Mode.LINK_HOLD})
 ARMED_MODES = CLOSED_LOOP | {Mode.ARMED, Mode.PLAYBACK}
 
 
@@ -98,6 +105,7 @@ class Executor:
         self.controllability: Controllability | None = None  # §2.5 test after the last new failure
         self.failsafe_reason = ""  # why the last failsafe was taken ("" none)
         self._failsafe_done = False
+        self._link_lost = False  # the link-loss failsafe fired and the link has not come back
 
     # --- public -------------------------------------------------------------------------------
 
@@ -184,10 +192,48 @@ class Executor:
                         f"{ctrl.reason()}; the replan must leave out {sorted(self.unusable())}")
 
     def note_link(self, silence: float | None, now: float) -> None:
-        """Seconds since a ground station was last heard (None: no link at all); once a tick."""
+        """Seconds since a ground station's last heartbeat (None: no link at all); once a tick.
+
+        Silent for more than FS_LINK_S while armed: the link-loss failsafe FS_GCS_ENABLE, once per
+        loss (continue with a warning, hold depth and attitude, or surface); announced CRITICAL.
+        """
+        if silence is None:
+            return
         limit = self.tunables.get("FS_LINK_S")
-        if silence is not None and silence > limit and self.mode == Mode.FAULT_HOLD:
-            self._failsafe(now, f"no ground station heard for {silence:.1f} s (FS_LINK_S {limit:g} s)")
+        if silence <= limit:
+            if self._link_lost:
+                self._link_lost = False
+                self._event(now, SEV_WARNING, f"ground station heard again; staying in {self.mode.name} "
+                            "until the operator acts")
+            return
+        if self._link_lost or not self.armed:
+            return
+        self._link_lost = True
+        self._link_failsafe(now, f"no ground station heard for {silence:.1f} s (FS_LINK_S {limit:g} s)")
+
+    def _link_failsafe(self, now: float, why: str) -> None:
+        action = int(self.tunables.get("FS_GCS_ENABLE"))
+        self.failsafe_reason = why
+        mode = self.mode
+        if action == FS_GCS_CONTINUE or mode in (Mode.SURFACE, Mode.ABORT):
+            what = {Mode.SURFACE: "surfacing already", Mode.ABORT: "thrusters already off"}.get(
+                mode, f"continuing {mode.name} (FS_GCS_ENABLE 0)")
+            self._event(now, SEV_CRITICAL, f"FAILSAFE link lost: {why}; {what}")
+            return
+        if mode == Mode.ARMED:  # at the surface, thrusters idle: nothing to hold
+            self._set_mode(Mode.DISARMED, now, f"FAILSAFE link lost: {why}; disarmed at the surface",
+                           SEV_CRITICAL)
+            return
+        if action == FS_GCS_HOLD:
+            if mode in _HOLDS:
+                self._event(now, SEV_CRITICAL, f"FAILSAFE link lost: {why}; holding ({mode.name})")
+                return
+            self._finish_playback(now, completed=False)
+            self._enter_hold(Mode.LINK_HOLD, now, f"FAILSAFE link lost: {why}; holding depth and attitude",
+                             SEV_CRITICAL)
+            return
+        self._finish_playback(now, completed=False)
+        self._surface(now, f"FAILSAFE link lost: {why}; surfacing")
 
     def step(self, now: float, est: StateEstimate | None) -> ExecutorOutput:
         """Advance the state machine to ``now`` and produce this tick's request."""
@@ -278,8 +324,9 @@ class Executor:
         return CommandResult(True)
 
     def _cmd_resume(self, now: float) -> CommandResult:
-        if self.mode != Mode.FAULT_HOLD:
-            return CommandResult(False, f"RESUME_PLAYBACK needs FAULT_HOLD, the vehicle is {self.mode.name}")
+        if self.mode not in (Mode.FAULT_HOLD, Mode.LINK_HOLD):
+            return CommandResult(False, "RESUME_PLAYBACK needs FAULT_HOLD or LINK_HOLD, the vehicle is "
+                                 f"{self.mode.name}")
         plan, why = self._plan_problem()
         if plan is None:
             return CommandResult(False, why)
@@ -387,11 +434,17 @@ class Executor:
                      f"yaw {math.degrees(pred[5]):.1f}; depth error {rel[2] - pred[2]:+.3f} m")
         self._event(now, SEV_INFO, text)
 
-    def _enter_hold(self, mode: Mode, now: float, reason: str) -> None:
+    def _enter_hold(self, mode: Mode, now: float, reason: str, severity: int | None = None) -> None:
         est = self._estimate
         if est is not None:
             self.setpoint = Setpoint(depth=float(est.state[2]), yaw=float(est.state[5]))
-        self._set_mode(mode, now, reason)
+        self._set_mode(mode, now, reason, severity)
+
+    def _surface(self, now: float, reason: str) -> None:
+        """Closed-loop ascent to depth 0 at the present heading (SURFACE disarms at the top)."""
+        est = self._estimate
+        self.setpoint = Setpoint(depth=0.0, yaw=float(est.state[5]) if est is not None else 0.0)
+        self._set_mode(Mode.SURFACE, now, reason, SEV_CRITICAL)
 
     def _failsafe(self, now: float, why: str) -> None:
         """The configured failsafe (FS_ACTION) for a recovery that cannot go on: hold or surface."""
@@ -400,9 +453,7 @@ class Executor:
         self._failsafe_done = True
         self.failsafe_reason = why
         if self.tunables.get("FS_ACTION") >= 0.5:
-            est = self._estimate
-            self.setpoint = Setpoint(depth=0.0, yaw=float(est.state[5]) if est is not None else 0.0)
-            self._set_mode(Mode.SURFACE, now, f"FAILSAFE surface: {why}")
+            self._surface(now, f"FAILSAFE surface: {why}")
         else:
             self._event(now, SEV_CRITICAL, f"FAILSAFE hold: {why}; holding depth and attitude "
                         "until the operator acts")
@@ -417,7 +468,7 @@ class Executor:
         self._finish_playback(now, completed=False)
         self._set_mode(Mode.ABORT, now, f"ABORT: {reason}; thrusters at zero, rising by buoyancy")
 
-    def _set_mode(self, mode: Mode, now: float, reason: str) -> None:
+    def _set_mode(self, mode: Mode, now: float, reason: str, severity: int | None = None) -> None:
         old = self.mode
         self.mode = mode
         self.reason = reason
@@ -430,8 +481,10 @@ class Executor:
                     # Disarmed at the surface the operator can inspect; a persisting fault is found again.
                     self._event(now, SEV_WARNING, f"thruster fault marks cleared: {sorted(self.faulted)}")
                     self.faulted.clear()
-        sev = SEV_CRITICAL if mode == Mode.ABORT else (SEV_WARNING if mode == Mode.FAULT_HOLD else SEV_NOTICE)
-        self._event(now, sev, f"{old.name} -> {mode.name}: {reason}")
+        if severity is None:
+            severity = SEV_CRITICAL if mode == Mode.ABORT else (
+                SEV_WARNING if mode == Mode.FAULT_HOLD else SEV_NOTICE)
+        self._event(now, severity, f"{old.name} -> {mode.name}: {reason}")
 
     def _event(self, now: float, severity: int, text: str) -> None:
         log.log(logging.WARNING if severity <= SEV_WARNING else logging.INFO, "t=%.2f %s", now, text)

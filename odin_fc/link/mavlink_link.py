@@ -19,6 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
+import numpy as np
+
 from odin_fc.ground_link import ParameterSource, VehicleTelemetry
 from odin_fc.link.plan_store import PendingSave, PlanStore
 from odin_fc.link.plan_upload import PlanReceiver, UploadError
@@ -26,12 +28,15 @@ from odin_fc.link.signing import NEW_STREAM_WINDOW_S, LinkSigning, Verdict
 from odin_fc.link.telemetry import DEFAULT_RATES, LinkCounters, TelemetryStreamer
 from odin_fc.link.udp import UdpEndpoint
 from odin_fc.messages import CommandKind, CommandResult, Mode, OperatorCommand
+from odin_fc.parameters import locked_when_armed
 from odin_fc.plan import PlanError
 from odin_fc.protocol.mavlink import dialect as load_dialect
 from odin_fc.protocol.mavlink.plan_items import (
     CRITERION_CODES,
     PLAN_MISSION_TYPE,
     WirePlan,
+    failed_mask,
+    params_hash,
     plan_from_wire,
     wire_plan,
 )
@@ -352,6 +357,14 @@ class MavlinkLink:
         if name not in names or self.parameters is None:
             self._telemetry.statustext(self._d.MAV_SEVERITY_WARNING, f"param set: unknown parameter {name}")
             return
+        latest = self._telemetry.latest
+        mode = latest.status.mode if latest is not None else Mode.DISARMED
+        if locked_when_armed(name) and mode not in (Mode.DISARMED, Mode.ABORT):
+            self._telemetry.statustext(
+                self._d.MAV_SEVERITY_WARNING,
+                f"param set refused: {name} cannot change while armed ({mode.name}); disarm first")
+            self._send_param(names.index(name), names)
+            return
         try:
             self.parameters.set(name, float(msg.param_value))
         except (ValueError, KeyError) as exc:
@@ -393,6 +406,15 @@ class MavlinkLink:
         if saving is not None and (saving[1], saving[2]) == (system, component) \
                 and saving[0].plan.n_knots == msg.count:
             return  # complete and being written (the ground re-sent its count): the ack follows
+        partner = self._receiver.partner()
+        if partner is not None and partner != (system, component):
+            # One upload at a time: a second ground station is told so instead of replacing the
+            # running transfer (two uploaders replacing each other would livelock).
+            self._telemetry.statustext(
+                d.MAV_SEVERITY_WARNING,
+                f"plan upload refused: busy with an upload from {partner[0]}/{partner[1]}")
+            self._mission_ack(system, component, d.MAV_MISSION_DENIED)
+            return
         try:
             self._receiver.start(system, component, int(msg.count))
         except UploadError as exc:
@@ -424,8 +446,9 @@ class MavlinkLink:
         if self._saving is not None and self._saving[0].plan.plan_id == msg.plan_id:
             r.cancel()  # the ack follows when it is on disk
             return True
-        stored = self.plans.current()
-        if stored is not None and stored.plan_id == msg.plan_id and stored.n_knots == r.count:
+        stored = self._stored_wire()
+        if stored is not None and stored.plan_id == msg.plan_id and stored.n_knots == r.count \
+                and _item_matches(msg, stored):
             r.cancel()
             self._telemetry.last_upload_result = self._d.MAV_MISSION_ACCEPTED
             self._mission_ack(system, component, self._d.MAV_MISSION_ACCEPTED)
@@ -434,6 +457,14 @@ class MavlinkLink:
 
     def _store_upload(self, system: int, component: int, wire: WirePlan) -> None:
         d = self._d
+        if wire.params_hash == 0:
+            # 0 would mean "no parameters named" and skip the check that the plan was computed
+            # for this vehicle's parameters: over the link every plan must name them.
+            tag = params_hash(self.plans.params.sha256)
+            self._upload_failed(system, component, UploadError(
+                d.MAV_MISSION_DENIED, "plan rejected: params_hash 0 (the plan must name the vehicle "
+                f"parameters it was computed for; this vehicle's tag is {tag:#010x})"))
+            return
         plan = plan_from_wire(wire, self.plans.params, note=f"uploaded over MAVLink by {system}/{component}")
         if self._saving is not None:
             self._saving[0].wait()  # rare: two uploads back to back; keep the writes in order
@@ -569,6 +600,22 @@ class MavlinkLink:
         "MISSION_CLEAR_ALL": _on_mission_clear_all,
         "FILE_TRANSFER_PROTOCOL": _on_file_transfer_protocol,
     }
+
+
+def _item_matches(msg: Any, wire: WirePlan) -> bool:
+    """An ODIN_PLAN_ITEM agrees with the stored plan in everything it carries (not just plan_id)."""
+    seq = int(msg.seq)
+    if not 0 <= seq < wire.n_knots:
+        return False
+    thrust = np.asarray(list(msg.thrust), dtype=np.float32).astype(np.float64)
+    return (
+        CRITERION_CODES[wire.criterion] == msg.criterion
+        and wire.params_hash == msg.params_hash
+        and failed_mask(wire.failed) == msg.failed_mask
+        and float(np.float32(wire.times[seq])) == float(np.float32(msg.time))
+        and thrust.shape == (wire.thrusts.shape[1],)
+        and bool(np.array_equal(thrust, wire.thrusts[seq]))
+    )
 
 
 def _text(value: Any) -> str:

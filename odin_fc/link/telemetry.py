@@ -146,7 +146,7 @@ class TelemetryStreamer:
             state = d.MAV_STATE_BOOT
         elif mode == Mode.ABORT:
             state = d.MAV_STATE_EMERGENCY
-        elif mode == Mode.FAULT_HOLD:
+        elif mode in (Mode.FAULT_HOLD, Mode.LINK_HOLD):
             state = d.MAV_STATE_CRITICAL
         elif mode == Mode.DISARMED:
             state = d.MAV_STATE_STANDBY
@@ -387,7 +387,7 @@ class TelemetryStreamer:
         d = self._d
         mode = t.status.mode
         seq = 0
-        if mode in (Mode.PLAYBACK, Mode.FAULT_HOLD):
+        if mode in (Mode.PLAYBACK, Mode.FAULT_HOLD, Mode.LINK_HOLD):
             seq = int(np.searchsorted(plan.knot_times, t.status.plan_progress, side="right")) - 1
             seq = min(max(seq, 0), plan.n_knots - 1)
             state = d.MISSION_STATE_ACTIVE if mode == Mode.PLAYBACK else d.MISSION_STATE_PAUSED
@@ -395,7 +395,8 @@ class TelemetryStreamer:
             seq, state = plan.n_knots - 1, d.MISSION_STATE_COMPLETE
         else:
             state = d.MISSION_STATE_NOT_STARTED
-        in_mission = 1 if mode in _ACTIVE_MODES or mode in (Mode.PLAN_END_HOLD, Mode.FAULT_HOLD) else 2
+        in_mission = 1 if mode in _ACTIVE_MODES or mode in (Mode.PLAN_END_HOLD, Mode.FAULT_HOLD,
+                                                             Mode.LINK_HOLD) else 2
         return seq, state, in_mission
 
 

@@ -29,6 +29,8 @@ BOUND_TOLERANCE = 1e-6
 #: A failed thruster must be at zero to within this (N).
 FAILED_TOLERANCE = 1e-9
 MAX_KNOTS = 10_000
+#: Longest plan (s): far beyond an ODIN dive, and float32 knot times (the wire) still resolve 1 ms.
+MAX_DURATION_S = 3600.0
 
 
 class PlanError(ValueError):
@@ -116,7 +118,7 @@ def plan_identity(knot_times: FloatArray, knot_thrusts: FloatArray, failed: tupl
 def _finite_array(value: Any, name: str, shape: tuple[int | None, ...]) -> FloatArray:
     try:
         arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise PlanError(f"{name}: not an array of numbers") from exc
     if arr.ndim != len(shape) or any(s is not None and arr.shape[i] != s for i, s in enumerate(shape)):
         want = " x ".join("K" if s is None else str(s) for s in shape)
@@ -151,6 +153,9 @@ def validate_plan(plan: Plan, params: VehicleParams | None = None, check_params_
         raise PlanError(f"knots.t[{i}]: at most two knots may share a time (a step)")
     if times[-1] <= 0:
         raise PlanError("knots.t: the plan has zero duration")
+    if times[-1] > MAX_DURATION_S:
+        raise PlanError(f"knots.t: the plan lasts {times[-1]:g} s, more than the limit of "
+                        f"{MAX_DURATION_S:g} s")
     lo, hi = params.thrust_min, params.thrust_max
     for j in range(N_THRUSTERS):
         col = thrusts[:, j]
@@ -293,6 +298,15 @@ def _solver_info(doc: dict[str, Any]) -> SolverInfo:
 
 def plan_from_dict(doc: Any, params: VehicleParams | None = None, check_params_hash: bool = True) -> Plan:
     """Parse and validate a plan document; raise :class:`PlanError` naming the bad field."""
+    try:
+        return _plan_from_dict(doc, params, check_params_hash)
+    except RecursionError as exc:  # a value nested thousands deep (the checksum walks it)
+        raise PlanError("plan: a value is nested too deeply") from exc
+    except OverflowError as exc:  # an integer too large for a float
+        raise PlanError(f"plan: a number is out of range ({exc})") from exc
+
+
+def _plan_from_dict(doc: Any, params: VehicleParams | None, check_params_hash: bool) -> Plan:
     if not isinstance(doc, dict):
         raise PlanError("plan: the document must be a JSON object")
     if doc.get("format") != PLAN_FORMAT:
@@ -358,6 +372,10 @@ def load_plan(path: str | Path, params: VehicleParams | None = None, check_param
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise PlanError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from exc
+    except RecursionError as exc:  # "[[[[...": nested deeper than the parser's stack allows
+        raise PlanError(f"{path}: not a plan file (JSON nested too deeply)") from exc
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits (sys.get_int_max_str_digits)
+        raise PlanError(f"{path}: not a plan file ({exc})") from exc
     try:
         return plan_from_dict(doc, params, check_params_hash)
     except PlanError as exc:
