@@ -207,7 +207,8 @@ def test_vehicle_validates_failed_thrusters_at_zero(tmp_path):
     """A plan claiming thruster 3 failed while commanding it is refused by the vehicle's own check."""
     old = make_plan(30, seed=1)
     bad = make_plan(30, seed=2, failed=())
-    bad_with_claim = Plan(bad.knot_times, bad.knot_thrusts, bad.criterion, bad.x0, bad.xT, failed=(3,))
+    bad_with_claim = Plan(bad.knot_times, bad.knot_thrusts, bad.criterion, bad.x0, bad.xT, failed=(3,),
+                          params_sha256=bad.params_sha256)  # over the link a plan must name its parameters
     wire = wire_plan(bad_with_claim)
     with running_vehicle(tmp_path) as vehicle, GroundConnection(vehicle_url(vehicle)) as gc:
         gc.wait_heartbeat(5)

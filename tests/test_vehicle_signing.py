@@ -70,3 +70,37 @@ def test_signed_sitl_vehicle_refuses_unsigned_commands(tmp_path):
                 command_long(plain, plain.d.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), timeout=0.5, attempts=2)
     assert stored_key(cfg.out / "fc_state") == KEY
     assert (cfg.out / "fc_state" / "signing.json").exists()
+
+
+@pytest.mark.timeout(120)
+def test_the_vehicle_process_dies_with_its_parent(tmp_path):
+    """`mission run` killed with -9 must not leave its vehicle child running (armed) for good."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    script = (
+        "import sys, time\n"
+        "from pathlib import Path\n"
+        "from ground_station.mission.vehicle_process import VehicleProcess, VehicleProcessConfig\n"
+        f"v = VehicleProcess(VehicleProcessConfig(out=Path({str(tmp_path / 'v')!r}), speedup=1.0)).start()\n"
+        "print(v.proc.pid, flush=True)\n"
+        "time.sleep(120)\n"
+    )
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    assert parent.stdout is not None
+    child = int(parent.stdout.readline())
+    time.sleep(1.0)
+    os.kill(child, 0)  # running
+    parent.kill()
+    parent.wait()
+    deadline = time.monotonic() + 30
+    alive = True
+    while alive and time.monotonic() < deadline:
+        try:
+            os.kill(child, 0)
+            time.sleep(0.2)
+        except ProcessLookupError:
+            alive = False
+    assert not alive, "the vehicle process outlived its parent"

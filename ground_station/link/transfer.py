@@ -135,7 +135,9 @@ def _upload_once(gc: GroundConnection, wire: WirePlan, progress: Callable[[int, 
         if m.mission_type != PLAN_MISSION_TYPE:
             return False
         if m.get_type() != "ODIN_PLAN_STATUS":
-            return True
+            # The vehicle sends to every ground station it hears: skip answers meant for another.
+            return (m.target_system in (0, gc.mav.srcSystem)
+                    and m.target_component in (0, gc.mav.srcComponent))
         # Only the status that follows a MISSION_ACK addressed to us, not the periodic stream.
         acked = m.trigger == d.ODIN_PLAN_STATUS_TRIGGER_MISSION_ACK
         return bool(acked and m.target_system in (0, gc.mav.srcSystem))

@@ -7,16 +7,38 @@ loopback. The simulator's own MAVLink component (fault injection) gets a second 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import signal
 import socket
 import subprocess
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
 LOOPBACK = "127.0.0.1"
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _death_signal_setter() -> Callable[[], None] | None:
+    """A preexec_fn making the child get SIGTERM when its parent dies (Linux), or None elsewhere.
+
+    So a ``mission run`` killed with -9 does not leave its vehicle running (armed) for good. The
+    libc function is looked up here, in the parent: the child only makes one system call.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+    def set_death_signal() -> None:
+        prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+    return set_death_signal
 
 
 def free_udp_port() -> int:
@@ -90,7 +112,7 @@ class VehicleProcess:
                 fh.write(self.config.signing_key.hex() + "\n")
         self._log = open(self.config.out / "vehicle.log", "wb")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen(self.command(), stdin=subprocess.DEVNULL, stdout=self._log,
-                                     stderr=subprocess.STDOUT)
+                                     stderr=subprocess.STDOUT, preexec_fn=_death_signal_setter())
         return self
 
     def alive(self) -> bool:
