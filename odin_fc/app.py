@@ -150,6 +150,7 @@ class FlightController:
         self.output: ExecutorOutput | None = None
         self.unknown_frames = 0
         self.link_errors = 0
+        self.water_temperature: float | None = None
         self._lock = threading.RLock()
         self._pending_sync: tuple[int, int] | None = None
         self._rx_time = 0.0  # s spent decoding frames since the last tick (part of the tick's cost)
@@ -194,6 +195,8 @@ class FlightController:
             self.unknown_frames += 1  # not in odin.dbc, or malformed: counted, never fatal
             return
         name, signals = decoded
+        if name == "SENSOR_DEPTH" and "Temperature" in signals:
+            self.water_temperature = float(signals["Temperature"])  # telemetry only (SCALED_PRESSURE)
         if self.sensors.handle(name, signals, self.now):
             return
         if self.driver.handle(name, signals, self.now):
@@ -327,6 +330,9 @@ class FlightController:
             unusable_thrusters=tuple(sorted(out.unusable)) if out is not None else (),
             events=tuple(self.executor.drain_events()),
             plan_origin=ex.plan_origin(),
+            sensor_seen=dict(self.sensors.health.last_seen),
+            sensor_timeout=self.params.get("SENSOR_TIMEOUT_S"),
+            water_temperature=self.water_temperature,
         )
 
     def submit(self, cmd: OperatorCommand) -> CommandResult:

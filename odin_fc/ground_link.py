@@ -43,6 +43,11 @@ class VehicleTelemetry:
     # Earth-frame estimate where the mission's first playback started: the origin of the plan frame
     # that ODOMETRY reports in (None before playback). Added for the fault recovery (replanning).
     plan_origin: FloatArray | None = None
+    # Vehicle time each sensor frame last arrived (SENSOR_DEPTH, SENSOR_GYRO, ...) and how old one may
+    # be and still count as healthy (SENSOR_TIMEOUT_S): SYS_STATUS health comes from these.
+    sensor_seen: dict[str, float] = field(default_factory=dict)
+    sensor_timeout: float = 0.5
+    water_temperature: float | None = None  # °C, from the depth sensor's frame
 
 
 class PlanSource(Protocol):

@@ -33,6 +33,7 @@ from odin_fc.messages import (
 )
 from odin_fc.model.params import default_params
 from odin_fc.plan import Plan
+from odin_fc.sensors.input import SENSOR_FRAMES
 
 P = default_params()
 
@@ -98,6 +99,8 @@ class FakeExecutor:
                                  accel=np.zeros(3), attitude=state[3:6].copy()),
             command=ThrustCommand(now, np.arange(8, dtype=float) * 0.5, self.mode != Mode.DISARMED),
             thrusters=statuses, consumed_charge=12.5, current=4.0,
+            sensor_seen=dict.fromkeys(SENSOR_FRAMES, now),
+            water_temperature=19.99,
         )
 
 

@@ -236,18 +236,17 @@ class TelemetryStreamer:
     def _send_sys_status(self, t: VehicleTelemetry) -> None:
         d = self._d
         bits = {
-            d.MAV_SYS_STATUS_SENSOR_3D_GYRO: "gyro",
-            d.MAV_SYS_STATUS_SENSOR_3D_ACCEL: "accel",
-            d.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE: "pressure",
-            d.MAV_SYS_STATUS_AHRS: "attitude",
+            d.MAV_SYS_STATUS_SENSOR_3D_GYRO: "SENSOR_GYRO",
+            d.MAV_SYS_STATUS_SENSOR_3D_ACCEL: "SENSOR_ACCEL",
+            d.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE: "SENSOR_DEPTH",
+            d.MAV_SYS_STATUS_AHRS: "SENSOR_ATTITUDE",
         }
         present = d.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
         healthy = 0
-        s = t.sensors
-        fresh = s is not None and t.time - s.time <= SENSOR_STALE_AFTER
-        for bit, name in bits.items():
+        for bit, frame in bits.items():
             present |= bit
-            if fresh and getattr(s, name) is not None:
+            # Healthy only while its frames keep coming (the last *arrival*, not the last value).
+            if t.time - t.sensor_seen.get(frame, -math.inf) <= t.sensor_timeout:
                 healthy |= bit
         if not t.unusable_thrusters and all(x is not None for x in t.thrusters):
             healthy |= d.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
@@ -278,7 +277,9 @@ class TelemetryStreamer:
     def _send_scaled_pressure(self, t: VehicleTelemetry) -> None:
         if t.sensors is None or t.sensors.pressure is None:
             return
-        self._mav.scaled_pressure_send(self._boot_ms(t), float(t.sensors.pressure) / 100.0, 0.0, 0)
+        temp = t.water_temperature
+        cdeg = 0 if temp is None or not math.isfinite(temp) else max(-32767, min(32767, round(temp * 100)))
+        self._mav.scaled_pressure_send(self._boot_ms(t), float(t.sensors.pressure) / 100.0, 0.0, cdeg)
 
     def _send_local_position_ned(self, t: VehicleTelemetry) -> None:
         if t.estimate is None:
