@@ -95,7 +95,9 @@ def test_user_errors_are_one_line_messages(tmp_path, capsys):
     assert "no heartbeat" in err and "Traceback" not in err
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"format": "nope"}))
-    assert main(["upload", str(bad), *nobody]) == 1
+    assert main(["upload", str(bad), *nobody]) == 2  # bad input: 2, as the README says
     assert "format" in capsys.readouterr().err
-    assert main(["param", "set", "DIVE_DEPTH", *nobody]) == 1
+    assert main(["param", "set", "DIVE_DEPTH", *nobody]) == 2
     assert "give a value" in capsys.readouterr().err
+    assert main(["param", "set", *nobody]) == 2
+    assert "give a parameter name" in capsys.readouterr().err

@@ -66,9 +66,21 @@ def test_long_event_texts_are_chunked_with_the_stamp_on_the_first_chunk_only(tmp
     assert monitor.events == [(45.68, long_text), (7.0, exact)]
 
 
-def test_chunks_are_full_50_bytes_even_across_a_multibyte_character():
-    text = "a" + "é" * 40  # 81 bytes; a 2-byte character straddles the first chunk boundary
+def test_chunks_are_full_50_bytes_and_never_split_a_character():
+    text = "a" + "é" * 60  # 121 bytes in UTF-8: a 2-byte character would straddle the chunk boundary
     chunks = statustext_chunks(text)
-    assert [len(c) for c in chunks] == [50, 31]
-    assert b"".join(chunks).decode("utf-8") == text
+    assert [len(c) for c in chunks] == [50, 11]  # sent as ASCII: 61 bytes
+    assert all(c.isascii() for c in chunks)
+    assert b"".join(chunks).decode("ascii") == "a" + "e" * 60
     assert statustext_chunks("") == [b""]
+
+
+def test_symbols_are_spelled_out_in_ascii():
+    from odin_fc.link.telemetry import ascii_text
+
+    assert ascii_text("roll 1.5°, 3 µs, ≤ 2 σ, 5 m²") == "roll 1.5 deg, 3 us, <= 2 sigma, 5 m2"
+    assert ascii_text("水") == "?"
+    for text in ("°" * 60, "é" * 49 + "°", "ab→" * 30):
+        chunks = statustext_chunks(text)
+        assert all(len(c) == STATUSTEXT_CHUNK for c in chunks[:-1]) and len(chunks[-1]) < STATUSTEXT_CHUNK
+        assert all(c.decode("ascii") for c in chunks if c)

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ground_station.argtypes import positive_seconds
 from ground_station.link import (
     DEFAULT_FAULT_URL,
     DEFAULT_VEHICLE_URL,
@@ -49,7 +50,8 @@ def _common(p: argparse.ArgumentParser, default_url: str = DEFAULT_VEHICLE_URL) 
     p.add_argument("--tlog", type=Path, help="write every packet of this session to a .tlog file")
     p.add_argument("--key-file", type=Path,
                    help=f"file holding the signing passphrase (default: ${KEY_ENV} if set; none = unsigned)")
-    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the heartbeat (default 5)")
+    p.add_argument("--timeout", type=positive_seconds, default=5.0,
+                   help="seconds to wait for the heartbeat (default 5)")
 
 
 def register(subparsers: Any) -> None:
@@ -96,8 +98,8 @@ def register(subparsers: Any) -> None:
 
     p = subparsers.add_parser("monitor", help="print live telemetry (Ctrl-C to stop)")
     _common(p)
-    p.add_argument("--duration", type=float, default=math.inf, help="stop after this many seconds")
-    p.add_argument("--period", type=float, default=1.0, help="seconds between lines (default 1)")
+    p.add_argument("--duration", type=positive_seconds, default=math.inf, help="stop after this many seconds")
+    p.add_argument("--period", type=positive_seconds, default=1.0, help="seconds between lines (default 1)")
     p.set_defaults(func=run_monitor)
 
 
@@ -128,6 +130,12 @@ def _connect(args: argparse.Namespace) -> GroundConnection:
 def _fail(message: str) -> int:
     print(f"odin-gs: {message}", file=sys.stderr)
     return 1
+
+
+def _bad_input(message: str) -> int:
+    """A usage or input-file error: exit 2, as the README promises."""
+    print(f"odin-gs: {message}", file=sys.stderr)
+    return 2
 
 
 def _run(args: argparse.Namespace, body: Any) -> int:
@@ -172,7 +180,7 @@ def run_upload(args: argparse.Namespace) -> int:
         plan = load_plan(args.plan, check_params_hash=not args.ignore_params_hash)
         wire = prepare_upload(plan)
     except PlanError as exc:
-        return _fail(str(exc))
+        return _bad_input(str(exc))
 
     def body(gc: GroundConnection) -> int:
         try:
@@ -242,9 +250,9 @@ def run_fault(args: argparse.Namespace) -> int:
 def run_param(args: argparse.Namespace) -> int:
     """param list | get NAME | set NAME VALUE."""
     if args.action in ("get", "set") and not args.name:
-        return _fail(f"param {args.action}: give a parameter name")
+        return _bad_input(f"param {args.action}: give a parameter name")
     if args.action == "set" and args.value is None:
-        return _fail("param set: give a value")
+        return _bad_input("param set: give a value")
 
     def body(gc: GroundConnection) -> int:
         if args.action == "list":

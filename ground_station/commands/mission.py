@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
+from ground_station.argtypes import non_negative_int, non_negative_seconds
 from ground_station.mission.monitor import TelemetryMonitor, mode_name
 from ground_station.mission.replan import DEFAULT_REPLANNER, REPLANNERS
 from ground_station.mission.runner import EXIT_BAD_INPUT, MissionOptions, MissionRunner, default_run_folder
@@ -69,11 +70,11 @@ def register(sub: Any) -> None:
     run.add_argument("--signing-key", default=None, metavar="PASSPHRASE",
                      help="MAVLink 2 signing passphrase (key = SHA-256 of it, as MAVProxy)")
     run.add_argument("--out", type=Path, default=None, help="run folder (default runs/<time>-<plan>)")
-    run.add_argument("--seed", type=int, default=0, help="sensor noise seed (default 0)")
+    run.add_argument("--seed", type=non_negative_int, default=0, help="sensor noise seed (default 0)")
     run.add_argument("--fc", choices=("thread", "process"), default="thread",
                      help="flight controller in the simulator's process or in its own (default thread)")
     run.add_argument("--can", default="virtual:odin", help="CAN bus spec (default virtual:odin)")
-    run.add_argument("--end-hold", type=float, default=5.0,
+    run.add_argument("--end-hold", type=non_negative_seconds, default=5.0,
                      help="seconds recorded after plan end (default 5)")
     run.add_argument("--replanner", choices=REPLANNERS, default=DEFAULT_REPLANNER,
                      help="after a thruster failure, replan with the STPP planner (default: minimum time, "

@@ -14,6 +14,7 @@ STATUSTEXT for every vehicle event, stamped "[12.34] " with the vehicle time (s)
 from __future__ import annotations
 
 import math
+import unicodedata
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -70,13 +71,37 @@ def esc_failure_flags(fault_flags: int, d: Any) -> int:
     return out
 
 
-def statustext_chunks(text: str) -> list[bytes]:
-    """Split ``text`` (UTF-8) into STATUSTEXT pieces of 50 bytes (MAVLink 2 chunking).
+#: ASCII stand-ins for characters our texts may contain that NFKD does not reduce to ASCII.
+_ASCII = {"°": " deg", "µ": "u", "μ": "u", "σ": "sigma", "±": "+/-", "·": ".", "—": "-", "–": "-",
+          "→": "->", "←": "<-", "≤": "<=", "≥": ">=", "≈": "~", "×": "x", "‘": "'", "’": "'",
+          "“": '"', "”": '"', "∪": "u", "§": "sec "}
 
-    Every piece but the last is exactly 50 bytes, because a receiver takes a shorter piece as the
-    end of the text; so a multi-byte character may straddle two pieces (join the bytes, then decode).
+
+def ascii_text(text: str) -> str:
+    """``text`` in ASCII: accents dropped (é -> e), common symbols spelled out, anything else '?'."""
+    out = []
+    for ch in text:
+        if ch.isascii():
+            out.append(ch)
+            continue
+        if ch in _ASCII:
+            out.append(_ASCII[ch])
+            continue
+        plain = unicodedata.normalize("NFKD", ch).encode("ascii", "ignore").decode("ascii")
+        out.append(plain or "?")
+    return "".join(out)
+
+
+def statustext_chunks(text: str) -> list[bytes]:
+    """Split ``text`` into STATUSTEXT pieces of 50 bytes (MAVLink 2 chunking), in ASCII.
+
+    Every piece but the last must be exactly 50 bytes: a receiver takes a shorter piece as the end
+    of the text. UTF-8 would then split multi-byte characters across pieces, and pymavlink (so
+    MAVProxy and our ground station) decodes each char[50] as ASCII anyway, one replacement
+    character per byte. So the text goes as ASCII (:func:`ascii_text`): full 50-byte pieces, no
+    character ever split, readable on every ground station.
     """
-    raw = text.encode("utf-8", "replace")
+    raw = ascii_text(text).encode("ascii")
     pieces = [raw[i:i + STATUSTEXT_CHUNK] for i in range(0, max(len(raw), 1), STATUSTEXT_CHUNK)]
     if len(pieces) > 1 and len(pieces[-1]) == STATUSTEXT_CHUNK:
         pieces.append(b"")  # a chunked text ends with a short chunk, so the receiver knows it is complete
