@@ -98,7 +98,10 @@ class MavlinkLink:
         config: LinkConfig | None = None,
         clock: Callable[[], float] | None = None,
         wall_clock: Callable[[], float] = time.time,
+        endpoint_factory: Callable[..., UdpEndpoint] = UdpEndpoint,
     ) -> None:
+        """``wall_clock`` (UTC seconds) drives the signing timestamps; ``endpoint_factory(spec,
+        make_parser, clock)`` builds the endpoint (the fuzz bench feeds datagrams from memory)."""
         self.config = config or LinkConfig()
         self.plans = plans
         self.parameters = parameters
@@ -108,7 +111,7 @@ class MavlinkLink:
         clock = clock if clock is not None else self._vehicle_time
         self._clock = clock
         self._d = load_dialect()
-        self._endpoint = UdpEndpoint(self.config.endpoint, self._make_parser, clock)
+        self._endpoint = endpoint_factory(self.config.endpoint, self._make_parser, clock)
         self._mav = self._d.MAVLink(self._endpoint, self.config.system_id, self.config.component_id)
         # One signing state for the whole link (streams by sysid/compid/link id, not by address).
         self._signing: LinkSigning | None = None
@@ -291,8 +294,9 @@ class MavlinkLink:
             if msg.param1 == 1.0:
                 kind = CommandKind.RESUME_PLAYBACK
         elif cmd in (d.MAV_CMD_REQUEST_MESSAGE, d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            wants_version = cmd == d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES or int(msg.param1) == \
-                d.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+            # param1 is a float from anyone: inf/nan must not reach int() (found by the fuzz bench).
+            wants_version = cmd == d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES or \
+                msg.param1 == float(d.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
             if wants_version:
                 self._send_autopilot_version()
                 result = d.MAV_RESULT_ACCEPTED

@@ -1,0 +1,446 @@
+"""Fuzz the vehicle's MAVLink link: hostile packets of six classes, armed and disarmed, signed and not.
+
+    python bench/bench_link_fuzz.py                       # 10^6 packets (4 runs of 250 000), a few min
+    python bench/bench_link_fuzz.py --packets 20000       # quick look
+    python bench/bench_link_fuzz.py --max-seconds 600     # bounded in time as well as in count
+
+The link under test is the real ``MavlinkLink`` (parsers, signing, every handler, telemetry), with
+its UDP socket replaced by an in-memory endpoint so that 10^6 datagrams need no kernel buffers and
+each comes from the source address the fuzzer picks (replays come from fresh ports). A fake
+executor (tests/test_mavlink_fixtures.FakeExecutor) answers the commands that get through.
+
+Classes (round robin, in batches): ``random_bytes``; ``framed`` (well-framed MAVLink 2 packets of
+every dialect message id with random payloads, unsigned or with a random signature block);
+``forged`` (valid messages signed with a wrong key, or a legit signed packet with one bit flipped);
+``replay`` (packets the legit ground station sent, signed with the right key, re-sent from new
+ports); ``mission`` (mission-protocol abuse: counts 0..65535, items with random identities and
+seqs, acks, requests, clear-all, for several mission types); ``command`` (COMMAND_LONG/INT for all
+65 536 command ids with edge-case parameters).
+
+Counted per run: crashes (an exception out of ``poll``, or a handler error the link logged),
+packets that reached a handler (signed runs: every one is an accepted forged, replayed or unsigned
+packet), unintended state changes (signed runs: executor mode, commands executed, plan, parameters,
+"ground heard" liveness; unsigned runs: the plan, and every parameter inside its bounds, since an
+unsigned link rightly obeys well-formed unsigned commands and parameter sets: those are reported,
+not counted), and whether the legit ground station still gets a command through afterwards.
+Results: bench/results/link_fuzz.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import logging
+import math
+import platform
+import random
+import struct
+import sys
+import time
+import traceback
+from collections import Counter, deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))  # the fake executor and plan maker live with the tests
+
+from test_mavlink_fixtures import FakeExecutor, make_plan  # noqa: E402
+
+from odin_fc.link import LinkConfig, MavlinkLink, PlanStore  # noqa: E402
+from odin_fc.link.udp import MAX_DATAGRAMS_PER_POLL, UdpEndpoint  # noqa: E402
+from odin_fc.messages import CommandKind, Mode  # noqa: E402
+from odin_fc.parameters import Parameters  # noqa: E402
+from odin_fc.protocol.mavlink import dialect as load_dialect  # noqa: E402
+from odin_fc.protocol.mavlink.plan_items import PLAN_MISSION_TYPE  # noqa: E402
+from odin_fc.protocol.mavlink.signing import key_from_passphrase, signing_timestamp  # noqa: E402
+
+D = load_dialect()
+KEY = key_from_passphrase("odin-fuzz-key")
+WRONG_KEY = key_from_passphrase("not-the-key")
+CLASSES = ("random_bytes", "framed", "forged", "replay", "mission", "command")
+BATCH = 250  # datagrams per class turn (and per poll at most MAX_DATAGRAMS_PER_POLL)
+TICK = 0.02  # vehicle seconds per poll
+EDGE = (0.0, 1.0, -1.0, 0.5, 2.0, math.nan, math.inf, -math.inf, 3.4e38, -3.4e38, 1e-45, 65535.0, 400.0)
+MISSION_TYPES = (PLAN_MISSION_TYPE, 0, 1, 2, 255)
+
+
+class MemoryEndpoint(UdpEndpoint):
+    """The link's endpoint with datagrams from memory (the socket is bound but never read)."""
+
+    def __init__(self, spec: str, make_parser: Callable[[], Any], clock: Callable[[], float]) -> None:
+        super().__init__("udpin:127.0.0.1:0", make_parser, clock)
+        self.inbox: deque[tuple[tuple[str, int], bytes]] = deque()
+        self.sent = 0
+
+    def receive(self) -> list[tuple[Any, bytes]]:
+        n = min(len(self.inbox), MAX_DATAGRAMS_PER_POLL)
+        return [self._take() for _ in range(n)]
+
+    def _take(self) -> tuple[Any, bytes]:
+        addr, data = self.inbox.popleft()
+        return self._parser_for(addr), data
+
+    def write(self, buf: bytes) -> None:
+        self.sent += 1
+
+
+class ErrorLog(logging.Handler):
+    """Counts the handler errors MavlinkLink logs (it catches them so the FC keeps running)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.ERROR)
+        self.records: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record.getMessage() + (f" {record.exc_info[1]!r}" if record.exc_info else ""))
+
+
+@dataclass
+class RunResult:
+    """The figures of one fuzz run."""
+
+    signed: bool
+    armed: bool
+    packets: int = 0
+    seconds: float = 0.0
+    per_class: dict[str, int] = field(default_factory=dict)
+    crashes: int = 0
+    handler_errors: int = 0
+    reached_handlers: dict[str, int] = field(default_factory=dict)  # by class
+    commands_executed: int = 0
+    parameters_changed: list[str] = field(default_factory=list)  # unsigned runs: by valid PARAM_SETs
+    unintended_state_changes: list[str] = field(default_factory=list)
+    accepted_forged_or_replayed: int = 0
+    legit_command_after: bool = False
+    counters: dict[str, int] = field(default_factory=dict)
+    crash_samples: list[str] = field(default_factory=list)
+
+
+class Fuzzer:
+    """One link, one fake executor, one seeded packet generator."""
+
+    def __init__(self, signed: bool, armed: bool, seed: int) -> None:
+        self.signed, self.armed = signed, armed
+        self.rng = random.Random(seed)
+        self.store = PlanStore(None)
+        self.store.replace(make_plan(60))
+        self.params = Parameters()
+        cfg = LinkConfig(endpoint="udpin:127.0.0.1:0", signing_key=KEY if signed else None)
+        self.link = MavlinkLink(self.store, self.params, cfg, endpoint_factory=MemoryEndpoint)
+        self.endpoint = self.link._endpoint
+        assert isinstance(self.endpoint, MemoryEndpoint)
+        self.executor = FakeExecutor(self.store)
+        self.now = 0.0
+        self.legit = D.MAVLink(None, 255, 190)
+        if signed:
+            s = self.legit.signing
+            s.secret_key, s.sign_outgoing, s.link_id, s.timestamp = KEY, True, 0, signing_timestamp()
+        self.forger = D.MAVLink(None, 255, 190)
+        s = self.forger.signing
+        # A forger far in the future: were its timestamps stored before the check, it would lock us out.
+        s.secret_key, s.sign_outgoing, s.link_id = WRONG_KEY, True, 0
+        s.timestamp = signing_timestamp() + 10**9
+        self.plain = D.MAVLink(None, 255, 190)
+        self.captured: list[bytes] = []
+        self.command_index = 0
+        self.ids = sorted(D.mavlink_map)
+        self.handled_by_class: Counter[str] = Counter()
+        self._current_class = ""
+        self._count_handled = False
+        original = self.link._handle
+
+        def counting(msg: Any, commands: list) -> None:
+            if self._count_handled:
+                self.handled_by_class[self._current_class] += 1
+            original(msg, commands)
+
+        self.link._handle = counting  # type: ignore[method-assign]
+
+    # --- driving the link ----------------------------------------------------------------------
+
+    def deliver(self, packets: list[tuple[tuple[str, int], bytes]]) -> int:
+        """Queue datagrams and poll until they are consumed; returns commands executed."""
+        self.endpoint.inbox.extend(packets)
+        executed = 0
+        while self.endpoint.inbox:
+            executed += self.poll()
+        return executed
+
+    def poll(self) -> int:
+        self.now += TICK
+        executed = 0
+        for cmd in self.link.poll(self.now):
+            self.link.reply(cmd, self.executor.handle(cmd))
+            executed += 1
+        self.link.publish(self.executor.telemetry(self.now))
+        return executed
+
+    def legit_send(self, msg: Any, capture: bool = True) -> None:
+        buf = msg.pack(self.legit)
+        if capture:
+            self.captured.append(buf)
+        self.deliver([(("127.0.0.1", 40000), buf)])
+
+    def setup(self) -> None:
+        """The legit ground station talks; its packets become the replay pool."""
+        L = self.legit
+        self.legit_send(L.heartbeat_encode(D.MAV_TYPE_GCS, D.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+        self.legit_send(L.param_set_encode(1, 1, b"DIVE_DEPTH", 1.5, D.MAV_PARAM_TYPE_REAL32))
+        self.legit_send(L.command_long_encode(1, 1, D.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+        self.legit_send(L.command_long_encode(1, 1, D.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0))
+        self.legit_send(L.command_long_encode(1, 1, D.MAV_CMD_DO_FLIGHTTERMINATION, 0, 1, 0, 0, 0, 0, 0, 0))
+        self.legit_send(L.command_long_encode(1, 1, D.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
+        self.legit_send(L.mission_count_encode(1, 1, 60, PLAN_MISSION_TYPE))
+        self.legit_send(L.mission_ack_encode(1, 1, D.MAV_MISSION_OPERATION_CANCELLED, PLAN_MISSION_TYPE))
+        self.legit_send(L.mission_request_list_encode(1, 1, PLAN_MISSION_TYPE))
+        self.executor.mode = Mode.DISARMED
+        if self.armed:
+            self.legit_send(L.command_long_encode(1, 1, D.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, *[0] * 6))
+            assert self.executor.mode == Mode.ARMED, self.executor.mode
+        self.legit_send(L.heartbeat_encode(D.MAV_TYPE_GCS, D.MAV_AUTOPILOT_INVALID, 0, 0, 0), capture=False)
+        for _ in range(5):
+            self.poll()
+
+    def snapshot(self) -> dict[str, Any]:
+        plan = self.store.current()
+        return {
+            "mode": self.executor.mode,
+            "handled": len(self.executor.handled),
+            "plan": None if plan is None else plan.plan_id,
+            "params": {n: self.params.get(n) for n in self.params.names()},
+        }
+
+    # --- packet classes ------------------------------------------------------------------------
+
+    def addr(self) -> tuple[str, int]:
+        return ("127.0.0.1", self.rng.randint(1024, 65535))
+
+    def random_bytes(self) -> bytes:
+        r = self.rng
+        data = r.randbytes(r.randint(1, 300))
+        if r.random() < 0.3:  # a start marker in front makes the parser try harder
+            data = bytes([r.choice((0xFD, 0xFE))]) + data
+        return data
+
+    def framed(self) -> bytes:
+        r = self.rng
+        msgid = self.ids[r.randrange(len(self.ids))]
+        cls = D.mavlink_map[msgid]
+        payload = r.randbytes(r.randint(1, cls.unpacker.size))
+        signed = r.random() < 0.5
+        header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 1 if signed else 0, 0, r.randrange(256),
+                             r.randint(1, 255), r.randrange(256), msgid & 0xFFFF, msgid >> 16)
+        crc = D.x25crc(header[1:] + payload)
+        crc.accumulate(bytes([cls.crc_extra]))
+        buf = header + payload + struct.pack("<H", crc.crc)
+        if signed:
+            buf += r.randbytes(13)
+        return buf
+
+    def interesting_message(self) -> Any:
+        r = self.rng
+        f = self.plain
+        kind = r.randrange(6)
+        if kind == 0:
+            return f.command_long_encode(1, 1, r.choice((400, 300, 185, 193, 512, 520)), 0,
+                                         *(r.choice(EDGE) for _ in range(7)))
+        if kind == 1:
+            return f.param_set_encode(1, 1, r.choice((b"THR_UNUSABLE", b"FS_GCS_ENABLE", b"DIVE_DEPTH")),
+                                      r.choice(EDGE), D.MAV_PARAM_TYPE_REAL32)
+        if kind == 2:
+            return f.heartbeat_encode(D.MAV_TYPE_GCS, D.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        if kind == 3:
+            return f.mission_count_encode(1, 1, r.randint(0, 65535), PLAN_MISSION_TYPE)
+        if kind == 4:
+            return f.param_request_list_encode(1, 1)
+        return f.mission_request_list_encode(1, 1, PLAN_MISSION_TYPE)
+
+    def forged(self) -> bytes:
+        r = self.rng
+        if self.captured and r.random() < 0.5:
+            buf = bytearray(r.choice(self.captured))
+            if buf[2] & 1 and len(buf) > 13:
+                i = r.randrange(len(buf))  # one bit flipped anywhere: header, payload, CRC or signature
+                buf[i] ^= 1 << r.randrange(8)
+                return bytes(buf)
+        return bytes(self.interesting_message().pack(self.forger))
+
+    def replay(self) -> bytes:
+        if not self.captured:
+            return self.random_bytes()
+        return self.rng.choice(self.captured)
+
+    def _maybe_forge(self, msg: Any) -> bytes:
+        if self.signed and self.rng.random() < 0.5:
+            return bytes(msg.pack(self.forger))
+        return bytes(msg.pack(self.plain))
+
+    def mission(self) -> bytes:
+        r = self.rng
+        f = self.plain
+        mt = r.choice(MISSION_TYPES)
+        kind = r.randrange(7)
+        if kind == 0:
+            count = r.choice((0, 1, 2, 3, 100, 10_000, 10_001, 65535))
+            msg = f.mission_count_encode(1, r.choice((0, 1)), count, mt)
+        elif kind == 1:
+            msg = f.odin_plan_item_encode(1, 1, r.randint(0, 65535), mt, r.getrandbits(32),
+                                          r.choice(EDGE), [r.choice(EDGE) for _ in range(8)],
+                                          r.randrange(256), r.randrange(256), r.getrandbits(32))
+        elif kind == 2:
+            msg = f.mission_request_int_encode(1, 1, r.randint(0, 65535), mt)
+        elif kind == 3:
+            msg = f.mission_ack_encode(1, 1, r.randrange(256), mt)
+        elif kind == 4:
+            msg = f.mission_request_list_encode(1, 1, mt)
+        elif kind == 5:
+            msg = f.mission_clear_all_encode(1, 1, mt)
+        else:
+            msg = f.mission_request_encode(1, 1, r.randint(0, 65535), mt)
+        return self._maybe_forge(msg)
+
+    def command(self) -> bytes:
+        r = self.rng
+        cmd = self.command_index % 65536
+        self.command_index += 1
+        params = [r.choice(EDGE) if r.random() < 0.7 else r.uniform(-1e6, 1e6) for _ in range(7)]
+        if r.random() < 0.8:
+            msg = self.plain.command_long_encode(1, r.choice((0, 1)), cmd, r.randrange(256), *params)
+        else:
+            msg = self.plain.command_int_encode(1, 1, r.randrange(256), cmd, 0, 0, *params[:4],
+                                                r.randint(-2**31, 2**31 - 1), r.randint(-2**31, 2**31 - 1),
+                                                params[6])
+        return self._maybe_forge(msg)
+
+
+def run(packets: int, signed: bool, armed: bool, seed: int, deadline: float) -> RunResult:
+    """One fuzz run of ``packets`` datagrams (fewer if ``deadline``, a monotonic time, passes)."""
+    fz = Fuzzer(signed, armed, seed)
+    errors = ErrorLog()
+    link_log = logging.getLogger("odin_fc.link.mavlink_link")
+    link_log.addHandler(errors)
+    link_log.propagate = False  # the errors are counted here, not printed 10^5 times
+    result = RunResult(signed, armed)
+    try:
+        fz.setup()
+        before = fz.snapshot()
+        heard, heard_at = fz.link.ground_silence(), fz.now
+        t0 = time.perf_counter()
+        sent: Counter[str] = Counter()
+        executed = 0
+        fz._count_handled = True
+        turn = 0
+        while result.packets < packets and time.monotonic() < deadline:
+            name = CLASSES[turn % len(CLASSES)]
+            turn += 1
+            make = getattr(fz, name)
+            n = min(BATCH, packets - result.packets)
+            batch = [(fz.addr(), make()) for _ in range(n)]
+            fz._current_class = name
+            try:
+                executed += fz.deliver(batch)
+            except Exception:  # the link must never raise out of poll(): a crash
+                result.crashes += 1
+                if len(result.crash_samples) < 5:
+                    result.crash_samples.append(traceback.format_exc(limit=4))
+                fz.endpoint.inbox.clear()
+            sent[name] += n
+            result.packets += n
+        fz._count_handled = False
+        result.seconds = time.perf_counter() - t0
+        result.per_class = dict(sent)
+        result.commands_executed = executed
+        result.reached_handlers = dict(fz.handled_by_class)
+        after = fz.snapshot()
+        changes = []
+        if after["plan"] != before["plan"]:
+            changes.append(f"plan {before['plan']} -> {after['plan']}")
+        diff = [n for n in before["params"] if before["params"][n] != after["params"][n]]
+        if signed and diff:
+            changes.append(f"parameters changed: {diff}")
+        for name, value in after["params"].items():  # signed or not, never outside its definition
+            d = fz.params.definition(name)
+            if not (math.isfinite(value) and d.minimum <= value <= d.maximum):
+                changes.append(f"{name} = {value} outside [{d.minimum}, {d.maximum}]")
+        result.parameters_changed = diff
+        if signed:
+            if after["mode"] != before["mode"]:
+                changes.append(f"mode {before['mode'].name} -> {after['mode'].name}")
+            if after["handled"] != before["handled"]:
+                changes.append(f"{after['handled'] - before['handled']} commands executed")
+            if fz.link.ground_silence() < heard + (fz.now - heard_at) - 1e-6:
+                changes.append("ground heard from a fuzz packet")  # liveness refreshed by junk
+            result.accepted_forged_or_replayed = sum(fz.handled_by_class.values())
+        result.unintended_state_changes = changes
+        result.handler_errors = len(errors.records)
+        result.crash_samples += errors.records[:5]
+        # The legit ground station still gets through (no lock-out by forged timestamps or floods).
+        fz.deliver([])
+        handled = len(fz.executor.handled)
+        want = 0 if fz.executor.mode != Mode.DISARMED else 1
+        fz.legit_send(fz.legit.heartbeat_encode(D.MAV_TYPE_GCS, D.MAV_AUTOPILOT_INVALID, 0, 0, 0), False)
+        fz.legit_send(fz.legit.command_long_encode(1, 1, D.MAV_CMD_COMPONENT_ARM_DISARM, 0, want,
+                                                   0, 0, 0, 0, 0, 0), False)
+        got = fz.executor.handled[handled:]
+        result.legit_command_after = bool(got) and got[-1] in (CommandKind.ARM, CommandKind.DISARM)
+        c = fz.link.counters
+        result.counters = {k: int(v) for k, v in asdict(c).items()}
+    finally:
+        link_log.removeHandler(errors)
+        link_log.propagate = True
+        fz.link.close()
+    return result
+
+
+def fuzz(packets: int, seed: int = 1, max_seconds: float = math.inf) -> dict[str, Any]:
+    """Four runs (signed/unsigned x armed/disarmed) sharing ``packets``; the summary dict."""
+    deadline = time.monotonic() + max_seconds
+    per_run = max(1, packets // 4)
+    runs = [run(per_run, signed, armed, seed + i, deadline)
+            for i, (signed, armed) in enumerate([(True, False), (True, True), (False, False), (False, True)])]
+    total = sum(r.packets for r in runs)
+    return {
+        "packets": total,
+        "seconds": sum(r.seconds for r in runs),
+        "packets_per_s": total / max(sum(r.seconds for r in runs), 1e-9),
+        "crashes": sum(r.crashes + r.handler_errors for r in runs),
+        "unintended_state_changes": sum(len(r.unintended_state_changes) for r in runs),
+        "accepted_forged_or_replayed": sum(r.accepted_forged_or_replayed for r in runs),
+        "legit_command_after_every_run": all(r.legit_command_after for r in runs),
+        "runs": [asdict(r) for r in runs],
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--packets", type=int, default=1_000_000)
+    parser.add_argument("--max-seconds", type=float, default=1800.0, help="stop early after this long")
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "link_fuzz.json")
+    args = parser.parse_args(argv)
+    summary = fuzz(args.packets, args.seed, args.max_seconds)
+    summary["machine"] = {"cpus": __import__("os").cpu_count(), "python": platform.python_version(),
+                          "platform": platform.platform(), "note": "2 cores shared with other developers"}
+    summary["seed"] = args.seed
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    for r in summary["runs"]:
+        print(f"signed={r['signed']!s:5} armed={r['armed']!s:5} packets={r['packets']:>8} "
+              f"{r['packets'] / max(r['seconds'], 1e-9):8.0f}/s crashes={r['crashes'] + r['handler_errors']} "
+              f"reached={sum(r['reached_handlers'].values())} executed={r['commands_executed']} "
+              f"changes={r['unintended_state_changes']} legit_after={r['legit_command_after']}")
+    digest = hashlib.sha256(json.dumps(summary["runs"], sort_keys=True, default=str).encode()).hexdigest()
+    print(f"total {summary['packets']} packets in {summary['seconds']:.0f} s: crashes {summary['crashes']}, "
+          f"unintended state changes {summary['unintended_state_changes']}, accepted forged/replayed "
+          f"{summary['accepted_forged_or_replayed']}; digest {digest[:12]}")
+    ok = summary["crashes"] == 0 and summary["unintended_state_changes"] == 0 \
+        and summary["accepted_forged_or_replayed"] == 0 and summary["legit_command_after_every_run"]
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
