@@ -112,6 +112,9 @@
       <entry value="8" name="ODIN_MODE_FAULT_HOLD">
         <description>A thruster fault was detected: holding depth and attitude, waiting for a replan.</description>
       </entry>
+      <entry value="9" name="ODIN_MODE_LINK_HOLD">
+        <description>Link-loss failsafe (FS_GCS_ENABLE 1): no ground-station heartbeat for FS_LINK_S, holding depth and attitude.</description>
+      </entry>
     </enum>
     <enum name="ODIN_PLAN_CRITERION">
       <description>The optimality criterion a thrust plan was computed for (odin_fc.plan.CRITERIA).</description>

@@ -447,8 +447,10 @@ ODIN_MODE_ABORT = 7
 enums["ODIN_MODE"][7] = EnumEntry("ODIN_MODE_ABORT", """Aborted: thrusters at zero, the vehicle surfaces by buoyancy.""")
 ODIN_MODE_FAULT_HOLD = 8
 enums["ODIN_MODE"][8] = EnumEntry("ODIN_MODE_FAULT_HOLD", """A thruster fault was detected: holding depth and attitude, waiting for a replan.""")
-ODIN_MODE_ENUM_END = 9
-enums["ODIN_MODE"][9] = EnumEntry("ODIN_MODE_ENUM_END", """""")
+ODIN_MODE_LINK_HOLD = 9
+enums["ODIN_MODE"][9] = EnumEntry("ODIN_MODE_LINK_HOLD", """Link-loss failsafe (FS_GCS_ENABLE 1): no ground-station heartbeat for FS_LINK_S, holding depth and attitude.""")
+ODIN_MODE_ENUM_END = 10
+enums["ODIN_MODE"][10] = EnumEntry("ODIN_MODE_ENUM_END", """""")
 
 # ODIN_PLAN_CRITERION
 enums["ODIN_PLAN_CRITERION"] = Enum()
