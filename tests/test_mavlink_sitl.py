@@ -71,3 +71,27 @@ def test_ground_station_flies_the_sitl_vehicle_over_mavlink(sitl):
     while vehicle.faults.active(3) is None and time.monotonic() < deadline:
         time.sleep(0.05)
     assert vehicle.faults.active(3) == FaultSpec.dead()
+
+
+def test_link_loss_failsafe_on_the_real_flight_controller(sitl):
+    """Armed, then the ground station goes silent: after FS_LINK_S the FC takes FS_GCS_ENABLE."""
+    from ground_station.link import param_set
+
+    vehicle, port, _endpoint = sitl
+    with GroundConnection(f"udpout:127.0.0.1:{port}") as gc:
+        gc.wait_heartbeat(30)
+        upload_plan(gc, make_plan(50))
+        assert param_set(gc, "FS_LINK_S", 1.0) == 1.0
+        assert param_set(gc, "FS_GCS_ENABLE", 2) == 2
+        assert arm(gc).accepted
+        fc = vehicle.fc
+        assert fc is not None and fc.executor.mode == Mode.ARMED
+        # While we keep talking, nothing happens.
+        gc.wait("ODIN_PLAN_STATUS", 1.5)
+        assert fc.executor.mode == Mode.ARMED
+    # The ground station is gone (no more heartbeats): at the surface the vehicle disarms.
+    deadline = time.monotonic() + 10
+    while fc.executor.mode != Mode.DISARMED and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert fc.executor.mode == Mode.DISARMED
+    assert "FAILSAFE link lost" in fc.executor.reason
