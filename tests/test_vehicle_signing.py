@@ -104,3 +104,39 @@ def test_the_vehicle_process_dies_with_its_parent(tmp_path):
         except ProcessLookupError:
             alive = False
     assert not alive, "the vehicle process outlived its parent"
+
+
+@pytest.mark.slow  # ~40 s here: mission run starts its replanner process and writes a report
+@pytest.mark.timeout(180)
+def test_mission_run_signing_key_signs_the_vehicle_too(tmp_path, monkeypatch):
+    """`odin-gs mission run --signing-key`: the vehicle it starts refuses unsigned commands."""
+    from pathlib import Path
+
+    from ground_station.cli import main
+    from ground_station.mission.runner import MissionRunner
+
+    seen: dict = {}
+
+    def fly(self, gc, fault_gc, vehicle):  # instead of the whole mission: check both sides sign
+        gc.wait_heartbeat(60)
+        seen["command"] = vehicle.command()
+        seen["signed_answer"] = arm(gc).result_name
+        with GroundConnection(vehicle.config.vehicle_url) as plain:
+            plain.wait_heartbeat(10)
+            try:
+                command_long(plain, plain.d.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), timeout=0.5, attempts=2)
+                seen["unsigned_answered"] = True
+            except LinkError:
+                seen["unsigned_answered"] = False
+        return "checked signing", 0
+
+    monkeypatch.setattr(MissionRunner, "_fly", fly)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    plan = Path(__file__).resolve().parents[1] / "plans" / "pool-stpp2-failed23-ct1.75.json"
+    main(["mission", "run", str(plan), "--signing-key", "odin-vehicle-key", "--out", str(tmp_path / "run"),
+          "--speedup", "1"])
+    assert "--signing-key-file" in seen["command"]
+    assert seen["signed_answer"] in ("MAV_RESULT_ACCEPTED", "MAV_RESULT_DENIED")  # answered: signed works
+    assert seen["unsigned_answered"] is False
+    assert stored_key(tmp_path / "run" / "vehicle" / "fc_state") == KEY
