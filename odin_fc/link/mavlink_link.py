@@ -47,6 +47,8 @@ DEFAULT_ENDPOINT = "udpin:127.0.0.1:14550"
 #: An executor command not answered within this many seconds is acknowledged as FAILED.
 COMMAND_REPLY_TIMEOUT = 5.0
 PARAMS_PER_POLL = 20
+#: Fastest stream rate a ground station may ask for (Hz): the control tick.
+MAX_STREAM_RATE_HZ = 50.0
 SIGNING_REPORT_PERIOD = 10.0
 # MAVLink FTP opcodes / error code used to refuse FTP (mavlink.io/en/services/ftp.html).
 FTP_OP_ACK, FTP_OP_NAK, FTP_ERR_UNKNOWN_COMMAND = 128, 129, 7
@@ -300,6 +302,10 @@ class MavlinkLink:
             if wants_version:
                 self._send_autopilot_version()
                 result = d.MAV_RESULT_ACCEPTED
+        elif cmd == d.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_message_interval(msg.param1, msg.param2)
+        elif cmd == d.MAV_CMD_GET_MESSAGE_INTERVAL:
+            result = self._send_message_interval(msg.param1)
         # MAV_CMD_INJECT_FAILURE is answered UNSUPPORTED: thruster faults are injected in the
         # simulator (sim_bridge.fault_endpoint), never by the flight controller (docs/mavlink.md).
         if kind is None:
@@ -323,6 +329,39 @@ class MavlinkLink:
                 del self._pending[key]
                 log.warning("executor did not answer %s within %.0f s", p.op.kind.name, COMMAND_REPLY_TIMEOUT)
                 self._mav.command_ack_send(p.command, self._d.MAV_RESULT_FAILED, 0, 0, p.system, p.component)
+
+    def _stream_of(self, message_id: float) -> str | None:
+        """The telemetry stream named by a message id parameter (None: not one of ours)."""
+        if not (math.isfinite(message_id) and message_id == int(message_id)):
+            return None
+        names = {getattr(self._d, f"MAVLINK_MSG_ID_{n}", -1): n for n in DEFAULT_RATES}
+        return names.get(int(message_id))
+
+    def _set_message_interval(self, message_id: float, interval_us: float) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 stops a stream, 0 restores its default, else the interval."""
+        d = self._d
+        name = self._stream_of(message_id)
+        if name is None:
+            return d.MAV_RESULT_DENIED if message_id == 0 else d.MAV_RESULT_UNSUPPORTED  # HEARTBEAT is 1 Hz
+        rates = self._telemetry.rates
+        if interval_us == -1:
+            rates[name] = 0.0
+        elif interval_us == 0:
+            rates[name] = dict(self.config.rates).get(name, DEFAULT_RATES[name])
+        elif math.isfinite(interval_us) and interval_us > 0:
+            rates[name] = min(1e6 / interval_us, MAX_STREAM_RATE_HZ)  # no faster than the control tick
+        else:
+            return d.MAV_RESULT_DENIED
+        return d.MAV_RESULT_ACCEPTED
+
+    def _send_message_interval(self, message_id: float) -> int:
+        """MAV_CMD_GET_MESSAGE_INTERVAL: MESSAGE_INTERVAL (interval µs, -1 = not sent)."""
+        name = self._stream_of(message_id)
+        if name is None:
+            return self._d.MAV_RESULT_UNSUPPORTED
+        rate = self._telemetry.rates.get(name, 0.0)
+        self._mav.message_interval_send(int(message_id), round(1e6 / rate) if rate > 0 else -1)
+        return self._d.MAV_RESULT_ACCEPTED
 
     def _send_autopilot_version(self) -> None:
         d = self._d
