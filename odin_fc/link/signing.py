@@ -28,6 +28,7 @@ import hashlib
 import json
 import logging
 import os
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -144,6 +145,7 @@ class LinkSigning:
         #: Newest timestamp of the link: the larger of what we sent and what we accepted.
         self.timestamp = self.clock_timestamp()
         self._saved_at = -float("inf")
+        self._writer: threading.Thread | None = None
         self._load()
 
     def clock_timestamp(self) -> int:
@@ -194,19 +196,35 @@ class LinkSigning:
         self.timestamp = max(s.timestamp, self.timestamp, self.clock_timestamp())
         s.timestamp = self.timestamp
         if self._wall() - self._saved_at >= SAVE_PERIOD_S:
-            self.save()
+            self.save(background=True)
 
     # --- persistence -------------------------------------------------------------------------
 
-    def save(self) -> None:
-        """Write the timestamp and the stream table to the state file (atomically)."""
+    def save(self, background: bool = False) -> None:
+        """Write the timestamp and the stream table to the state file (atomically).
+
+        ``background``: in a thread (the periodic save from the control loop: an fsync can take
+        tens of ms on a loaded disk); skipped while the previous background write still runs.
+        """
         self._saved_at = self._wall()
         if self.state_file is None:
             return
-        state = {"timestamp": self.timestamp,
-                 "streams": [[*k, v] for k, v in sorted(self.streams.items())]}
+        text = json.dumps({"timestamp": self.timestamp,
+                           "streams": [[*k, v] for k, v in sorted(self.streams.items())]}) + "\n"
+        if not background:
+            if self._writer is not None:
+                self._writer.join()
+            self._write(text)
+            return
+        if self._writer is not None and self._writer.is_alive():
+            return
+        self._writer = threading.Thread(target=self._write, args=(text,), name="signing-save", daemon=True)
+        self._writer.start()
+
+    def _write(self, text: str) -> None:
+        assert self.state_file is not None
         try:
-            atomic_write_text(self.state_file, json.dumps(state) + "\n")
+            atomic_write_text(self.state_file, text)
         except OSError as exc:  # a full disk must not stop the link
             log.error("signing state not saved: %s", exc)
 
