@@ -42,3 +42,22 @@ def test_set_and_get_message_interval(tmp_path):
                             (d.MAVLINK_MSG_ID_ATTITUDE, float("nan"))).result_name == "MAV_RESULT_DENIED"
         assert command_long(gc, d.MAV_CMD_SET_MESSAGE_INTERVAL, (12345, 1000)).result_name == \
             "MAV_RESULT_UNSUPPORTED"
+
+
+def test_request_data_stream_and_home_position(tmp_path):
+    with running_vehicle(tmp_path) as vehicle, GroundConnection(vehicle_url(vehicle)) as gc:
+        gc.wait_heartbeat(5)
+        d = gc.d
+        gc.mav.request_data_stream_send(1, 1, d.MAV_DATA_STREAM_ALL, 4, 1)  # MAVProxy's streamrate 4
+        deadline = time.monotonic() + 2
+        while vehicle.link._telemetry.rates["ATTITUDE"] != 4.0 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        rates = vehicle.link._telemetry.rates
+        assert rates["ATTITUDE"] == 4.0 and rates["SYS_STATUS"] == 4.0
+        gc.mav.request_data_stream_send(1, 1, d.MAV_DATA_STREAM_EXTRA1, 0, 0)  # stop ATTITUDE
+        time.sleep(0.3)
+        assert rates["ATTITUDE"] == 0.0 and rates["SYS_STATUS"] == 4.0
+        out = command_long(gc, d.MAV_CMD_GET_HOME_POSITION)
+        assert out.accepted  # was UNSUPPORTED: MAVProxy asked again every 2 s
+        home = gc.latest.get("HOME_POSITION") or gc.wait("HOME_POSITION", 2)
+        assert home is not None and (home.x, home.y, home.z) == (0.0, 0.0, 0.0)

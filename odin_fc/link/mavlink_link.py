@@ -302,6 +302,11 @@ class MavlinkLink:
             if wants_version:
                 self._send_autopilot_version()
                 result = d.MAV_RESULT_ACCEPTED
+        elif cmd == d.MAV_CMD_GET_HOME_POSITION:
+            # No GNSS under water: latitude/longitude 0; x, y, z = 0 is the estimator frame's
+            # origin at the surface. Without an answer MAVProxy asks again every 2 s for ever.
+            self._mav.home_position_send(0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+            result = d.MAV_RESULT_ACCEPTED
         elif cmd == d.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_message_interval(msg.param1, msg.param2)
         elif cmd == d.MAV_CMD_GET_MESSAGE_INTERVAL:
@@ -353,6 +358,17 @@ class MavlinkLink:
         else:
             return d.MAV_RESULT_DENIED
         return d.MAV_RESULT_ACCEPTED
+
+    def _on_request_data_stream(self, msg: Any, commands: list[OperatorCommand]) -> None:
+        """REQUEST_DATA_STREAM (MAVProxy's ``streamrate``): a group of streams at one rate, as ArduPilot."""
+        names = _DATA_STREAMS.get(int(msg.req_stream_id))
+        if names is None:
+            return
+        rate = min(float(msg.req_message_rate), MAX_STREAM_RATE_HZ) if msg.start_stop else 0.0
+        if msg.start_stop and rate <= 0:
+            return  # start with rate 0: nothing sensible to do
+        for name in names:
+            self._telemetry.rates[name] = rate
 
     def _send_message_interval(self, message_id: float) -> int:
         """MAV_CMD_GET_MESSAGE_INTERVAL: MESSAGE_INTERVAL (interval µs, -1 = not sent)."""
@@ -642,7 +658,20 @@ class MavlinkLink:
         "MISSION_REQUEST": _on_mission_request_int,
         "MISSION_CLEAR_ALL": _on_mission_clear_all,
         "FILE_TRANSFER_PROTOCOL": _on_file_transfer_protocol,
+        "REQUEST_DATA_STREAM": _on_request_data_stream,
     }
+
+
+#: MAV_DATA_STREAM groups -> our telemetry streams (ArduPilot's grouping, where one exists).
+_DATA_STREAMS: dict[int, tuple[str, ...]] = {
+    0: tuple(DEFAULT_RATES),  # ALL
+    1: ("SCALED_PRESSURE",),  # RAW_SENSORS
+    2: ("SYS_STATUS", "BATTERY_STATUS", "MISSION_CURRENT", "ODIN_PLAN_STATUS"),  # EXTENDED_STATUS
+    3: ("ACTUATOR_OUTPUT_STATUS", "ESC_STATUS", "ESC_INFO"),  # RC_CHANNELS (ArduPilot: SERVO_OUTPUT_RAW)
+    6: ("LOCAL_POSITION_NED", "ODOMETRY"),  # POSITION
+    10: ("ATTITUDE",),  # EXTRA1
+    11: ("VFR_HUD",),  # EXTRA2
+}
 
 
 def _item_matches(msg: Any, wire: WirePlan) -> bool:
