@@ -39,7 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="CAN bus: virtual:CH, local:CH, socketcan:IFACE or remote:ws://127.0.0.1:PORT/ "
                           "(default virtual:odin)")
     run.add_argument("--mavlink", default=None,
-                     help="MAVLink endpoint of the ground link, e.g. udpin:127.0.0.1:14550 (default: none)")
+                     help="MAVLink endpoint(s) of the ground link: udpin:/udpout:/tcpin:/tcp:HOST:PORT or "
+                          "serial:/dev/ttyX[:BAUD], comma-separated for several (default: none)")
     clock = run.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
                        help="tick on the simulator's SITL_SYNC frames (default)")

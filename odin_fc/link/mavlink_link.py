@@ -22,11 +22,11 @@ from typing import Any, ClassVar
 import numpy as np
 
 from odin_fc.ground_link import ParameterSource, VehicleTelemetry
+from odin_fc.link.endpoints import open_endpoint
 from odin_fc.link.plan_store import PendingSave, PlanStore
 from odin_fc.link.plan_upload import PlanReceiver, UploadError
 from odin_fc.link.signing import NEW_STREAM_WINDOW_S, LinkSigning, Verdict
 from odin_fc.link.telemetry import DEFAULT_RATES, LinkCounters, TelemetryStreamer
-from odin_fc.link.udp import UdpEndpoint
 from odin_fc.messages import CommandKind, CommandResult, Mode, OperatorCommand
 from odin_fc.parameters import locked_when_armed
 from odin_fc.plan import PlanError
@@ -100,7 +100,7 @@ class MavlinkLink:
         config: LinkConfig | None = None,
         clock: Callable[[], float] | None = None,
         wall_clock: Callable[[], float] = time.time,
-        endpoint_factory: Callable[..., UdpEndpoint] = UdpEndpoint,
+        endpoint_factory: Callable[..., Any] = open_endpoint,
     ) -> None:
         """``wall_clock`` (UTC seconds) drives the signing timestamps; ``endpoint_factory(spec,
         make_parser, clock)`` builds the endpoint (the fuzz bench feeds datagrams from memory)."""
@@ -141,7 +141,7 @@ class MavlinkLink:
 
     @property
     def address(self) -> tuple[str, int]:
-        """The (host, port) the link listens on."""
+        """The (host, port) of the link's (first) transport."""
         return self._endpoint.address
 
     def _vehicle_time(self) -> float:
