@@ -56,6 +56,8 @@ class GroundConnection:
         self._chunks: dict[int, str] = {}
         self._tlog: TlogWriter | None = None
         self._last_heartbeat = 0.0
+        self._vehicle_time = 0.0  # s, from the target's time_boot_ms (the vehicle clock)
+        self._heartbeat_vehicle_time = 0.0
         if signing_key is not None:
             if len(signing_key) != 32:
                 raise LinkError(f"signing key: expected 32 bytes, got {len(signing_key)}")
@@ -87,6 +89,7 @@ class GroundConnection:
         d = self.d
         self.mav.heartbeat_send(d.MAV_TYPE_GCS, d.MAV_AUTOPILOT_INVALID, 0, 0, d.MAV_STATE_ACTIVE)
         self._last_heartbeat = time.monotonic()
+        self._heartbeat_vehicle_time = self._vehicle_time
 
     def recv(self, timeout: float) -> Any | None:
         """The next valid message within ``timeout`` seconds (None if none); keeps the heartbeat going."""
@@ -100,6 +103,7 @@ class GroundConnection:
                 kind = msg.get_type()
                 if kind == "BAD_DATA":
                     continue
+                self._pace_heartbeat(msg)
                 self.latest[kind] = msg
                 if kind == "STATUSTEXT":
                     self._add_text(msg)
@@ -108,6 +112,19 @@ class GroundConnection:
             if remaining <= 0:
                 return None
             self.conn.select(min(remaining, 0.05))
+
+    def _pace_heartbeat(self, msg: Any) -> None:
+        """Also one heartbeat per second of *vehicle* time: the vehicle times its link-loss
+        failsafe (FS_LINK_S) on its own clock, which a SITL vehicle runs faster than real time."""
+        boot_ms = getattr(msg, "time_boot_ms", None)
+        if boot_ms is None or msg.get_srcSystem() != self.target_system:
+            return
+        t = float(boot_ms) / 1000.0
+        if t < self._vehicle_time:  # the vehicle restarted
+            self._heartbeat_vehicle_time = t
+        self._vehicle_time = t
+        if t - self._heartbeat_vehicle_time >= 1.0:
+            self.send_heartbeat()
 
     def _add_text(self, msg: Any) -> None:
         """Collect STATUSTEXT, joining MAVLink 2 chunks (same id; the last chunk is shorter than 50)."""
