@@ -84,8 +84,12 @@ class FcConfig:
     log_dir: Path | None = None  # candump log of every frame (can.log)
     params_file: Path | None = None  # overrides state_dir/params.json
     plan_file: Path | None = None  # a plan to load into the store at start (instead of an upload)
+    # MAVLink 2 signing key (32 bytes); None: the key stored in state_dir (signing.key), if any.
+    signing_key: bytes | None = None
 
     def __post_init__(self) -> None:
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ValueError(f"signing_key: expected 32 bytes, got {len(self.signing_key)}")
         if not (np.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 1000.0):
             raise ValueError(f"rate_hz: must be between 1 and 1000 Hz, got {self.rate_hz}")
         for name in ("state_dir", "log_dir", "params_file", "plan_file"):
@@ -174,6 +178,7 @@ class FlightController:
         self.frame_errors: dict[str, int] = {}
         self.sync_repeats = 0
         self.link_errors = 0
+        self.water_temperature: float | None = None
         self._lock = threading.RLock()
         self._pending_sync: tuple[int, int, bool] | None = None  # (tick, period µs, repeat)
         self._period_us: int | None = None  # PeriodUs of tick 0: every later SITL_SYNC must match
@@ -187,11 +192,18 @@ class FlightController:
         if not self.config.mavlink:
             return None
         from odin_fc.link import LinkConfig, MavlinkLink, PlanStore
+        from odin_fc.link.signing import STATE_FILE, stored_key
 
         if not isinstance(self.plans, PlanStore):
             raise ValueError("mavlink: the MAVLink link needs the plan store (pass plans=None)")
-        link = LinkConfig(endpoint=self.config.mavlink, blocking_saves=self.config.lockstep)
-        return MavlinkLink(self.plans, self.params, link)
+        cfg = self.config
+        assert cfg.mavlink is not None
+        key = cfg.signing_key if cfg.signing_key is not None else stored_key(cfg.state_dir)
+        state = cfg.state_dir / STATE_FILE if cfg.state_dir is not None and key is not None else None
+        log.info("ground link %s: MAVLink 2 signing %s", cfg.mavlink, "on" if key is not None else "off")
+        return MavlinkLink(self.plans, self.params,
+                           LinkConfig(endpoint=cfg.mavlink, signing_key=key, signing_state=state,
+                                      blocking_saves=cfg.lockstep))
 
     def _plan_store(self) -> PlanSource:
         # The link's plan store keeps the one validated plan (atomically, across restarts).
@@ -230,6 +242,8 @@ class FlightController:
                 self.unknown_frames += 1  # not in odin.dbc: counted, never fatal
             return
         name, signals = decoded
+        if name == "SENSOR_DEPTH" and "Temperature" in signals:
+            self.water_temperature = float(signals["Temperature"])  # telemetry only (SCALED_PRESSURE)
         if self.sensors.handle(name, signals, self.now):
             return
         if self.driver.handle(name, signals, self.now):
@@ -406,6 +420,9 @@ class FlightController:
                     *self.executor.drain_events()),
             plan_origin=ex.plan_origin(),
             sensor_health=self._merged_sensor_health(),
+            sensor_seen=dict(self.sensors.health.last_seen),
+            sensor_timeout=self.params.get("SENSOR_TIMEOUT_S"),
+            water_temperature=self.water_temperature,
         )
 
     def _drain_events(self) -> list[VehicleEvent]:

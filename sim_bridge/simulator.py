@@ -212,16 +212,15 @@ class Simulator:
         resent = start
         while True:
             msg = bus.recv(0.5)
-            if msg is not None:
-                if self._handle(msg, t) == want:
-                    now = time.perf_counter()
-                    if tick == 0:
-                        self.startup = now - start  # the FC joining, not a control-loop cost
-                        self._startup_cpu = time.process_time() - self._cpu_at_start
-                    else:
-                        self.fc_response.append(now - start)
-                        self.wait_time += now - start
-                    return
+            if msg is not None and self._handle(msg, t) == want:
+                now = time.perf_counter()
+                if tick == 0:
+                    self.startup = now - start  # the FC joining, not a control-loop cost
+                    self._startup_cpu = time.process_time() - self._cpu_at_start
+                else:
+                    self.fc_response.append(now - start)
+                    self.wait_time += now - start
+                return
             # Every 0.5 s of wall time, whatever else is on the bus (a late FC must not wait for a
             # silence that another node's traffic may never leave).
             if resend and time.perf_counter() - resent >= 0.5:

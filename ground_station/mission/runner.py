@@ -121,7 +121,8 @@ class MissionRunner:
         extra = ("--frame-drop", repr(opts.frame_drop)) if opts.frame_drop > 0 else ()
         vcfg = VehicleProcessConfig(out=opts.out / "vehicle", speedup=opts.speedup, seed=opts.seed,
                                     can=opts.can, fc=opts.fc, gated=opts.lockstep,
-                                    faults=tuple(e.describe() for e in opts.faults), extra_args=extra)
+                                    faults=tuple(e.describe() for e in opts.faults), extra_args=extra,
+                                    signing_key=opts.signing_key)
         outcome, code = "failed", EXIT_FAILED
         # its own process, started now: it builds and compiles while the vehicle dives, and a
         # solve (which holds the GIL) never stalls this process's link (replan_service.py)

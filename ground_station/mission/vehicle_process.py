@@ -8,15 +8,37 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import os
 import signal
 import socket
 import subprocess
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
 LOOPBACK = "127.0.0.1"
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _death_signal_setter() -> Callable[[], None] | None:
+    """A preexec_fn making the child get SIGTERM when its parent dies (Linux), or None elsewhere.
+
+    So a ``mission run`` killed with -9 does not leave its vehicle running (armed) for good. The
+    libc function is looked up here, in the parent: the child only makes one system call.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+    def set_death_signal() -> None:
+        prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+    return set_death_signal
 
 
 def free_udp_port() -> int:
@@ -40,6 +62,7 @@ class VehicleProcessConfig:
     gated: bool = True  # lockstep with the ground station (--clock gated); False: free-running
     faults: tuple[str, ...] = ()  # --fault specs the simulator schedules itself (vehicle clock)
     extra_args: tuple[str, ...] = ()
+    signing_key: bytes | None = None  # MAVLink 2 signing key of the vehicle (None: unsigned)
 
     @property
     def vehicle_url(self) -> str:
@@ -50,14 +73,6 @@ class VehicleProcessConfig:
     def fault_url(self) -> str:
         """Where the ground station reaches the simulator's fault-injection component."""
         return f"udpout:{LOOPBACK}:{self.fault_port}"
-
-
-def _die_with_parent() -> None:
-    """In the child: get SIGINT when the ground station dies (even by SIGKILL), so no SITL vehicle is
-    left running, armed, with nobody watching (Linux prctl PR_SET_PDEATHSIG; elsewhere a no-op)."""
-    with contextlib.suppress(OSError, AttributeError):
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGINT)  # 1 = PR_SET_PDEATHSIG
 
 
 class VehicleProcess:
@@ -84,14 +99,26 @@ class VehicleProcess:
             cmd += ["--clock", "gated"]
         for fault in cfg.faults:
             cmd += ["--fault", fault]
+        if cfg.signing_key is not None:
+            # A file, not the command line: other users can read a process's arguments.
+            cmd += ["--signing-key-file", str(self.key_file)]
         return cmd + list(cfg.extra_args)
+
+    @property
+    def key_file(self) -> Path:
+        """Where :meth:`start` writes the signing key for the vehicle (owner-only)."""
+        return self.config.out / "signing.key"
 
     def start(self) -> VehicleProcess:
         """Start the process; its output goes to ``out/vehicle.log``."""
         self.config.out.mkdir(parents=True, exist_ok=True)
+        if self.config.signing_key is not None:
+            fd = os.open(self.key_file, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(self.config.signing_key.hex() + "\n")
         self._log = open(self.config.out / "vehicle.log", "wb")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen(self.command(), stdin=subprocess.DEVNULL, stdout=self._log,
-                                     stderr=subprocess.STDOUT, preexec_fn=_die_with_parent)
+                                     stderr=subprocess.STDOUT, preexec_fn=_death_signal_setter())
         return self
 
     def alive(self) -> bool:

@@ -13,26 +13,33 @@ from __future__ import annotations
 import logging
 import math
 import struct
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ClassVar
 
+import numpy as np
+
 from odin_fc.ground_link import ParameterSource, VehicleTelemetry
+from odin_fc.link.endpoints import open_endpoint
 from odin_fc.link.plan_store import PendingSave, PlanStore
 from odin_fc.link.plan_upload import PlanReceiver, UploadError
+from odin_fc.link.signing import NEW_STREAM_WINDOW_S, LinkSigning, Verdict
 from odin_fc.link.telemetry import DEFAULT_RATES, LinkCounters, TelemetryStreamer
-from odin_fc.link.udp import UdpEndpoint
 from odin_fc.messages import CommandKind, CommandResult, Mode, OperatorCommand
+from odin_fc.parameters import locked_when_armed
 from odin_fc.plan import PlanError
 from odin_fc.protocol.mavlink import dialect as load_dialect
 from odin_fc.protocol.mavlink.plan_items import (
     CRITERION_CODES,
     PLAN_MISSION_TYPE,
     WirePlan,
+    failed_mask,
+    params_hash,
     plan_from_wire,
     wire_plan,
 )
-from odin_fc.protocol.mavlink.signing import signing_timestamp
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +47,8 @@ DEFAULT_ENDPOINT = "udpin:127.0.0.1:14550"
 #: An executor command not answered within this many seconds is acknowledged as FAILED.
 COMMAND_REPLY_TIMEOUT = 5.0
 PARAMS_PER_POLL = 20
+#: Fastest stream rate a ground station may ask for (Hz): the control tick.
+MAX_STREAM_RATE_HZ = 50.0
 SIGNING_REPORT_PERIOD = 10.0
 # MAVLink FTP opcodes / error code used to refuse FTP (mavlink.io/en/services/ftp.html).
 FTP_OP_ACK, FTP_OP_NAK, FTP_ERR_UNKNOWN_COMMAND = 128, 129, 7
@@ -53,6 +62,9 @@ class LinkConfig:
     system_id: int = 1
     component_id: int = 1  # MAV_COMP_ID_AUTOPILOT1
     signing_key: bytes | None = None  # 32 bytes: accept only packets signed with it
+    signing_state: Path | None = None  # file keeping the signing timestamp and streams (FC state dir)
+    new_stream_window: float = NEW_STREAM_WINDOW_S  # s a new signed stream may lag the link's newest
+    gcs_system_id: int = 255  # only this system's GCS heartbeats count as "ground heard" (0: any)
     window: int = 64  # plan knots requested ahead
     item_timeout: float = 0.25
     max_retries: int = 5
@@ -67,6 +79,10 @@ class LinkConfig:
             raise ValueError(f"signing_key: expected 32 bytes, got {len(self.signing_key)}")
         if not 1 <= self.system_id <= 255 or not 1 <= self.component_id <= 255:
             raise ValueError("system_id/component_id: expected 1..255")
+        if not 0 <= self.gcs_system_id <= 255:
+            raise ValueError("gcs_system_id: expected 0..255")
+        if not (math.isfinite(self.new_stream_window) and self.new_stream_window >= 0):
+            raise ValueError("new_stream_window: expected a finite number >= 0")
 
 
 @dataclass
@@ -87,7 +103,11 @@ class MavlinkLink:
         parameters: ParameterSource | None = None,
         config: LinkConfig | None = None,
         clock: Callable[[], float] | None = None,
+        wall_clock: Callable[[], float] = time.time,
+        endpoint_factory: Callable[..., Any] = open_endpoint,
     ) -> None:
+        """``wall_clock`` (UTC seconds) drives the signing timestamps; ``endpoint_factory(spec,
+        make_parser, clock)`` builds the endpoint (the fuzz bench feeds datagrams from memory)."""
         self.config = config or LinkConfig()
         self.plans = plans
         self.parameters = parameters
@@ -97,14 +117,15 @@ class MavlinkLink:
         clock = clock if clock is not None else self._vehicle_time
         self._clock = clock
         self._d = load_dialect()
-        self._endpoint = UdpEndpoint(self.config.endpoint, self._make_parser, clock)
+        self._endpoint = endpoint_factory(self.config.endpoint, self._make_parser, clock)
         self._mav = self._d.MAVLink(self._endpoint, self.config.system_id, self.config.component_id)
+        # One signing state for the whole link (streams by sysid/compid/link id, not by address).
+        self._signing: LinkSigning | None = None
         if self.config.signing_key is not None:
-            s = self._mav.signing
-            s.secret_key = self.config.signing_key
-            s.sign_outgoing = True
-            s.link_id = 0
-            s.timestamp = signing_timestamp()
+            self._signing = LinkSigning(self.config.signing_key, self.config.signing_state, wall_clock,
+                                        self.config.new_stream_window)
+            self._signing.setup_sender(self._mav)
+        self._gcs_heard = -math.inf  # link clock of the last valid GCS heartbeat
         self._receiver = PlanReceiver(self._mav, clock, self._d, self.config.window,
                                       self.config.item_timeout, self.config.max_retries)
         self._telemetry = TelemetryStreamer(self._mav, self._d, self.counters, plans.current,
@@ -113,7 +134,7 @@ class MavlinkLink:
         self._param_queue: list[int] = []
         self._wire_cache: tuple[int, WirePlan] | None = None
         self._saving: tuple[PendingSave, int, int] | None = None
-        self._signing_reported = (0, 0)
+        self._signing_reported = (0, 0, 0)
         self._signing_report_at = clock()
         # Said to every ground station that connects (at start-up nobody is listening yet).
         self._greeting: list[tuple[int, str]] = []
@@ -124,7 +145,7 @@ class MavlinkLink:
 
     @property
     def address(self) -> tuple[str, int]:
-        """The (host, port) the link listens on."""
+        """The (host, port) of the link's (first) transport."""
         return self._endpoint.address
 
     def _vehicle_time(self) -> float:
@@ -133,6 +154,7 @@ class MavlinkLink:
     def poll(self, now: float) -> list[OperatorCommand]:
         """Handle everything that arrived; return new operator commands for the executor."""
         self._now = now
+        self._stamp_outgoing()
         commands: list[OperatorCommand] = []
         for parser, datagram in self._endpoint.receive():
             try:
@@ -142,8 +164,9 @@ class MavlinkLink:
                 continue
             for msg in messages:
                 if msg.get_type() == "BAD_DATA":
-                    if "signature" not in str(getattr(msg, "reason", "")):
-                        self.counters.malformed += 1
+                    self.counters.malformed += 1
+                    continue
+                if not self._authentic(msg):
                     continue
                 try:
                     self._handle(msg, commands)
@@ -180,42 +203,59 @@ class MavlinkLink:
 
     def publish(self, telemetry: VehicleTelemetry) -> None:
         """Stream the latest telemetry at the configured rates."""
+        self._stamp_outgoing()
         self._telemetry.publish(telemetry, self._clock())
 
     def ground_silence(self) -> float:
-        """Seconds (link clock) since any ground station was last heard; inf if none ever was."""
-        heard = [seen for seen, _parser in self._endpoint._peers.values()]
-        return self._clock() - max(heard) if heard else math.inf
+        """Seconds (link clock) since a ground station's valid HEARTBEAT; inf if none ever came.
+
+        Only a HEARTBEAT of MAV_TYPE_GCS from ``gcs_system_id`` (ArduPilot's SYSID_MYGCS rule),
+        signed with the key when signing is on, counts: junk, or packets of any other kind, do not.
+        """
+        return self._clock() - self._gcs_heard
+
+    @property
+    def signing(self) -> LinkSigning | None:
+        """The link's signing state (None: signing off)."""
+        return self._signing
 
     def close(self) -> None:
-        """Close the socket."""
+        """Save the signing state, close the socket."""
+        if self._signing is not None:
+            self._signing.save()
         self._endpoint.close()
 
     # --- dispatch --------------------------------------------------------------------------------
 
     def _make_parser(self) -> Any:
+        # One parser per peer address (framing state), without a key: signatures are checked by
+        # the link's one LinkSigning (see _authentic), never per address.
         parser = self._d.MAVLink(None, self.config.system_id, self.config.component_id)
         parser.robust_parsing = True
-        key = self.config.signing_key
-        if key is not None:
-            s = parser.signing
-            s.secret_key = key
-            s.sign_outgoing = False
-            s.timestamp = signing_timestamp()
-            seen_bad = [0]
-
-            def reject(mav: Any, msg_id: int) -> bool:
-                # pymavlink also asks this callback about *wrongly signed* packets (after counting
-                # them in badsig_count): tell the two apart, and accept neither.
-                if mav.signing.badsig_count != seen_bad[0]:
-                    seen_bad[0] = mav.signing.badsig_count
-                    self.counters.rejected_bad_signature += 1
-                else:
-                    self.counters.rejected_unsigned += 1
-                return False
-
-            s.allow_unsigned_callback = reject
         return parser
+
+    def _stamp_outgoing(self) -> None:
+        if self._signing is not None:
+            self._signing.stamp_outgoing(self._mav)
+
+    def _authentic(self, msg: Any) -> bool:
+        """Signing (when on) accepts ``msg``; counts rejections by kind. Notes GCS heartbeats."""
+        if self._signing is not None:
+            verdict = self._signing.check(msg.get_msgbuf())
+            if verdict is not Verdict.OK:
+                c = self.counters
+                if verdict is Verdict.UNSIGNED:
+                    c.rejected_unsigned += 1
+                elif verdict is Verdict.BAD_SIGNATURE:
+                    c.rejected_bad_signature += 1
+                else:
+                    c.rejected_replay += 1
+                return False
+        if msg.get_type() == "HEARTBEAT" and msg.type == self._d.MAV_TYPE_GCS:
+            wanted = self.config.gcs_system_id
+            if wanted in (0, msg.get_srcSystem()):
+                self._gcs_heard = self._clock()
+        return True
 
     def _for_us(self, msg: Any) -> bool:
         system = getattr(msg, "target_system", 0)
@@ -260,11 +300,21 @@ class MavlinkLink:
             if msg.param1 == 1.0:
                 kind = CommandKind.RESUME_PLAYBACK
         elif cmd in (d.MAV_CMD_REQUEST_MESSAGE, d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            wants_version = cmd == d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES or int(msg.param1) == \
-                d.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+            # param1 is a float from anyone: inf/nan must not reach int() (found by the fuzz bench).
+            wants_version = cmd == d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES or \
+                msg.param1 == float(d.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
             if wants_version:
                 self._send_autopilot_version()
                 result = d.MAV_RESULT_ACCEPTED
+        elif cmd == d.MAV_CMD_GET_HOME_POSITION:
+            # No GNSS under water: latitude/longitude 0; x, y, z = 0 is the estimator frame's
+            # origin at the surface. Without an answer MAVProxy asks again every 2 s for ever.
+            self._mav.home_position_send(0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+            result = d.MAV_RESULT_ACCEPTED
+        elif cmd == d.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_message_interval(msg.param1, msg.param2)
+        elif cmd == d.MAV_CMD_GET_MESSAGE_INTERVAL:
+            result = self._send_message_interval(msg.param1)
         # MAV_CMD_INJECT_FAILURE is answered UNSUPPORTED: thruster faults are injected in the
         # simulator (sim_bridge.fault_endpoint), never by the flight controller (docs/mavlink.md).
         if kind is None:
@@ -288,6 +338,50 @@ class MavlinkLink:
                 del self._pending[key]
                 log.warning("executor did not answer %s within %.0f s", p.op.kind.name, COMMAND_REPLY_TIMEOUT)
                 self._mav.command_ack_send(p.command, self._d.MAV_RESULT_FAILED, 0, 0, p.system, p.component)
+
+    def _stream_of(self, message_id: float) -> str | None:
+        """The telemetry stream named by a message id parameter (None: not one of ours)."""
+        if not (math.isfinite(message_id) and message_id == int(message_id)):
+            return None
+        names = {getattr(self._d, f"MAVLINK_MSG_ID_{n}", -1): n for n in DEFAULT_RATES}
+        return names.get(int(message_id))
+
+    def _set_message_interval(self, message_id: float, interval_us: float) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 stops a stream, 0 restores its default, else the interval."""
+        d = self._d
+        name = self._stream_of(message_id)
+        if name is None:
+            return d.MAV_RESULT_DENIED if message_id == 0 else d.MAV_RESULT_UNSUPPORTED  # HEARTBEAT is 1 Hz
+        rates = self._telemetry.rates
+        if interval_us == -1:
+            rates[name] = 0.0
+        elif interval_us == 0:
+            rates[name] = dict(self.config.rates).get(name, DEFAULT_RATES[name])
+        elif math.isfinite(interval_us) and interval_us > 0:
+            rates[name] = min(1e6 / interval_us, MAX_STREAM_RATE_HZ)  # no faster than the control tick
+        else:
+            return d.MAV_RESULT_DENIED
+        return d.MAV_RESULT_ACCEPTED
+
+    def _on_request_data_stream(self, msg: Any, commands: list[OperatorCommand]) -> None:
+        """REQUEST_DATA_STREAM (MAVProxy's ``streamrate``): a group of streams at one rate, as ArduPilot."""
+        names = _DATA_STREAMS.get(int(msg.req_stream_id))
+        if names is None:
+            return
+        rate = min(float(msg.req_message_rate), MAX_STREAM_RATE_HZ) if msg.start_stop else 0.0
+        if msg.start_stop and rate <= 0:
+            return  # start with rate 0: nothing sensible to do
+        for name in names:
+            self._telemetry.rates[name] = rate
+
+    def _send_message_interval(self, message_id: float) -> int:
+        """MAV_CMD_GET_MESSAGE_INTERVAL: MESSAGE_INTERVAL (interval µs, -1 = not sent)."""
+        name = self._stream_of(message_id)
+        if name is None:
+            return self._d.MAV_RESULT_UNSUPPORTED
+        rate = self._telemetry.rates.get(name, 0.0)
+        self._mav.message_interval_send(int(message_id), round(1e6 / rate) if rate > 0 else -1)
+        return self._d.MAV_RESULT_ACCEPTED
 
     def _send_autopilot_version(self) -> None:
         d = self._d
@@ -325,6 +419,14 @@ class MavlinkLink:
         name = _text(msg.param_id)
         if name not in names or self.parameters is None:
             self._telemetry.statustext(self._d.MAV_SEVERITY_WARNING, f"param set: unknown parameter {name}")
+            return
+        latest = self._telemetry.latest
+        mode = latest.status.mode if latest is not None else Mode.DISARMED
+        if locked_when_armed(name) and mode not in (Mode.DISARMED, Mode.ABORT):
+            self._telemetry.statustext(
+                self._d.MAV_SEVERITY_WARNING,
+                f"param set refused: {name} cannot change while armed ({mode.name}); disarm first")
+            self._send_param(names.index(name), names)
             return
         try:
             self.parameters.set(name, float(msg.param_value))
@@ -367,6 +469,15 @@ class MavlinkLink:
         if saving is not None and (saving[1], saving[2]) == (system, component) \
                 and saving[0].plan.n_knots == msg.count:
             return  # complete and being written (the ground re-sent its count): the ack follows
+        partner = self._receiver.partner()
+        if partner is not None and partner != (system, component):
+            # One upload at a time: a second ground station is told so instead of replacing the
+            # running transfer (two uploaders replacing each other would livelock).
+            self._telemetry.statustext(
+                d.MAV_SEVERITY_WARNING,
+                f"plan upload refused: busy with an upload from {partner[0]}/{partner[1]}")
+            self._mission_ack(system, component, d.MAV_MISSION_DENIED)
+            return
         try:
             self._receiver.start(system, component, int(msg.count))
         except UploadError as exc:
@@ -398,8 +509,9 @@ class MavlinkLink:
         if self._saving is not None and self._saving[0].plan.plan_id == msg.plan_id:
             r.cancel()  # the ack follows when it is on disk
             return True
-        stored = self.plans.current()
-        if stored is not None and stored.plan_id == msg.plan_id and stored.n_knots == r.count:
+        stored = self._stored_wire()
+        if stored is not None and stored.plan_id == msg.plan_id and stored.n_knots == r.count \
+                and _item_matches(msg, stored):
             r.cancel()
             self._telemetry.last_upload_result = self._d.MAV_MISSION_ACCEPTED
             self._mission_ack(system, component, self._d.MAV_MISSION_ACCEPTED)
@@ -408,6 +520,14 @@ class MavlinkLink:
 
     def _store_upload(self, system: int, component: int, wire: WirePlan) -> None:
         d = self._d
+        if wire.params_hash == 0:
+            # 0 would mean "no parameters named" and skip the check that the plan was computed
+            # for this vehicle's parameters: over the link every plan must name them.
+            tag = params_hash(self.plans.params.sha256)
+            self._upload_failed(system, component, UploadError(
+                d.MAV_MISSION_DENIED, "plan rejected: params_hash 0 (the plan must name the vehicle "
+                f"parameters it was computed for; this vehicle's tag is {tag:#010x})"))
+            return
         plan = plan_from_wire(wire, self.plans.params, note=f"uploaded over MAVLink by {system}/{component}")
         if self._saving is not None:
             self._saving[0].wait()  # rare: two uploads back to back; keep the writes in order
@@ -506,12 +626,14 @@ class MavlinkLink:
 
     def _report_signing(self) -> None:
         now = self._clock()
-        counts = (self.counters.rejected_unsigned, self.counters.rejected_bad_signature)
+        c = self.counters
+        counts = (c.rejected_unsigned, c.rejected_bad_signature, c.rejected_replay)
         if counts != self._signing_reported and now - self._signing_report_at >= SIGNING_REPORT_PERIOD:
             self._signing_reported, self._signing_report_at = counts, now
             self._telemetry.statustext(
                 self._d.MAV_SEVERITY_WARNING,
-                f"signing: rejected {counts[0]} unsigned, {counts[1]} badly signed packets",
+                f"signing: rejected {counts[0]} unsigned, {counts[1]} badly signed, "
+                f"{counts[2]} replayed packets",
             )
 
     # --- MAVLink FTP: not offered ------------------------------------------------------------
@@ -544,7 +666,36 @@ class MavlinkLink:
         "MISSION_REQUEST": _on_mission_request_int,
         "MISSION_CLEAR_ALL": _on_mission_clear_all,
         "FILE_TRANSFER_PROTOCOL": _on_file_transfer_protocol,
+        "REQUEST_DATA_STREAM": _on_request_data_stream,
     }
+
+
+#: MAV_DATA_STREAM groups -> our telemetry streams (ArduPilot's grouping, where one exists).
+_DATA_STREAMS: dict[int, tuple[str, ...]] = {
+    0: tuple(DEFAULT_RATES),  # ALL
+    1: ("SCALED_PRESSURE",),  # RAW_SENSORS
+    2: ("SYS_STATUS", "BATTERY_STATUS", "MISSION_CURRENT", "ODIN_PLAN_STATUS"),  # EXTENDED_STATUS
+    3: ("ACTUATOR_OUTPUT_STATUS", "ESC_STATUS", "ESC_INFO"),  # RC_CHANNELS (ArduPilot: SERVO_OUTPUT_RAW)
+    6: ("LOCAL_POSITION_NED", "ODOMETRY"),  # POSITION
+    10: ("ATTITUDE",),  # EXTRA1
+    11: ("VFR_HUD",),  # EXTRA2
+}
+
+
+def _item_matches(msg: Any, wire: WirePlan) -> bool:
+    """An ODIN_PLAN_ITEM agrees with the stored plan in everything it carries (not just plan_id)."""
+    seq = int(msg.seq)
+    if not 0 <= seq < wire.n_knots:
+        return False
+    thrust = np.asarray(list(msg.thrust), dtype=np.float32).astype(np.float64)
+    return (
+        CRITERION_CODES[wire.criterion] == msg.criterion
+        and wire.params_hash == msg.params_hash
+        and failed_mask(wire.failed) == msg.failed_mask
+        and float(np.float32(wire.times[seq])) == float(np.float32(msg.time))
+        and thrust.shape == (wire.thrusts.shape[1],)
+        and bool(np.array_equal(thrust, wire.thrusts[seq]))
+    )
 
 
 def _text(value: Any) -> str:

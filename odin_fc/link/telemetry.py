@@ -14,6 +14,7 @@ STATUSTEXT for every vehicle event, stamped "[12.34] " with the vehicle time (s)
 from __future__ import annotations
 
 import math
+import unicodedata
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -70,13 +71,37 @@ def esc_failure_flags(fault_flags: int, d: Any) -> int:
     return out
 
 
-def statustext_chunks(text: str) -> list[bytes]:
-    """Split ``text`` (UTF-8) into STATUSTEXT pieces of 50 bytes (MAVLink 2 chunking).
+#: ASCII stand-ins for characters our texts may contain that NFKD does not reduce to ASCII.
+_ASCII = {"°": " deg", "µ": "u", "μ": "u", "σ": "sigma", "±": "+/-", "·": ".", "—": "-", "–": "-",
+          "→": "->", "←": "<-", "≤": "<=", "≥": ">=", "≈": "~", "×": "x", "‘": "'", "’": "'",
+          "“": '"', "”": '"', "∪": "u", "§": "sec "}
 
-    Every piece but the last is exactly 50 bytes, because a receiver takes a shorter piece as the
-    end of the text; so a multi-byte character may straddle two pieces (join the bytes, then decode).
+
+def ascii_text(text: str) -> str:
+    """``text`` in ASCII: accents dropped (é -> e), common symbols spelled out, anything else '?'."""
+    out = []
+    for ch in text:
+        if ch.isascii():
+            out.append(ch)
+            continue
+        if ch in _ASCII:
+            out.append(_ASCII[ch])
+            continue
+        plain = unicodedata.normalize("NFKD", ch).encode("ascii", "ignore").decode("ascii")
+        out.append(plain or "?")
+    return "".join(out)
+
+
+def statustext_chunks(text: str) -> list[bytes]:
+    """Split ``text`` into STATUSTEXT pieces of 50 bytes (MAVLink 2 chunking), in ASCII.
+
+    Every piece but the last must be exactly 50 bytes: a receiver takes a shorter piece as the end
+    of the text. UTF-8 would then split multi-byte characters across pieces, and pymavlink (so
+    MAVProxy and our ground station) decodes each char[50] as ASCII anyway, one replacement
+    character per byte. So the text goes as ASCII (:func:`ascii_text`): full 50-byte pieces, no
+    character ever split, readable on every ground station.
     """
-    raw = text.encode("utf-8", "replace")
+    raw = ascii_text(text).encode("ascii")
     pieces = [raw[i:i + STATUSTEXT_CHUNK] for i in range(0, max(len(raw), 1), STATUSTEXT_CHUNK)]
     if len(pieces) > 1 and len(pieces[-1]) == STATUSTEXT_CHUNK:
         pieces.append(b"")  # a chunked text ends with a short chunk, so the receiver knows it is complete
@@ -94,7 +119,8 @@ class LinkCounters:
 
     malformed: int = 0  # datagrams/packets that did not parse (CRC, length, garbage)
     rejected_unsigned: int = 0  # signing on: packets without a signature
-    rejected_bad_signature: int = 0  # signing on: wrong key, replayed or stale timestamp
+    rejected_bad_signature: int = 0  # signing on: wrong key (or a forged/corrupted signature)
+    rejected_replay: int = 0  # signing on: right key, but a timestamp already seen or too old
     uploads_failed: int = 0
     ignored_not_for_us: int = 0  # addressed to another system/component
 
@@ -145,7 +171,7 @@ class TelemetryStreamer:
             state = d.MAV_STATE_BOOT
         elif mode == Mode.ABORT:
             state = d.MAV_STATE_EMERGENCY
-        elif mode == Mode.FAULT_HOLD:
+        elif mode in (Mode.FAULT_HOLD, Mode.LINK_HOLD):
             state = d.MAV_STATE_CRITICAL
         elif mode == Mode.DISARMED:
             state = d.MAV_STATE_STANDBY
@@ -235,20 +261,21 @@ class TelemetryStreamer:
     def _send_sys_status(self, t: VehicleTelemetry) -> None:
         d = self._d
         bits = {
-            d.MAV_SYS_STATUS_SENSOR_3D_GYRO: "gyro",
-            d.MAV_SYS_STATUS_SENSOR_3D_ACCEL: "accel",
-            d.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE: "pressure",
-            d.MAV_SYS_STATUS_AHRS: "attitude",
+            d.MAV_SYS_STATUS_SENSOR_3D_GYRO: "SENSOR_GYRO",
+            d.MAV_SYS_STATUS_SENSOR_3D_ACCEL: "SENSOR_ACCEL",
+            d.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE: "SENSOR_DEPTH",
+            d.MAV_SYS_STATUS_AHRS: "SENSOR_ATTITUDE",
         }
         present = d.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
         healthy = 0
-        s = t.sensors
-        fresh = s is not None and t.time - s.time <= SENSOR_STALE_AFTER
         # A channel whose readings are being refused (checks, innovation gate) is not healthy.
-        refused = {"pressure" if h.sensor == "depth" else h.sensor for h in t.sensor_health if not h.healthy}
-        for bit, name in bits.items():
+        refused = {h.sensor for h in t.sensor_health if not h.healthy}  # depth, attitude, gyro, accel
+        for bit, frame in bits.items():
             present |= bit
-            if fresh and getattr(s, name) is not None and name not in refused:
+            channel = frame.removeprefix("SENSOR_").lower()
+            # Healthy only while its frames keep coming (the last *arrival*, not the last value) and
+            # its readings are accepted.
+            if t.time - t.sensor_seen.get(frame, -math.inf) <= t.sensor_timeout and channel not in refused:
                 healthy |= bit
         if not t.unusable_thrusters and all(x is not None for x in t.thrusters):
             healthy |= d.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
@@ -262,7 +289,7 @@ class TelemetryStreamer:
             65535, max(min(current_ca, 32767), -1), -1,
             0, min(c.malformed, 65535),
             min(c.rejected_unsigned, 65535), min(c.rejected_bad_signature, 65535),
-            min(c.uploads_failed, 65535), 0,
+            min(c.uploads_failed, 65535), min(c.rejected_replay, 65535),
         )
 
     def _send_attitude(self, t: VehicleTelemetry) -> None:
@@ -279,7 +306,9 @@ class TelemetryStreamer:
     def _send_scaled_pressure(self, t: VehicleTelemetry) -> None:
         if t.sensors is None or t.sensors.pressure is None:
             return
-        self._mav.scaled_pressure_send(self._boot_ms(t), float(t.sensors.pressure) / 100.0, 0.0, 0)
+        temp = t.water_temperature
+        cdeg = 0 if temp is None or not math.isfinite(temp) else max(-32767, min(32767, round(temp * 100)))
+        self._mav.scaled_pressure_send(self._boot_ms(t), float(t.sensors.pressure) / 100.0, 0.0, cdeg)
 
     def _send_local_position_ned(self, t: VehicleTelemetry) -> None:
         if t.estimate is None:
@@ -388,7 +417,7 @@ class TelemetryStreamer:
         d = self._d
         mode = t.status.mode
         seq = 0
-        if mode in (Mode.PLAYBACK, Mode.FAULT_HOLD):
+        if mode in (Mode.PLAYBACK, Mode.FAULT_HOLD, Mode.LINK_HOLD):
             seq = int(np.searchsorted(plan.knot_times, t.status.plan_progress, side="right")) - 1
             seq = min(max(seq, 0), plan.n_knots - 1)
             state = d.MISSION_STATE_ACTIVE if mode == Mode.PLAYBACK else d.MISSION_STATE_PAUSED
@@ -396,7 +425,8 @@ class TelemetryStreamer:
             seq, state = plan.n_knots - 1, d.MISSION_STATE_COMPLETE
         else:
             state = d.MISSION_STATE_NOT_STARTED
-        in_mission = 1 if mode in _ACTIVE_MODES or mode in (Mode.PLAN_END_HOLD, Mode.FAULT_HOLD) else 2
+        in_mission = 1 if mode in _ACTIVE_MODES or mode in (Mode.PLAN_END_HOLD, Mode.FAULT_HOLD,
+                                                             Mode.LINK_HOLD) else 2
         return seq, state, in_mission
 
 
