@@ -59,7 +59,7 @@ class VehicleProcessConfig:
     fc: str = "thread"  # "thread" (in the simulator's process) or "process" (its own OS process)
     mavlink_port: int = field(default_factory=free_udp_port)
     fault_port: int = field(default_factory=free_udp_port)
-    gated: bool = True  # lockstep with the ground station (--clock gated); False: free-running
+    gated: bool = False  # lockstep with the ground station (--clock gated; mission run sets it)
     faults: tuple[str, ...] = ()  # --fault specs the simulator schedules itself (vehicle clock)
     extra_args: tuple[str, ...] = ()
     signing_key: bytes | None = None  # MAVLink 2 signing key of the vehicle (None: unsigned)
