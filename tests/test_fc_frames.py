@@ -176,7 +176,8 @@ def test_sys_status_health_bit_is_cleared_for_a_refused_sensor():
                        SensorStatus(n, False, SensorFault.RANGE, "refused", 3, 0.5) for n in bits)
         tel = VehicleTelemetry(time=1.0, status=ExecutorStatus(1.0, Mode.DIVE, None, 0.0), estimate=None,
                                sensors=reading, command=None, thrusters=(None,) * 8, consumed_charge=0.0,
-                               current=0.0, sensor_health=health)
+                               current=0.0, sensor_health=health,
+                               sensor_seen={f"SENSOR_{n.upper()}": 1.0 for n in bits})  # all arriving
         sent.clear()
         streamer._send_sys_status(tel)
         (args,) = [a for name, a in sent if name == "sys_status_send"]

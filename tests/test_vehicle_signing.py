@@ -121,7 +121,8 @@ def test_mission_run_signing_key_signs_the_vehicle_too(tmp_path, monkeypatch):
         gc.wait_heartbeat(60)
         seen["command"] = vehicle.command()
         seen["signed_answer"] = arm(gc).result_name
-        with GroundConnection(vehicle.config.vehicle_url) as plain:
+        # A second, unsigned ground station on the mission's (lockstep) clock.
+        with GroundConnection(vehicle.config.vehicle_url, clock=gc.clock) as plain:
             plain.wait_heartbeat(10)
             try:
                 command_long(plain, plain.d.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), timeout=0.5, attempts=2)

@@ -129,8 +129,9 @@ class MissionRunner:
         self._replanner = ReplanService(opts.replanner, opts.out / "replanner.log")
         vehicle = VehicleProcess(vcfg).start()
         try:
-            with GroundConnection(vcfg.fault_url, signing_key=opts.signing_key,
-                                  target_component=0) as fault_gc:
+            # The simulator's own component (clock, fault injection) is test equipment on loopback,
+            # not the vehicle: it does not sign, so neither does this connection.
+            with GroundConnection(vcfg.fault_url, target_component=0) as fault_gc:
                 clock: GroundClock | None = None
                 if opts.lockstep:
                     self._set_status("waiting for the simulator's clock")
