@@ -119,3 +119,19 @@ def test_sitecustomize_registers_the_dialect_in_another_process():
             "print(os.environ['MAVLINK20'], mavutil.mavlink.MAVLINK_MSG_ID_ODIN_PLAN_ITEM)")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["1", "50200"]
+
+
+def test_mode_numbers_follow_ardusub_where_the_meaning_matches():
+    """MAVProxy and QGroundControl name a submarine's custom modes by ArduSub's table (pymavlink's)."""
+    from pymavlink import mavutil
+
+    from odin_fc.protocol.modes import ARDUSUB_NAMES, Mode
+
+    ardusub = mavutil.mode_mapping_bynumber(12)  # MAV_TYPE_SUBMARINE
+    for mode in Mode:
+        if mode in ARDUSUB_NAMES:
+            assert ardusub[int(mode)] == ARDUSUB_NAMES[mode], mode
+        else:  # no ArduSub counterpart: a number ArduSub does not use, never a misleading name
+            assert int(mode) not in ardusub, mode
+    assert len({int(m) for m in Mode}) == len(Mode)
+    assert ARDUSUB_NAMES[Mode.SURFACE] == "SURFACE" and ARDUSUB_NAMES[Mode.PLAYBACK] == "AUTO"

@@ -84,35 +84,35 @@
       </entry>
     </enum>
     <enum name="ODIN_MODE">
-      <description>Executor modes of the ODIN flight controller: HEARTBEAT.custom_mode (odin_fc.messages.Mode). MAV_MODE_FLAG_CUSTOM_MODE_ENABLED is always set; MAV_MODE_FLAG_SAFETY_ARMED in every mode but DISARMED.</description>
-      <entry value="0" name="ODIN_MODE_DISARMED">
+      <description>Executor modes of the ODIN flight controller: HEARTBEAT.custom_mode (odin_fc.protocol.modes.Mode), numbered as ArduSub's custom modes where the meaning matches (MANUAL 19, STABILIZE 0, GUIDED 4, ALT_HOLD 2, AUTO 3, POSHOLD 16, SURFACE 9), so ground stations that name a submarine's modes by ArduSub's table show a fitting name. MAV_MODE_FLAG_CUSTOM_MODE_ENABLED is always set; MAV_MODE_FLAG_SAFETY_ARMED in every mode but DISARMED.</description>
+      <entry value="19" name="ODIN_MODE_DISARMED">
         <description>Thrusters off, not armed.</description>
       </entry>
-      <entry value="1" name="ODIN_MODE_ARMED">
+      <entry value="0" name="ODIN_MODE_ARMED">
         <description>Armed at the surface, waiting for the mission start.</description>
       </entry>
-      <entry value="2" name="ODIN_MODE_DIVE">
+      <entry value="4" name="ODIN_MODE_DIVE">
         <description>Closed-loop dive to the start depth.</description>
       </entry>
-      <entry value="3" name="ODIN_MODE_SETTLE">
+      <entry value="2" name="ODIN_MODE_SETTLE">
         <description>Holding depth and attitude until the settle tolerances hold.</description>
       </entry>
-      <entry value="4" name="ODIN_MODE_PLAYBACK">
+      <entry value="3" name="ODIN_MODE_PLAYBACK">
         <description>Open-loop playback of the stored thrust plan.</description>
       </entry>
-      <entry value="5" name="ODIN_MODE_PLAN_END_HOLD">
+      <entry value="16" name="ODIN_MODE_PLAN_END_HOLD">
         <description>Plan finished: holding (or surfacing, per PLAN_END_ACTION).</description>
       </entry>
-      <entry value="6" name="ODIN_MODE_SURFACE">
+      <entry value="9" name="ODIN_MODE_SURFACE">
         <description>Surfacing.</description>
       </entry>
-      <entry value="7" name="ODIN_MODE_ABORT">
+      <entry value="30" name="ODIN_MODE_ABORT">
         <description>Aborted: thrusters at zero, the vehicle surfaces by buoyancy.</description>
       </entry>
-      <entry value="8" name="ODIN_MODE_FAULT_HOLD">
+      <entry value="31" name="ODIN_MODE_FAULT_HOLD">
         <description>A thruster fault was detected: holding depth and attitude, waiting for a replan.</description>
       </entry>
-      <entry value="9" name="ODIN_MODE_LINK_HOLD">
+      <entry value="32" name="ODIN_MODE_LINK_HOLD">
         <description>Link-loss failsafe (FS_GCS_ENABLE 1): no ground-station heartbeat for FS_LINK_S, holding depth and attitude.</description>
       </entry>
     </enum>
