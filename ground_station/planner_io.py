@@ -71,6 +71,53 @@ def target_state(position: ArrayLike | None = None, full: ArrayLike | None = Non
     return x
 
 
+#: What precedes the command in a plan's ``note`` (:func:`recorded_note`).
+COMMAND_MARK = "command: "
+
+
+def plan_command(request: Any, params_path: str | None = None) -> str:
+    """The ``odin-gs plan`` command that makes ``request`` again (floats written exactly, by repr).
+
+    The planner is deterministic, so this command reproduces the plan bit for bit on the same
+    code and vehicle parameters (tests/test_planner_determinism.py re-plans the committed plans).
+    """
+    crit = str(request.criterion)
+    kind = "stpp" if crit.startswith("stpp") else crit
+    words = ["odin-gs", "plan", kind]
+    if request.c_t is not None and crit.endswith("consumption"):
+        words += ["--ct", repr(float(request.c_t))]
+    if kind == "stpp":
+        words += ["--p", str(int(request.p))]
+        if request.junction is not None:
+            words += ["--junction", repr(float(request.junction))]
+        if crit == "stpp-min-time":
+            words.append("--min-time")
+    if request.failed:
+        words += ["--failed", ",".join(str(int(i)) for i in request.failed)]
+    words += ["--grid", str(int(request.n_intervals))]
+    x0 = np.asarray(request.x0, dtype=float).reshape(N_STATES)
+    xT = np.asarray(request.xT, dtype=float).reshape(N_STATES)
+    if np.any(x0 != 0.0):
+        words += ["--initial-state", *(repr(float(v)) for v in x0)]
+    if not np.array_equal(xT, target_state((5.0, 4.0, 1.0))):
+        words += ["--target-state", *(repr(float(v)) for v in xT)]
+    if params_path is not None:
+        words += ["--params", str(params_path)]
+    return " ".join(words)
+
+
+def recorded_note(note: str, command: str) -> str:
+    """A plan's note: the operator's text, then the command that made the plan."""
+    return f"{note}; {COMMAND_MARK}{command}" if note else f"{COMMAND_MARK}{command}"
+
+
+def recorded_command(note: str) -> str | None:
+    """The command a plan's note records (:func:`recorded_note`), or None."""
+    if COMMAND_MARK + "odin-gs " not in note:
+        return None
+    return note.rsplit(COMMAND_MARK, 1)[1]
+
+
 def utc_now() -> str:
     """Current time as an ISO-8601 UTC string (seconds), for the plan's ``created`` field."""
     return _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z")

@@ -8,8 +8,13 @@ solve, run through any executor with the ``concurrent.futures`` interface: a loc
 Results are appended to a journal (``cells.jsonl``, one JSON line per finished cell, flushed and
 fsynced) by the parent process as each cell completes, so a crash loses at most the cells that
 were still running; a rerun with the same settings skips every journalled cell. A cell that did
-not solve is reported by its status (``infeasible``, ``failed``, ``uncontrollable``, ``error``) and
-never carries a number.
+not solve is reported by its status (``infeasible``: the planner refused it with a certificate or
+found no converged start; ``failed``; ``error``) and never carries a number. The §2.5 test does not
+decide anything here: every failure set is solved (``uncontrollable`` is only read from old journals).
+
+``--failed-sets all-tables`` is every row of the paper's Tables III and IV (:data:`TABLE_SETS`);
+:func:`markdown_table` puts the paper's values that ``shared/docs/odin-model.md`` gives
+(:data:`PAPER_VALUES`, no others) beside ours, with how many starts agreed and the wall time.
 """
 
 from __future__ import annotations
@@ -36,7 +41,6 @@ import numpy as np
 from rich.table import Table
 
 from odin_fc.files import atomic_write_text
-from odin_fc.model import controllability
 from odin_fc.model.params import N_STATES, N_THRUSTERS, VehicleParams, default_params
 
 SWEEP_FORMAT = "odin-sweep"
@@ -50,6 +54,22 @@ OK, INFEASIBLE, FAILED, UNCONTROLLABLE, ERROR = "ok", "infeasible", "failed", "u
 FINAL_STATUSES = (OK, INFEASIBLE, FAILED, UNCONTROLLABLE)
 
 SWEEP_CRITERIA = ("min-time", "min-consumption", "stpp-min-consumption", "stpp-min-time")
+
+#: The failure sets of the paper's Tables III and IV (the fully actuated row first).
+TABLE_SETS: tuple[tuple[int, ...], ...] = (
+    (), (1,), (2,), (3,), (4,), (5,), (6,), (7,), (8,), (2, 5), (5, 6), (6, 7),
+    (1, 2, 6), (2, 5, 6), (4, 5, 8), (6, 7, 8))
+
+#: The paper's values given in shared/docs/odin-model.md (and only those): (failed, criterion, cT).
+PAPER_VALUES: dict[tuple[tuple[int, ...], str, float | None], float] = {
+    ((), "min-time", None): 17.3083,
+    ((), "min-consumption", 1.5): 211.9413,
+    ((), "min-consumption", 2.0): 160.6891,
+    ((), "min-consumption", 2.5): 151.5259,
+    ((3,), "min-time", None): 18.4164,
+    ((), "stpp-min-consumption", 2.0): 173.8771,
+    ((), "stpp-min-consumption", 2.5): 163.0436,
+}
 
 
 class SweepError(ValueError):
@@ -110,6 +130,8 @@ class CellResult:
     solver_status: str = ""
     message: str = ""
     fingerprint: str = ""
+    starts: str = ""  # "agreeing/converged/starts" of the multi-start, e.g. "5/7/9"
+    knots_sha256: str = ""  # hash of the plan's knots (run-to-run comparison)
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready dict (the cell flattened in)."""
@@ -126,14 +148,17 @@ class CellResult:
         fields = {k: doc.get(k) for k in ("duration", "consumption", "final_state_error",
                                            "iterations", "solve_time")}
         return cls(cell=cell, status=str(doc["status"]), solver_status=str(doc.get("solver_status", "")),
-                   message=str(doc.get("message", "")), fingerprint=str(doc.get("fingerprint", "")), **fields)
+                   message=str(doc.get("message", "")), fingerprint=str(doc.get("fingerprint", "")),
+                   starts=str(doc.get("starts") or ""), knots_sha256=str(doc.get("knots_sha256") or ""),
+                   **fields)
 
 
 def parse_failure_sets(spec: str, params: VehicleParams | None = None) -> list[tuple[int, ...]]:
     """Failure sets from ``"none;singles;pairs;2,3"`` (';'-separated, order kept, duplicates dropped).
 
     ``none`` is the fully actuated vehicle, ``singles`` all eight single failures, ``pairs`` all 28
-    pairs (uncontrollable ones become ``uncontrollable`` cells), anything else one explicit set.
+    pairs, ``all-tables`` the rows of the paper's Tables III/IV (:data:`TABLE_SETS`), anything else
+    one explicit set.
     """
     sets: list[tuple[int, ...]] = []
     for token in (t.strip() for t in spec.split(";")):
@@ -145,12 +170,14 @@ def parse_failure_sets(spec: str, params: VehicleParams | None = None) -> list[t
             new = [(i,) for i in range(1, N_THRUSTERS + 1)]
         elif token == "pairs":
             new = list(itertools.combinations(range(1, N_THRUSTERS + 1), 2))
+        elif token == "all-tables":
+            new = list(TABLE_SETS)
         else:
             try:
                 numbers = sorted({int(t) for t in token.replace(" ", "").split(",")})
             except ValueError as exc:
                 raise SweepError(
-                    f"--failed-sets: '{token}' is not none/singles/pairs or a list like 2,3"
+                    f"--failed-sets: '{token}' is not none/singles/pairs/all-tables or a list like 2,3"
                 ) from exc
             if any(not 1 <= n <= N_THRUSTERS for n in numbers):
                 raise SweepError(f"--failed-sets: '{token}' names a thruster outside 1..{N_THRUSTERS}")
@@ -201,9 +228,6 @@ def run_cell(cell: Cell, config: SweepConfig) -> CellResult:
         from odin_fc.model.params import load_params
 
         params = load_params(config.params_path)
-        check = controllability(params, cell.failed)
-        if not check.controllable:
-            return CellResult(cell, UNCONTROLLABLE, message=check.reason(), fingerprint=fp)
         planner = importlib.import_module(config.planner)
         request = planner.PlanRequest(
             criterion=cell.criterion, x0=np.array(config.x0), xT=np.array(config.xT),
@@ -228,10 +252,27 @@ def run_cell(cell: Cell, config: SweepConfig) -> CellResult:
         return CellResult(cell, OK, duration=duration, consumption=consumption,
                           final_state_error=_number(result.final_state_error),
                           iterations=int(result.iterations), solve_time=float(result.solve_time),
-                          solver_status=str(result.status), fingerprint=fp)
+                          solver_status=str(result.status), fingerprint=fp, starts=_starts(result),
+                          knots_sha256=knots_hash(result.knot_times, result.knot_thrusts))
     except Exception as exc:  # a worker must report, not die: the sweep goes on
         tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
         return CellResult(cell, ERROR, message=tb, fingerprint=fp)
+
+
+def _starts(result: Any) -> str:
+    """"agreeing/converged/starts" of the multi-start that chose the plan (the last one reported)."""
+    summaries = [s for s in getattr(result, "stages", []) if s.get("stage") == "multistart"]
+    if not summaries:
+        return ""
+    last = summaries[-1]
+    return f"{last['agreeing']}/{last['converged']}/{last['starts']}"
+
+
+def knots_hash(knot_times: Any, knot_thrusts: Any) -> str:
+    """SHA-256 (hex, 16 digits) of a plan's knots as float64 bytes: equal only if bit-identical."""
+    h = hashlib.sha256(np.ascontiguousarray(knot_times, dtype=float).tobytes())
+    h.update(np.ascontiguousarray(knot_thrusts, dtype=float).tobytes())
+    return h.hexdigest()[:16]
 
 
 # --- the journal (resumption) -------------------------------------------------------------------
@@ -433,6 +474,24 @@ def rich_table(results: Sequence[CellResult], title: str = "Sweep") -> Table:
     return table
 
 
+def markdown_table(results: Sequence[CellResult]) -> str:
+    """One row per cell: ours beside the paper's value (where odin-model.md gives one), starts, wall."""
+    lines = ["| failed | criterion | ours | paper | ours − paper | starts agreeing/converged/run | "
+             "final error | wall [s] | knots sha256 |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        paper = PAPER_VALUES.get((r.cell.failed, r.cell.criterion, r.cell.c_t))
+        ours = cell_text(r)
+        value = _number(ours) if _is_number(ours) else None
+        diff = f"{100 * (value - paper) / paper:+.2f} %" if value is not None and paper else ""
+        crit = r.cell.criterion + ("" if r.cell.c_t is None else f" cT {r.cell.c_t:g}")
+        err = "" if r.final_state_error is None else f"{r.final_state_error:.1e}"
+        wall = "" if r.solve_time is None else f"{r.solve_time:.1f}"
+        lines.append(f"| {','.join(map(str, r.cell.failed)) or 'none'} | {crit} | {ours} | "
+                     f"{'' if paper is None else f'{paper:.4f}'} | {diff} | {r.starts} | {err} | {wall} | "
+                     f"{r.knots_sha256} |")
+    return "\n".join(lines) + "\n"
+
+
 def _is_number(text: str) -> bool:
     try:
         float(text)
@@ -442,9 +501,11 @@ def _is_number(text: str) -> bool:
 
 
 def write_outputs(results: Sequence[CellResult], config: SweepConfig, out_dir: Path) -> tuple[Path, Path]:
-    """Write ``sweep.csv`` (one row per cell) and ``sweep.json`` (settings, cells, wide table)."""
+    """Write ``sweep.csv`` (one row per cell), ``sweep.md`` (:func:`markdown_table`) and
+    ``sweep.json`` (settings, cells, wide table)."""
     csv_path, json_path = out_dir / "sweep.csv", out_dir / "sweep.json"
     atomic_write_text(csv_path, results_csv(results))
+    atomic_write_text(out_dir / "sweep.md", markdown_table(results))
     header, rows = wide_table(results)
     doc = {
         "format": SWEEP_FORMAT,

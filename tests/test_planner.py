@@ -27,8 +27,7 @@ def _req(**kw):
         ({"x0": np.zeros(11)}, "x0 must be 12"),
         ({"xT": np.full(12, np.nan)}, "xT must be 12 finite"),
         ({"failed": (9,)}, "thruster numbers must be 1..8"),
-        ({"failed": (1, 3)}, "not controllable"),
-        ({"failed": (2, 4)}, "not controllable"),
+        ({"failed": tuple(range(1, 9))}, "unreachable: .* no force or moment"),
         ({"criterion": "min-consumption"}, "needs c_t"),
         ({"criterion": "min-consumption", "c_t": 0.9}, "below 1"),
         ({"criterion": "stpp-min-consumption", "c_t": 0.5}, "below 1"),
@@ -44,10 +43,35 @@ def test_bad_requests_raise_planning_error_saying_why(kwargs, match):
         solve(_req(**kwargs))
 
 
-def test_uncontrollable_message_names_the_failed_thrusters():
+def test_unreachable_message_names_the_failed_thrusters_and_the_certificate():
     with pytest.raises(PlanningError) as info:
-        solve(_req(failed=(1, 3)))
-    assert "[1, 3]" in str(info.value) and "unreachable" in str(info.value)
+        solve(_req(criterion="min-consumption", c_t=2.0, failed=tuple(range(1, 9))))
+    text = str(info.value)
+    assert "[1, 2, 3, 4, 5, 6, 7, 8]" in text and "unreachable" in text and "LP" in text
+
+
+def test_the_section_2_5_test_refuses_nothing():
+    # {1,3} fails the §2.5 pure-direction test, yet no certificate says the target is unreachable:
+    # validation passes and the request goes to the solver (which is what decides).
+    from ground_station.planner import validate
+    from odin_fc.model import controllability
+
+    assert not controllability(P, (1, 3)).controllable
+    for failed in [(1, 3), (2, 4), (1, 2, 6), (2, 5, 6), (4, 5, 8), (6, 7, 8), (1, 2, 3, 4, 5, 6, 7)]:
+        assert validate(_req(failed=failed), P)[2] == failed
+
+
+def test_the_unforced_motion_certificate_does_not_refuse_a_target_on_it():
+    # All thrusters failed, but the target is where the unforced motion goes: no certificate.
+    from ground_station.planner.api import unreachable
+
+    model = VehicleModel(P)
+    x = np.zeros(12)
+    for _ in range(100):
+        x = model.rk4_step(x, np.zeros(8), 0.05)
+    assert unreachable(P, np.zeros(12), x, tuple(range(1, 9)), 5.0) is None
+    assert unreachable(P, np.zeros(12), XT, tuple(range(1, 9)), 5.0) is not None
+    assert unreachable(P, np.zeros(12), XT, (1, 2, 3, 4, 5, 6, 7), None) is None  # thruster 8 is left
 
 
 def _check_plan(res, x0, failed=()):

@@ -24,7 +24,9 @@ from ground_station.planner_io import (
     ResultNotUsableError,
     parse_numbers,
     parse_thrusters,
+    plan_command,
     plan_from_result,
+    recorded_note,
     target_state,
 )
 from ground_station.progress import SolveProgress, knots_table, plan_table, result_table
@@ -256,6 +258,9 @@ def run_solve(args: argparse.Namespace) -> int:
         err.print(f"[bold red]solver error:[/] {exc}\nno plan written")
         return EXIT_SOLVER_FAILED
     out.print(result_table(result, title="Solve summary"))
+    # the plan records the command that makes it again (the planner is deterministic)
+    params_path = None if args.params is None else str(args.params)
+    args.note = recorded_note(args.note, plan_command(request, params_path))
     if not result.success:
         err.print(f"[bold red]solver failed:[/] status {result.status!r}; no plan written to {path}")
         if args.keep_failed:

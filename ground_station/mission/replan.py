@@ -11,8 +11,10 @@ Replanners (one interface, :class:`Replanner`):
 
 - ``stpp`` (:class:`StppReplanner`, default): the STPP planner (``ground_station.planner``),
   minimum time with p switchings from that state, the failed thrusters at zero, on the RK4
-  multiple-shooting grid with a wall-time budget (1–4 s a replan on the development machine;
-  the paper's collocation grid takes 3–6 s with outliers of minutes);
+  multiple-shooting grid with budgets in counts, never in wall time (so the same state gives the
+  same plan on any machine load): at most ``n_starts`` seeded starts of at most
+  ``start_iterations`` IPOPT iterations each, stopping once ``enough_converged`` have converged
+  (1–4 s a replan on the development machine; the collocation grid takes 3–6 s with outliers);
 - ``rollout`` (:class:`RolloutReplanner`): a guidance law flown on the model
   (ground_station/mission/rollout.py), not optimal; kept as an alternative.
 """
@@ -124,8 +126,10 @@ class StppReplanner:
     name = "stpp"
     last_method = "stpp"
 
-    #: Wall seconds after which no new multi-start begins once one start has converged.
-    BUDGET = 2.0  # the issue's target is 5 s for replan + upload
+    #: IPOPT iterations one start may take: converged replan starts take 15–70 (bench_replan).
+    START_ITERATIONS = 100
+    #: The multi-start ends once this many starts have converged (the best of them is used).
+    ENOUGH_CONVERGED = 2
 
     def __init__(self, params: VehicleParams | None = None, p: int = 2, n_starts: int = 4) -> None:
         self.params = params or default_params()
@@ -150,7 +154,8 @@ class StppReplanner:
 
         request = PlanRequest(criterion="stpp-min-time", x0=np.asarray(x0, dtype=float),
                               xT=np.asarray(xT, dtype=float), failed=tuple(failed), p=self.p,
-                              transcription="shooting", n_starts=self.n_starts, budget=self.BUDGET)
+                              transcription="shooting", n_starts=self.n_starts,
+                              start_iterations=self.START_ITERATIONS, enough_converged=self.ENOUGH_CONVERGED)
         try:
             result = solve(request, self.params)
         except PlanningError as exc:

@@ -1,4 +1,9 @@
-"""``solve(request)``: validation, the infeasibility pre-checks, dispatch, verification."""
+"""``solve(request)``: validation, the unreachability certificate, dispatch, verification.
+
+A request is refused without solving only when it is certainly impossible (:func:`unreachable`);
+the §2.5 pure-direction test is a sufficient condition for holding any pose, not a necessary one
+for reaching a target, so it only explains a solve that failed (:func:`hint`).
+"""
 
 from __future__ import annotations
 
@@ -15,17 +20,66 @@ from ground_station.planner.transcription import PITCH_LIMIT
 from ground_station.planner.types import CRITERIA, TRANSCRIPTIONS, PlanRequest, PlanResult
 from odin_fc.model import (
     N_STATES,
+    N_THRUSTERS,
     VehicleModel,
     VehicleParams,
     controllability,
     default_params,
     thrust_bounds,
 )
-from odin_fc.model.thrusters import check_thruster_numbers
+from odin_fc.model.thrusters import check_thruster_numbers, wrench_reach
 
 #: Largest re-simulated final-state error (Euclidean norm over the 12 components) of a plan
 #: reported as a success.
 FEASIBILITY_TOL = 0.1
+#: Longest horizon of a minimum-time request (s), for the unforced-motion certificate.
+HORIZON = 600.0
+#: Step (s) of the unforced-motion simulation of :func:`unreachable`.
+_CERT_DT = 0.05
+
+
+def unreachable(params: VehicleParams, x0: np.ndarray, xT: np.ndarray, failed: tuple[int, ...],
+                duration: float | None) -> str | None:
+    """A certificate that no admissible thrust history reaches χT, or None (then: solve).
+
+    The certificate: an LP per wrench axis (:func:`wrench_reach`) shows that the survivors give
+    no force or moment at all, so the only motion is the unforced one from χ0; simulated (RK4),
+    it passes no closer to χT than the planner's own success tolerance (at T for a fixed-T
+    request, over the whole horizon for minimum time). Anything else may be reachable: the
+    planner solves it and says why when it fails.
+    """
+    reach = wrench_reach(params, failed)
+    if np.any(reach > 1e-9):
+        return None
+    model = VehicleModel(params)
+    horizon = duration if duration is not None else HORIZON
+    steps = int(np.ceil(horizon / _CERT_DT))
+    x, gap, zero = np.array(x0, float), float(np.linalg.norm(x0 - xT)), np.zeros(N_THRUSTERS)
+    for _ in range(steps):
+        x = model.rk4_step(x, zero, horizon / steps)
+        gap = min(gap, float(np.linalg.norm(x - xT))) if duration is None else float(np.linalg.norm(x - xT))
+    # between two samples the state moves by at most |ẋ|·dt: keep that much margin
+    margin = float(np.linalg.norm(model.derivative(x, zero))) * horizon / steps
+    if gap <= FEASIBILITY_TOL + margin:
+        return None
+    when = f"at T = {horizon:.3f} s" if duration is not None else f"within {horizon:g} s"
+    return (f"target unreachable: with thrusters {list(failed)} failed the survivors give no force or "
+            f"moment (LP: largest wrench component 0 N), and the unforced motion from χ0 passes "
+            f"{gap:.3g} from χT {when} (tolerance {FEASIBILITY_TOL})")
+
+
+def hint(params: VehicleParams, failed: tuple[int, ...]) -> str:
+    """Why a solve with ``failed`` may be hard: what the §2.5 test says (not a refusal)."""
+    if not failed:
+        return ""
+    ctrl = controllability(params, failed)
+    missing = ctrl.missing_directions()
+    parts = [f"§2.5 hint for thrusters {list(failed)} failed: "
+             + ("the survivors can hold depth and attitude level" if ctrl.can_hold else
+                f"the survivors cannot hold level against the buoyancy offset ({ctrl.hold:.0%} of it)")]
+    if missing:
+        parts.append(f"no pure {', '.join(missing)} while holding (the plan must turn or combine motions)")
+    return "; ".join(parts)
 
 
 def _vector(value, name: str) -> np.ndarray:
@@ -65,8 +119,10 @@ def validate(request: PlanRequest, params: VehicleParams) -> tuple[np.ndarray, n
         if request.n_starts is not None and (not isinstance(request.n_starts, int | np.integer)
                                              or request.n_starts < 1):
             raise PlanningError(f"n_starts must be an integer ≥ 1, got {request.n_starts!r}")
-        if request.budget is not None and not (np.isfinite(request.budget) and request.budget > 0):
-            raise PlanningError(f"budget must be a positive number of seconds, got {request.budget!r}")
+        for name in ("start_iterations", "enough_converged"):
+            value = getattr(request, name)
+            if value is not None and (not isinstance(value, int | np.integer) or value < 1):
+                raise PlanningError(f"{name} must be an integer ≥ 1, got {value!r}")
     elif request.transcription != "collocation":
         raise PlanningError(f"transcription {request.transcription!r} exists only for the STPP criteria")
     if request.criterion.endswith("min-consumption"):
@@ -82,10 +138,12 @@ def validate(request: PlanRequest, params: VehicleParams) -> tuple[np.ndarray, n
                 raise PlanningError(
                     f"T = {request.c_t * params.tmin_reference:.3f} s leaves no time for the arcs: "
                     f"{request.p} junctions of {junction} s already take {request.p * junction:.3f} s")
-    ctrl = controllability(params, failed)
-    if not ctrl.controllable:
-        raise PlanningError(f"target unreachable: {ctrl.reason()} (§2.5 test; margins in N: "
-                            + ", ".join(f"{k} {v:.2f}" for k, v in ctrl.margins.items()) + ")")
+    duration = None
+    if request.criterion.endswith("min-consumption"):
+        duration = float(request.c_t) * params.tmin_reference  # type: ignore[arg-type]
+    reason = unreachable(params, x0, xT, failed, duration)
+    if reason is not None:
+        raise PlanningError(reason)
     return x0, xT, failed
 
 
@@ -103,10 +161,14 @@ def solve(request: PlanRequest, params: VehicleParams | None = None,
     lo, hi = thrust_bounds(params, failed)
     t0 = time.perf_counter()
     stages: list[dict] = []
-    if request.criterion.startswith("stpp"):
-        plan = stpp_mod.solve_request(params, request, x0, xT, lo, hi, progress, stages)
-    else:
-        plan = _full(params, request, x0, xT, lo, hi, progress, stages)
+    try:
+        if request.criterion.startswith("stpp"):
+            plan = stpp_mod.solve_request(params, request, x0, xT, lo, hi, progress, stages)
+        else:
+            plan = _full(params, request, x0, xT, lo, hi, progress, stages)
+    except PlanningError as exc:
+        why = hint(params, failed)
+        raise PlanningError(f"{exc}; {why}" if why else str(exc)) from None
     model = VehicleModel(params)
     final = verify.resimulate(model, x0, plan["knot_times"], plan["knot_thrusts"])
     err = float(np.linalg.norm(final - xT))
@@ -114,6 +176,8 @@ def solve(request: PlanRequest, params: VehicleParams | None = None,
     if success and err > FEASIBILITY_TOL:
         success = False
         status = f"{status}; re-simulated final-state error {err:.3g} exceeds {FEASIBILITY_TOL}"
+    if not success and failed:
+        status = f"{status}; {hint(params, failed)}"
     stages.append({"stage": "verify", "final_state_error": err, "fine_dt": verify.FINE_DT})
     return PlanResult(
         request=request, success=success, status=status,

@@ -1,10 +1,18 @@
 """Min-time and min-consumption on the full problem: multi-start on a coarse grid, then refine.
 
 Strategy (the same for every case; nothing here depends on the boundary states or failures):
-1. ``COARSE_N`` intervals, ``N_STARTS`` starts from :func:`initial_guess.starts` (smooth path
-   guesses with pose excursions, thrust from inverse dynamics). Cheap: ~0.5 s each.
-2. The best converged coarse solution is carried to the requested N (for min consumption via
-   ``MID_N``), each a warm-started solve (states, thrust and multipliers interpolated).
+1. ``COARSE_N`` intervals, ``N_STARTS`` seeded starts from :func:`initial_guess.starts` (smooth
+   path guesses with pose excursions, thrust from inverse dynamics). Cheap: ~0.5 s each.
+2. With failed thrusters, one more candidate by homotopy: the fully actuated problem from the
+   plain start, then the failed thrusters' bounds shrunk to zero over :data:`HOMOTOPY` warm-started
+   solves (the survivors learn to do the failed ones' work gradually; this finds optima that no
+   cold start from a path guess reaches, and it needs no per-case setting).
+3. The best converged coarse candidate (:func:`multistart.choose`: ties to the lower index) is
+   carried to the requested N (for min consumption via ``MID_N``), each a warm-started solve
+   (states, thrust and multipliers interpolated).
+
+Every budget is an iteration count; the result does not depend on the machine's load or on the
+number of worker processes (outcomes are kept in start order).
 """
 
 from __future__ import annotations
@@ -17,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ground_station.planner import initial_guess as ig
+from ground_station.planner.multistart import choose
 from ground_station.planner.solver import COARSE_MAX_ITER, Progress, SolveOutcome, Solver
 from ground_station.planner.transcription import Layout, bounds, full_problem
 from odin_fc.model import VehicleModel, VehicleParams
@@ -25,6 +34,8 @@ COARSE_N = 40
 MID_N = 200
 N_STARTS = 8
 T_RANGE = (0.5, 600.0)
+#: Scale of the failed thrusters' bounds along the homotopy (1 = fully actuated, then down to 0).
+HOMOTOPY = (0.5, 0.25, 0.1, 0.0)
 
 
 @dataclass
@@ -50,10 +61,21 @@ class FullPlanner:
         self.criterion, self.fixed_T = criterion, duration
         self.progress, self.stages = progress, stages
 
-    def _bounds(self, lay: Layout) -> tuple[np.ndarray, np.ndarray]:
+    def _bounds(self, lay: Layout, scale: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Variable bounds; ``scale`` gives the failed thrusters ``scale`` × their healthy range."""
         n = lay.n
         h_range = (self.fixed_T / n,) * 2 if self.fixed_T else (T_RANGE[0] / n, T_RANGE[1] / n)
-        return bounds(lay, self.x0, self.xT, self.lo, self.hi, h_range)
+        lo, hi = self.lo, self.hi
+        if scale is not None:
+            failed = self.failed_mask()
+            lo = np.where(failed, scale * np.asarray(self.params.thrust_min, float), lo)
+            hi = np.where(failed, scale * np.asarray(self.params.thrust_max, float), hi)
+        return bounds(lay, self.x0, self.xT, lo, hi, h_range)
+
+    def failed_mask(self) -> np.ndarray:
+        """Thrusters whose bounds here are pinned to zero although the vehicle's are not."""
+        healthy = np.asarray(self.params.thrust_max, float) > np.asarray(self.params.thrust_min, float)
+        return healthy & (self.hi <= self.lo)
 
     def _record(self, stage: str, lay: Layout, out: SolveOutcome, extra: dict | None = None) -> None:
         entry = {"stage": stage, "n": lay.n, "status": out.status, "iterations": out.iterations,
@@ -63,20 +85,46 @@ class FullPlanner:
         self.stages.append(entry)
 
     def _start(self, solver: Solver, lay: Layout, n: int, i: int, n_starts: int,
-               lbw: np.ndarray, ubw: np.ndarray) -> SolveOutcome:
+               lbw: np.ndarray, ubw: np.ndarray, full_thrust: bool = False) -> SolveOutcome:
         start = ig.starts(n_starts)[i]
         t_guess = self.fixed_T or ig.estimate_duration(self.x0, self.xT)
         duration = self.fixed_T or t_guess * start.duration_factor
         states = ig.path_guess(self.x0, self.xT, duration, n, start)
-        thrust = ig.inverse_dynamics_thrust(self.model, states, duration, self.lo, self.hi)
+        lo, hi = (self.params.thrust_min, self.params.thrust_max) if full_thrust else (self.lo, self.hi)
+        thrust = ig.inverse_dynamics_thrust(self.model, states, duration, np.asarray(lo, float),
+                                            np.asarray(hi, float))
         solver.set_stage(f"coarse start {i + 1}/{n_starts}")
         return solver.run(lay.pack(states, thrust, duration / n), lbw, ubw)
+
+    def homotopy(self, lay: Layout, nlp) -> SolveOutcome | None:
+        """The fully actuated plain start, then the failed thrusters' bounds shrunk to 0 (warm).
+
+        None when the vehicle has no failed thruster here (the regular starts cover that case).
+        """
+        if not np.any(self.failed_mask()):
+            return None
+        cold = Solver(nlp, f"coarse_{self.criterion}_{lay.n}", progress=self.progress,
+                      max_iter=COARSE_MAX_ITER)
+        lbw, ubw = self._bounds(lay, scale=1.0)
+        out = self._start(cold, lay, lay.n, 0, 1, lbw, ubw, full_thrust=True)
+        self._record("homotopy scale 1", lay, out)
+        warm = Solver(nlp, f"homotopy_{self.criterion}_{lay.n}", warm=True, progress=self.progress,
+                      max_iter=COARSE_MAX_ITER)
+        for scale in HOMOTOPY:
+            if not out.success:
+                return out
+            lbw, ubw = self._bounds(lay, scale=scale)
+            warm.set_stage(f"homotopy scale {scale:g}")
+            out = warm.run(out.w, lbw, ubw, lam_w0=out.lam_w, lam_g0=out.lam_g)
+            self._record(f"homotopy scale {scale:g}", lay, out)
+        return out
 
     def coarse(self, n: int = COARSE_N, n_starts: int = N_STARTS) -> Level | None:
         """Multi-start on a coarse grid; the best converged start, or None if none converged.
 
         The starts are independent, so they run in ``workers()`` forked processes when that is
-        safe; the result does not depend on it (best objective, ties to the lower start index).
+        safe; the result does not depend on it (outcomes in start order, then the homotopy
+        candidate; best objective, near-ties to the lower index).
         """
         lay, nlp = full_problem(self.params, n, self.criterion)
         lbw, ubw = self._bounds(lay)
@@ -99,13 +147,15 @@ class FullPlanner:
             solver = Solver(nlp, f"coarse_{self.criterion}_{n}", progress=self.progress,
                             max_iter=COARSE_MAX_ITER)
             outcomes = [self._start(solver, lay, n, i, n_starts, lbw, ubw) for i in range(n_starts)]
-        best: Level | None = None
         for i, out in enumerate(outcomes):
             self._record(f"coarse start {i + 1}/{n_starts}", lay, out,
                          {"compiled": nlp.compile_note, "workers": n_workers})
-            if out.success and (best is None or out.objective < best.outcome.objective):
-                best = Level(lay, out)
-        return best
+        chained = self.homotopy(lay, nlp)
+        if chained is not None:
+            outcomes.append(chained)
+        choice = choose(outcomes)
+        self.stages.append(choice.summary() | {"homotopy": chained is not None})
+        return None if choice.index is None else Level(lay, outcomes[choice.index])
 
     def refine(self, level: Level, n: int) -> Level:
         """Warm-started solve on ``n`` intervals from a solution on a coarser grid."""

@@ -115,14 +115,12 @@ class Solver:
 
     def __init__(self, nlp, name: str, warm: bool = False, progress: Progress | None = None,
                  stage: str = "", lbg: np.ndarray | None = None, ubg: np.ndarray | None = None,
-                 max_iter: int | None = None, max_wall_time: float | None = None) -> None:
+                 max_iter: int | None = None) -> None:
         opts = dict(BASE_OPTIONS)
         if warm:
             opts.update(WARM_OPTIONS)
         if max_iter is not None:
             opts["ipopt.max_iter"] = max_iter
-        if max_wall_time is not None:
-            opts["ipopt.max_wall_time"] = float(max_wall_time)
         self._callback = None
         if progress is not None:
             lbg_a = np.zeros(nlp.n_g) if lbg is None else lbg

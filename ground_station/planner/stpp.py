@@ -26,7 +26,6 @@ reported consumption is always the exact integral of the executed piecewise-line
 from __future__ import annotations
 
 import multiprocessing as mp
-import time
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -37,7 +36,8 @@ from ground_station.planner import initial_guess as ig
 from ground_station.planner import verify
 from ground_station.planner.blocknlp import BlockNLP
 from ground_station.planner.errors import PlanningError
-from ground_station.planner.full import workers
+from ground_station.planner.full import HOMOTOPY, workers
+from ground_station.planner.multistart import choose
 from ground_station.planner.solver import COARSE_MAX_ITER, Progress, SolveOutcome, Solver
 from ground_station.planner.transcription import PITCH_LIMIT, thrust_box, thrust_regularisation
 from ground_station.planner.types import PlanRequest
@@ -288,46 +288,47 @@ def solve_request(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi,
 
     Shooting: the arcs' longest allowed duration comes from a duration estimate; as soon as a
     start converges with an arc at that bound (the estimate was short), the multi-start goes on
-    on a grid with room for 1.6× longer arcs, from that plan, in what is left of the budget.
+    on a grid with room for 1.6× longer arcs, from that plan. Every budget is a count (starts,
+    IPOPT iterations), never a wall time, so the plan does not depend on the machine's load.
     """
     n_starts = int(request.n_starts or N_STARTS)
     if request.transcription == "collocation":
         return plan(params, request, x0, xT, lo, hi, progress, stages, REFERENCE_GRID, n_starts,
-                    budget=request.budget)
+                    homotopy=True)
     p = int(request.p)
     junction = float(request.junction if request.junction is not None else params.junction_duration)
     if request.criterion == "stpp-min-time":
         longest = max(3.0, 0.8 * ig.estimate_duration(x0, xT) * 1.3)
     else:
         longest = max(3.0, float(request.c_t or 0.0) * params.tmin_reference - p * junction)
-    began = time.perf_counter()
     grid = replan_grid(longest, junction)
     out = plan(params, request, x0, xT, lo, hi, progress, stages, grid, n_starts, parallel=False,
-               budget=request.budget, stop_at_bound=True)
+               stop_at_bound=True)
     if not out["hit_bound"]:
         return out
     stages.append({"stage": "stpp regrid", "reason": f"an arc reached the grid's {grid.max_arc:.2f} s: "
                    "going on with room for 1.6× longer arcs, from that plan"})
-    left = None if request.budget is None else max(0.5, request.budget - (time.perf_counter() - began))
-    cap = None if request.budget is None else 3.0 * request.budget
     return plan(params, request, x0, xT, lo, hi, progress, stages, replan_grid(1.6 * longest, junction),
-                n_starts, parallel=False, budget=left, initial=out, start_cap=cap)
+                n_starts, parallel=False, initial=out)
 
 
 def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: Progress | None,
          stages: list[dict], grid: StppGrid = REFERENCE_GRID, n_starts: int = N_STARTS,
-         parallel: bool = True, budget: float | None = None, initial: dict | None = None,
-         stop_at_bound: bool = False, start_cap: float | None = None) -> dict:
+         parallel: bool = True, initial: dict | None = None, stop_at_bound: bool = False,
+         homotopy: bool = False) -> dict:
     """Solve an STPP request on ``grid``; returns the pieces of a PlanResult.
 
     ``n_starts`` starts (the plain path first, then perturbed ones), in worker processes when
-    ``parallel`` and more than one core is free, else one after the other in this process; then
-    ``budget`` (wall seconds) stops starting new ones once one has converged, or at
-    4 × ``budget`` without one; a start may take ``start_cap`` (default 3 × ``budget``): on a
-    loaded machine a start that would converge in 3 s must not be cut at 2.
+    ``parallel`` and more than one core is free, else one after the other in this process. Each
+    start may take ``request.start_iterations`` IPOPT iterations (default COARSE_MAX_ITER);
+    ``request.enough_converged`` ends the multi-start early once that many starts have converged.
+    Outcomes stay in start order and the choice is :func:`multistart.choose`, so the plan is the
+    same whatever the load or the number of workers.
     ``initial``, an earlier result of this function, replaces the first start's guess.
     ``stop_at_bound``: stop the (sequential) multi-start at the first converged start with an
     arc at the grid's longest; the result then says ``hit_bound``.
+    ``homotopy``: with failed thrusters, one more candidate: the fully actuated plain start, then
+    the failed thrusters' bounds shrunk to zero over ``full.HOMOTOPY`` warm-started solves.
     """
     p = int(request.p)
     junction = float(request.junction if request.junction is not None else params.junction_duration)
@@ -372,11 +373,12 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
         return solver.run(w0, lbw, ubw, lbg, ubg)
 
     name = f"stpp_{criterion}_{p}" + ("_shooting" if grid.shooting else "")
-    n_workers = min(workers(), n_starts) if parallel else 1
+    max_iter = int(request.start_iterations or COARSE_MAX_ITER)
+    n_workers = min(workers(), n_starts) if parallel and request.enough_converged is None else 1
     hit_bound = False
     if n_workers > 1:
         global _JOB
-        _JOB = (run_start, lambda: Solver(nlp, name, max_iter=COARSE_MAX_ITER))
+        _JOB = (run_start, lambda: Solver(nlp, name, max_iter=max_iter))
         with mp.get_context("fork").Pool(n_workers) as pool:
             outcomes = []
             for i, out in enumerate(pool.imap(_stpp_worker, range(n_starts))):
@@ -386,34 +388,55 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
                               "objective": out.objective, "inf_pr": 0.0, "status": out.status})
         _JOB = None
     else:
-        cap = start_cap if start_cap is not None else (None if budget is None else 3.0 * budget)
-        solver = Solver(nlp, name, progress=progress, max_iter=COARSE_MAX_ITER, lbg=lbg, ubg=ubg,
-                        max_wall_time=cap)
+        solver = Solver(nlp, name, progress=progress, max_iter=max_iter, lbg=lbg, ubg=ubg)
         outcomes = []
-        began = time.perf_counter()
         for i in range(n_starts):
-            # with a plan in hand, begin another start only if a typical one ends within budget
-            spent = time.perf_counter() - began
-            typical = float(np.mean([o.seconds for o in outcomes])) if outcomes else 0.0
-            solved = any(o.success for o in outcomes)
-            if budget is not None and ((solved and spent + typical > budget) or spent > 4.0 * budget):
-                stages.append({"stage": "stpp budget",
-                               "reason": f"{spent:.2f} s of the {budget:.2f} s budget gone after {i} starts"})
-                break
             outcomes.append(run_start(i, solver))
             # converged or not: an iterate pressed against the grid's longest arc says the grid
             # is too short for this manoeuvre (a failed start here is usually just that)
             if stop_at_bound and np.max(lay.unpack(outcomes[-1].w)[2]) >= 0.99 * grid.max_arc:
                 hit_bound = True
                 break
-    best = None
+            enough = request.enough_converged
+            if enough is not None and choose(outcomes).converged >= enough:
+                stages.append({"stage": "stpp early stop",
+                               "reason": f"{enough} starts converged after {i + 1} starts"})
+                break
     for i, out in enumerate(outcomes):
         stages.append({"stage": f"stpp start {i + 1}/{n_starts}", "status": out.status,
                        "iterations": out.iterations, "seconds": round(out.seconds, 3),
                        "objective": out.objective, "compiled": nlp.compile_note, "workers": n_workers,
                        "grid": f"{grid.method}: {grid.arc_nodes} nodes an arc × {grid.substeps} steps"})
-        if out.success and (best is None or out.objective < best.objective):
-            best = out
+    healthy = np.asarray(params.thrust_max, float) > np.asarray(params.thrust_min, float)
+    failed_mask = healthy & (hi <= lo)
+    if homotopy and np.any(failed_mask) and not hit_bound:
+        full_lo, full_hi = np.asarray(params.thrust_min, float), np.asarray(params.thrust_max, float)
+        lb_h, ub_h = lbw.copy(), ubw.copy()
+        lb_h[lay.level(jj)], ub_h[lay.level(jj)] = thrust_box(full_lo, full_hi, lay.split)
+        cold = Solver(nlp, name, progress=progress, max_iter=max_iter, lbg=lbg, ubg=ubg)
+        cold.set_stage("stpp homotopy scale 1")
+        w0 = _guess(lay, model, x0, xT, fixed_T or t_guess, junction, ig.starts(1)[0], full_lo, full_hi)
+        chained = cold.run(w0, lb_h, ub_h, lbg, ubg)
+        stages.append({"stage": "stpp homotopy scale 1", "status": chained.status,
+                       "iterations": chained.iterations, "seconds": round(chained.seconds, 3),
+                       "objective": chained.objective})
+        warm = Solver(nlp, name + "_homotopy", warm=True, progress=progress, max_iter=max_iter,
+                      lbg=lbg, ubg=ubg)
+        for scale in HOMOTOPY:
+            if not chained.success:
+                break
+            lb_h[lay.level(jj)], ub_h[lay.level(jj)] = thrust_box(np.where(failed_mask, scale * full_lo, lo),
+                                                                np.where(failed_mask, scale * full_hi, hi),
+                                                                lay.split)
+            warm.set_stage(f"stpp homotopy scale {scale:g}")
+            chained = warm.run(chained.w, lb_h, ub_h, lbg, ubg, lam_w0=chained.lam_w, lam_g0=chained.lam_g)
+            stages.append({"stage": f"stpp homotopy scale {scale:g}", "status": chained.status,
+                           "iterations": chained.iterations, "seconds": round(chained.seconds, 3),
+                           "objective": chained.objective})
+        outcomes.append(chained)
+    choice = choose(outcomes)
+    stages.append(choice.summary() | {"homotopy": homotopy and bool(np.any(failed_mask))})
+    best = None if choice.index is None else outcomes[choice.index]
     if best is None and hit_bound:
         # the caller regrids; hand it the last iterate to start from
         _, gamma, xi = lay.unpack(outcomes[-1].w)

@@ -26,7 +26,8 @@ class PlanRequest:
     junction: float | None = None
     transcription: str = "collocation"  # STPP only: one of TRANSCRIPTIONS
     n_starts: int | None = None  # STPP only: multi-start size (None: stpp.N_STARTS)
-    budget: float | None = None  # STPP only: wall seconds after which no new start begins once one converged
+    start_iterations: int | None = None  # STPP only: IPOPT iteration cap of one start (None: default)
+    enough_converged: int | None = None  # STPP only: end the multi-start once this many starts converged
 
 
 @dataclass

@@ -1,5 +1,14 @@
 """Thruster geometry helpers: bounds with failures, the hold wrench, and the §2.5 controllability test.
 
+The §2.5 test answers two different questions, kept apart here:
+
+- :func:`hold_capability`: can the survivors hold depth and attitude against the net buoyancy and
+  the CB moment (the wrench :func:`hold_wrench`)? A vehicle that cannot hold can only surface.
+- :func:`pure_directions` (the paper's test proper): which pure surge/sway/heave forces remain on
+  top of the hold wrench. A missing direction does *not* make a target unreachable (the vehicle can
+  turn, or combine motions); the planner uses it only as a hint. :func:`controllability` combines
+  both as the flight controller's hold-or-surface decision (unchanged: every direction required).
+
 Thrusters are numbered 1..8 in everything a person reads (CLI, plan files, reports, MAVLink
 instance numbers) and 0..7 in arrays.
 """
@@ -46,6 +55,67 @@ def hold_wrench(params: VehicleParams) -> FloatArray:
     return np.array([0.0, 0.0, -params.net_weight, b * ry, -b * rx, 0.0])
 
 
+def _box(params: VehicleParams, failed: Iterable[int]) -> list[tuple[float, float]]:
+    lo, hi = thrust_bounds(params, failed)
+    return [(float(lo[i]), float(hi[i])) for i in range(N_THRUSTERS)]
+
+
+def hold_capability(params: VehicleParams, failed: Iterable[int] = ()) -> float:
+    """Largest fraction s ≤ 1 of the hold wrench the survivors can give exactly (an LP).
+
+    1.0: they can hold depth and attitude level and still (the vehicle may hold in place);
+    below 1: they cannot, whatever they do (LP optimum). ``-inf`` if not even s = 0 is possible
+    (never: γ = 0 gives s = 0).
+    """
+    tcm = np.asarray(params.tcm)
+    hold = hold_wrench(params)
+    # variables [γ (8), s]; TCM·γ − s·hold = 0; maximise s
+    a_eq = np.hstack([tcm, -hold.reshape(6, 1)])
+    cost = np.zeros(N_THRUSTERS + 1)
+    cost[-1] = -1.0
+    res = linprog(cost, A_eq=a_eq, b_eq=np.zeros(6), bounds=[*_box(params, failed), (0.0, 1.0)],
+                  method="highs")
+    return max(0.0, float(-res.fun)) if res.status == 0 else float("-inf")
+
+
+def pure_directions(params: VehicleParams, failed: Iterable[int] = ()) -> dict[str, float]:
+    """The §2.5 margins: newtons of pure ±surge/±sway/±heave on top of the hold wrench (≤ 0: none).
+
+    For each direction d, the largest α such that an admissible γ gives TCM·γ = hold_wrench + α·d
+    with the other five wrench components those of the hold wrench (``-inf``: not even α = 0).
+    """
+    tcm = np.asarray(params.tcm)
+    hold = hold_wrench(params)
+    box = _box(params, failed)
+    margins: dict[str, float] = {}
+    for name, axis, sign in TRANSLATION_TESTS:
+        direction = np.zeros(6)
+        direction[axis] = sign
+        # variables [γ (8), α]; maximise α  <=> minimise −α
+        a_eq = np.hstack([tcm, -direction.reshape(6, 1)])
+        cost = np.zeros(N_THRUSTERS + 1)
+        cost[-1] = -1.0
+        res = linprog(cost, A_eq=a_eq, b_eq=hold, bounds=[*box, (None, 1e3)], method="highs")
+        margins[name] = float(-res.fun) if res.status == 0 else float("-inf")
+    return margins
+
+
+def wrench_reach(params: VehicleParams, failed: Iterable[int] = ()) -> np.ndarray:
+    """Largest |component| of the body wrench TCM·γ over admissible γ, per axis (6,), by LP.
+
+    All zeros is a certificate that the survivors produce no force or moment at all.
+    """
+    tcm = np.asarray(params.tcm)
+    box = _box(params, failed)
+    reach = np.zeros(6)
+    for axis in range(6):
+        for sign in (1.0, -1.0):
+            res = linprog(-sign * tcm[axis], bounds=box, method="highs")
+            if res.status == 0:
+                reach[axis] = max(reach[axis], float(-res.fun))
+    return reach
+
+
 @dataclass(frozen=True)
 class Controllability:
     """Result of the §2.5 test: the largest pure surge/sway/heave force on top of the hold wrench."""
@@ -53,6 +123,16 @@ class Controllability:
     failed: tuple[int, ...]
     margins: dict[str, float]  # newtons available in each test direction (<= 0: impossible)
     threshold: float
+    hold: float = 1.0  # :func:`hold_capability`: fraction of the hold wrench the survivors can give
+
+    @property
+    def can_hold(self) -> bool:
+        """True when the survivors can hold depth and attitude (the whole hold wrench)."""
+        return self.hold >= 1.0 - 1e-9
+
+    def missing_directions(self) -> list[str]:
+        """The pure directions (of ±surge, ±sway, ±heave) the survivors cannot give while holding."""
+        return [k for k, v in self.margins.items() if v <= self.threshold]
 
     @property
     def controllable(self) -> bool:
@@ -63,7 +143,7 @@ class Controllability:
         """A sentence a person can act on."""
         if self.controllable:
             return f"controllable with thrusters {list(self.failed) or 'none'} failed"
-        missing = [k for k, v in self.margins.items() if v <= self.threshold]
+        missing = self.missing_directions()
         return (
             f"not controllable with thrusters {list(self.failed)} failed: the surviving thrusters "
             f"cannot produce pure {', '.join(missing)} while holding the buoyancy offset"
@@ -73,25 +153,12 @@ class Controllability:
 def controllability(
     params: VehicleParams, failed: Iterable[int] = (), threshold: float = 1e-3
 ) -> Controllability:
-    """The paper's §2.5 argument as linear programs.
+    """The paper's §2.5 argument as linear programs: the flight controller's hold-or-surface test.
 
-    For each direction d of ±surge, ±sway, ±heave, find the largest α such that some admissible
-    thrust vector γ (failed thrusters at zero) gives TCM·γ = hold_wrench + α·d, with the other
-    five wrench components exactly those of the hold wrench.
+    ``controllable`` needs every pure direction of :func:`pure_directions` (a sufficient condition
+    for holding any pose and moving from it, not a necessary one for reaching a target: the
+    planner does not use it to refuse); ``can_hold`` is :func:`hold_capability` alone.
     """
     failed_t = check_thruster_numbers(failed)
-    lo, hi = thrust_bounds(params, failed_t)
-    hold = hold_wrench(params)
-    tcm = np.asarray(params.tcm)
-    margins: dict[str, float] = {}
-    for name, axis, sign in TRANSLATION_TESTS:
-        direction = np.zeros(6)
-        direction[axis] = sign
-        # variables [γ (8), α]; maximise α  <=> minimise −α
-        a_eq = np.hstack([tcm, -direction.reshape(6, 1)])
-        cost = np.zeros(N_THRUSTERS + 1)
-        cost[-1] = -1.0
-        bounds = [(lo[i], hi[i]) for i in range(N_THRUSTERS)] + [(None, 1e3)]
-        res = linprog(cost, A_eq=a_eq, b_eq=hold, bounds=bounds, method="highs")
-        margins[name] = float(-res.fun) if res.status == 0 else float("-inf")
-    return Controllability(failed=failed_t, margins=margins, threshold=threshold)
+    return Controllability(failed=failed_t, margins=pure_directions(params, failed_t), threshold=threshold,
+                           hold=hold_capability(params, failed_t))
