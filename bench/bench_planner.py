@@ -1,10 +1,18 @@
-"""Planner benchmark: solve time, IPOPT iterations and problem size.
+"""Planner benchmark: solve time, IPOPT iterations and problem size; NLP solvers side by side.
 
     python bench/bench_planner.py [--repeat 3] [--out bench/results/planner.json] [--cases a,b]
+    python bench/bench_planner.py --solvers ipopt,fatrop,sqp-hpipm --solver-grid 100
 
-Cases: min-time at N = 250, 500, 1000, 2000 (fully actuated, rest to (5, 4, 1)) and STPP_2
-min-consumption at c_T = 2. Reports medians over the repeats, the machine, the library
-versions and the load average (other processes on this 2-core machine skew timings).
+Cases: min-time at N = 250, 500, 1000, 2000 (fully actuated, rest to (5, 4, 1)), minimum
+consumption at c_T = 2, N = 1000, and STPP_2 min-consumption at c_T = 2. Reports medians (wall and
+CPU) over the repeats, the machine, the library versions and the load average (other processes on
+this 2-core machine skew wall timings; CPU seconds are steadier). ``ok`` means every run solved
+*and* the median wall time met the case's target (cases without a target: every run solved).
+
+``--solvers``: the same RK2 minimum-time transcription (states, thrust and step per interval, the
+step linked interval to interval, as ``ground_station/planner/transcription.py``), from the same
+initial guess, solved cold by IPOPT+MUMPS, fatrop (structure detected) and SQP with hpipm QPs; one
+line per solver with its ratio to IPOPT.
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -33,9 +42,11 @@ CASES = {
     "min-time-500": PlanRequest("min-time", np.zeros(12), XT, n_intervals=500),
     "min-time-1000": PlanRequest("min-time", np.zeros(12), XT, n_intervals=1000),
     "min-time-2000": PlanRequest("min-time", np.zeros(12), XT, n_intervals=2000),
+    "min-consumption-1000": PlanRequest("min-consumption", np.zeros(12), XT, c_t=2.0, n_intervals=1000),
     "stpp2-min-consumption": PlanRequest("stpp-min-consumption", np.zeros(12), XT, c_t=2.0, p=2),
 }
-TARGETS = {"min-time-1000": 10.0, "stpp2-min-consumption": 2.0}
+TARGETS = {"min-time-1000": 10.0, "min-consumption-1000": 20.0, "stpp2-min-consumption": 2.0}
+SOLVERS = ("ipopt", "fatrop", "sqp-hpipm")
 
 
 def machine() -> dict:
@@ -61,23 +72,112 @@ def run_case(name: str, request: PlanRequest, repeat: int) -> dict:
     runs = []
     for _ in range(repeat):
         load_before = os.getloadavg()
+        cpu0 = time.process_time()
         res = solve(request)
+        cpu = time.process_time() - cpu0  # this process only (the coarse multi-start workers add to it)
         coarse = sum(s.get("seconds", 0.0) for s in res.stages if "start" in s["stage"])
         refine = sum(s.get("seconds", 0.0) for s in res.stages if s["stage"].startswith("refine"))
         runs.append({
             "success": res.success, "status": res.status, "solve_time": res.solve_time,
             "iterations": res.iterations, "n_variables": res.n_variables, "duration": res.duration,
-            "consumption": res.consumption, "final_state_error": res.final_state_error,
+            "consumption": res.consumption, "final_state_error": res.final_state_error, "cpu_seconds": cpu,
             "coarse_seconds": coarse, "refine_seconds": refine,
             "refine_iterations": [s["iterations"] for s in res.stages if s["stage"].startswith("refine")],
             "load_before": load_before, "load_after": os.getloadavg(),
         })
     med = {k: statistics.median(r[k] for r in runs)
            for k in ("solve_time", "iterations", "duration", "consumption", "final_state_error",
-                     "coarse_seconds", "refine_seconds")}
+                     "coarse_seconds", "refine_seconds", "cpu_seconds")}
+    target = TARGETS.get(name)
+    solved = all(r["success"] for r in runs)
     return {"case": name, "criterion": request.criterion, "n_intervals": request.n_intervals,
-            "n_variables": runs[0]["n_variables"], "all_success": all(r["success"] for r in runs),
-            "median": med, "target_seconds": TARGETS.get(name), "runs": runs}
+            "n_variables": runs[0]["n_variables"], "all_success": solved,
+            "ok": solved and (target is None or med["solve_time"] <= target),
+            "median": med, "target_seconds": target, "runs": runs}
+
+
+def min_time_nlp(n: int) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The RK2 min-time transcription in plain SX (stage order x_k, h_k, γ_k) and its bounds/guess."""
+    from ground_station.planner import initial_guess as ig
+    from ground_station.planner.transcription import PITCH_LIMIT, REGULARISATION
+    from odin_fc.model import VehicleModel, default_params, dynamics_function
+
+    params = default_params()
+    f, model = dynamics_function(params), VehicleModel(params)
+    lo, hi = np.array(params.thrust_min, float), np.array(params.thrust_max, float)
+    t0 = ig.estimate_duration(np.zeros(12), XT)
+    states = ig.path_guess(np.zeros(12), XT, t0, n)
+    thrust = ig.inverse_dynamics_thrust(model, states, t0, lo, hi)
+    xs = [ca.SX.sym(f"x{k}", 12) for k in range(n + 1)]
+    hs = [ca.SX.sym(f"h{k}") for k in range(n + 1)]
+    us = [ca.SX.sym(f"u{k}", 8) for k in range(n)]
+    w: list[Any] = []
+    g: list[Any] = []
+    lbw: list[float] = []
+    ubw: list[float] = []
+    w0: list[float] = []
+    cost: Any = 0
+    for k in range(n + 1):
+        w += [xs[k], hs[k]]
+        if k in (0, n):
+            fixed = list(np.zeros(12) if k == 0 else XT)
+            lbw += fixed
+            ubw += fixed
+        else:
+            lbw += [-np.inf] * 4 + [-PITCH_LIMIT] + [-np.inf] * 7
+            ubw += [np.inf] * 4 + [PITCH_LIMIT] + [np.inf] * 7
+        lbw.append(0.5 / n)
+        ubw.append(600.0 / n)
+        w0 += [*states[k], t0 / n]
+        if k < n:
+            w.append(us[k])
+            lbw += list(lo)
+            ubw += list(hi)
+            w0 += list(thrust[k])
+            x, h, u = xs[k], hs[k], us[k]
+            g += [xs[k + 1] - (x + h * f(x + 0.5 * h * f(x, u), u)), hs[k + 1] - h]
+            cost += h + REGULARISATION * h * ca.sumsqr(u / 10.0)
+    nlp = {"x": ca.vertcat(*w), "f": cost, "g": ca.vertcat(*g)}
+    n_g = int(nlp["g"].shape[0])
+    return nlp, {"x0": w0, "lbx": lbw, "ubx": ubw, "lbg": [0.0] * n_g, "ubg": [0.0] * n_g}
+
+
+def compare_solvers(n: int, names: list[str]) -> list[dict[str, Any]]:
+    """Each NLP solver on the same transcription and guess: status, iterations, T, wall and CPU."""
+    nlp, args = min_time_nlp(n)
+    n_g = len(args["lbg"])
+    rows: list[dict[str, Any]] = []
+    opts: dict[str, Any]
+    for name in names:
+        if name == "ipopt":
+            opts = {"ipopt.linear_solver": "mumps", "ipopt.mu_strategy": "adaptive", "ipopt.tol": 1e-7,
+                    "ipopt.max_iter": 3000, "ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False}
+            solver = ca.nlpsol("cmp_ipopt", "ipopt", nlp, opts)
+        elif name == "fatrop":
+            opts = {"structure_detection": "auto", "equality": [True] * n_g, "expand": True,
+                    "print_time": False, "fatrop.print_level": 0, "fatrop.max_iter": 3000, "fatrop.tol": 1e-7}
+            solver = ca.nlpsol("cmp_fatrop", "fatrop", nlp, opts)
+        elif name == "sqp-hpipm":
+            qp = {"N": n, "nx": [13] * (n + 1), "nu": [8] * n + [0], "ng": [0] * (n + 1),
+                  "hpipm.iter_max": 200, "error_on_fail": False}
+            opts = {"qpsol": "hpipm", "qpsol_options": qp, "expand": True, "max_iter": 300,
+                    "convexify_strategy": "regularize", "convexify_margin": 1e-6, "print_time": False,
+                    "print_iteration": False, "print_header": False, "print_status": False}
+            solver = ca.nlpsol("cmp_sqp", "sqpmethod", nlp, opts)
+        else:
+            raise SystemExit(f"unknown solver {name!r}: one of {', '.join(SOLVERS)}")
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        res = solver(**args)
+        stats = solver.stats()
+        rows.append({"solver": name, "n_intervals": n, "success": bool(stats.get("success")),
+                     "status": str(stats.get("return_status")),
+                     "iterations": int(stats.get("iter_count", -1)),
+                     "T": float(res["f"]), "wall_s": time.perf_counter() - wall0,
+                     "cpu_s": time.process_time() - cpu0, "load": os.getloadavg()[0]})
+    base = next((r for r in rows if r["solver"] == "ipopt"), None)
+    for r in rows:
+        r["cpu_ratio_to_ipopt"] = None if base is None else r["cpu_s"] / base["cpu_s"]
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -85,7 +185,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--out", default="bench/results/planner.json")
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of " + ", ".join(CASES))
+    ap.add_argument("--solvers", default=None, help="compare NLP solvers instead: e.g. " + ",".join(SOLVERS))
+    ap.add_argument("--solver-grid", type=int, default=100, help="N of the solver comparison (default 100)")
     args = ap.parse_args(argv)
+    if args.solvers:
+        compared = compare_solvers(args.solver_grid, [s for s in args.solvers.split(",") if s])
+        print(f"{'solver':10} {'N':>5} {'status':28} {'iters':>6} {'T s':>9} {'wall s':>8} {'cpu s':>7} "
+              f"{'cpu/ipopt':>9} load")
+        for r in compared:
+            ratio = "-" if r["cpu_ratio_to_ipopt"] is None else f"{r['cpu_ratio_to_ipopt']:.2f}"
+            print(f"{r['solver']:10} {r['n_intervals']:5d} {r['status'][:28]:28} {r['iterations']:6d} "
+                  f"{r['T']:9.4f} {r['wall_s']:8.2f} {r['cpu_s']:7.2f} {ratio:>9} {r['load']:.1f}")
+        solvers_path = Path(args.out).with_name("planner-solvers.json")
+        solvers_path.parent.mkdir(parents=True, exist_ok=True)
+        solvers_path.write_text(json.dumps({"machine": machine(), "rows": compared}, indent=2))
+        print(f"wrote {solvers_path}")
+        return 0
     names = [c for c in args.cases.split(",") if c]
     unknown = [c for c in names if c not in CASES]
     if unknown:
@@ -96,16 +211,16 @@ def main(argv: list[str] | None = None) -> int:
     solve(PlanRequest("stpp-min-consumption", np.zeros(12), XT, c_t=2.0, p=2))
     warmup = time.perf_counter() - t0
     results = []
-    print(f"{'case':24} {'N':>5} {'vars':>7} {'median s':>9} {'iters':>6} {'T s':>8} {'C A·s':>8} "
-          f"{'err':>8} {'target':>7} ok")
+    print(f"{'case':24} {'N':>5} {'vars':>7} {'median s':>9} {'cpu s':>7} {'iters':>6} {'T s':>8} "
+          f"{'C A·s':>8} {'err':>8} {'target':>7} ok")
     for name in names:
         r = run_case(name, CASES[name], args.repeat)
         results.append(r)
         m = r["median"]
         tgt = r["target_seconds"]
         print(f"{name:24} {r['n_intervals']:5d} {r['n_variables']:7d} {m['solve_time']:9.2f} "
-              f"{m['iterations']:6.0f} {m['duration']:8.4f} {m['consumption']:8.2f} "
-              f"{m['final_state_error']:8.1e} {(f'{tgt:.0f} s') if tgt else '-':>7} {r['all_success']}",
+              f"{m['cpu_seconds']:7.2f} {m['iterations']:6.0f} {m['duration']:8.4f} {m['consumption']:8.2f} "
+              f"{m['final_state_error']:8.1e} {(f'{tgt:.0f} s') if tgt else '-':>7} {r['ok']}",
               flush=True)
     out = {"benchmark": "planner", "repeat": args.repeat, "machine": machine(), "warmup_seconds": warmup,
            "loadavg_end": os.getloadavg(), "results": results}

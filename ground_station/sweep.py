@@ -253,7 +253,7 @@ def run_cell(cell: Cell, config: SweepConfig) -> CellResult:
                           final_state_error=_number(result.final_state_error),
                           iterations=int(result.iterations), solve_time=float(result.solve_time),
                           solver_status=str(result.status), fingerprint=fp, starts=_starts(result),
-                          knots_sha256=knots_hash(result.knot_times, result.knot_thrusts))
+                          knots_sha256=_knots_of(result))
     except Exception as exc:  # a worker must report, not die: the sweep goes on
         tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
         return CellResult(cell, ERROR, message=tb, fingerprint=fp)
@@ -266,6 +266,12 @@ def _starts(result: Any) -> str:
         return ""
     last = summaries[-1]
     return f"{last['agreeing']}/{last['converged']}/{last['starts']}"
+
+
+def _knots_of(result: Any) -> str:
+    """:func:`knots_hash` of a result, or "" for a planner that returns no knots."""
+    times, thrusts = getattr(result, "knot_times", None), getattr(result, "knot_thrusts", None)
+    return "" if times is None or thrusts is None else knots_hash(times, thrusts)
 
 
 def knots_hash(knot_times: Any, knot_thrusts: Any) -> str:

@@ -116,7 +116,8 @@ def test_min_time_writes_a_valid_plan(fake, tmp_path, capsys):
     plan = load_plan(out)
     assert plan.criterion == "min-time" and plan.failed == (3,) and plan.c_t is None
     np.testing.assert_array_equal(plan.xT[:3], [5, 4, 1])
-    assert plan.solver.success and plan.solver.iterations == 57 and plan.note == "cli test"
+    assert plan.solver.success and plan.solver.iterations == 57
+    assert plan.note == "cli test; command: odin-gs plan min-time --failed 3 --grid 60"
     assert plan.predicted_times.shape == (61,)
     req = fake.requests[-1]
     assert req.n_intervals == 60 and req.failed == (3,)
@@ -304,10 +305,12 @@ def test_real_pool_stpp_coarse_grid_and_show(real, tmp_path, capsys):
     assert (tmp_path / "pool-thrusts.png").read_bytes().startswith(PNG_MAGIC)
 
 
-def test_real_uncontrollable_failure_set_is_exit_3(real, tmp_path, capsys):
-    # Thrusters 1 and 3 (two horizontal ones) fail the §2.5 test: the planner refuses at once.
+def test_real_unreachable_request_is_exit_3(real, tmp_path, capsys):
+    # Every thruster failed: an LP certificate (no force or moment at all) refuses it at once.
     out = tmp_path / "x.json"
-    assert main(["plan", "min-time", "--failed", "1,3", "--grid", "60", "--out", str(out), "--quiet"]) == 3
+    assert main(["plan", "min-time", "--failed", "1,2,3,4,5,6,7,8", "--grid", "60", "--out", str(out),
+                 "--quiet"]) == 3
     err = capsys.readouterr().err
-    assert "infeasible" in err and "not controllable" in err and "Traceback" not in err
+    assert "infeasible" in err and "unreachable" in err and "Traceback" not in err
     assert not out.exists()
+

@@ -28,13 +28,15 @@ from ground_station.sweep import (
     FAILED,
     INFEASIBLE,
     OK,
-    UNCONTROLLABLE,
+    PAPER_VALUES,
+    TABLE_SETS,
     Cell,
     CellResult,
     Journal,
     SweepError,
     build_cells,
     default_config,
+    markdown_table,
     parse_failure_sets,
     results_csv,
     run_cell,
@@ -80,6 +82,8 @@ def solve(request: PlanRequest, params: Any = None, progress: Any = None) -> Sim
         os._exit(17)  # the worker process dies: the sweep must lose nothing already finished
     if request.failed == (2,) and request.c_t == 2.5:
         raise RuntimeError("boom")  # a bug in the planner
+    if request.failed == (1, 3):
+        raise PlanningError("target unreachable: a certificate says so")  # the planner decides, not the sweep
     if request.failed == (1,) and request.criterion == "min-consumption" and request.c_t == 2.0:
         return SimpleNamespace(success=False, status="Maximum_Iterations_Exceeded", iterations=3000,
                                solve_time=9.0, duration=34.6, consumption=1.0, final_state_error=3.0)
@@ -152,8 +156,8 @@ def test_run_cell_statuses():
     assert failed.solver_status == "Maximum_Iterations_Exceeded"
     error = run_cell(Cell((2,), "min-consumption", 2.5), cfg)
     assert error.status == ERROR and "boom" in error.message and error.consumption is None
-    unc = run_cell(Cell((1, 3), "min-time"), cfg)  # two horizontal thrusters: §2.5 says no
-    assert unc.status == UNCONTROLLABLE and "not controllable" in unc.message
+    refused = run_cell(Cell((1, 3), "min-time"), cfg)  # the planner refuses it (the sweep asks it)
+    assert refused.status == INFEASIBLE and "unreachable" in refused.message
 
 
 # --- running, on each kind of executor ---------------------------------------------------------------
@@ -169,7 +173,7 @@ def check_outcome(results: list[CellResult]) -> None:
     assert by_key["failed=3|min-consumption|ct=1"].status == INFEASIBLE
     assert by_key["failed=1|min-consumption|ct=2"].status == FAILED
     assert by_key["failed=2|min-consumption|ct=2.5"].status == ERROR
-    assert by_key["failed=1,3|min-time|ct=-"].status == UNCONTROLLABLE
+    assert by_key["failed=1,3|min-time|ct=-"].status == INFEASIBLE
     assert by_key["failed=3|min-consumption|ct=2"].consumption == pytest.approx(160.0 + 10.0 + 0.06)
 
 
@@ -295,13 +299,25 @@ def test_outputs_never_show_a_number_for_a_failed_cell(tmp_path):
     row1 = dict(zip(header, table[1], strict=True))
     assert row1["failed"] == "1" and row1["C2 [A·s]"] == "failed"
     assert dict(zip(header, table[2], strict=True))["C2.5 [A·s]"] == "error"
-    assert table[4][1:] == ["uncontrollable"] * 4
+    assert table[4][1:] == ["infeasible"] * 4
     doc = json.loads(json_path.read_text())
     assert doc["format"] == "odin-sweep" and len(doc["cells"]) == len(CELLS)
     assert doc["config"]["fingerprint"] == config().fingerprint
     assert results_csv([]).strip() == ",".join(
         ["failed", "criterion", "c_t", "status", "duration", "consumption", "final_state_error", "iterations",
          "solve_time", "solver_status", "message"])
+
+
+def test_all_tables_sets_and_the_markdown_table_with_paper_values():
+    sets = parse_failure_sets("all-tables")
+    assert sets == list(TABLE_SETS) and sets[0] == () and (6, 7, 8) in sets and len(sets) == 16
+    results = [CellResult(Cell((), "min-time"), OK, duration=17.43, consumption=560.0, solve_time=3.0,
+                          starts="5/8/8"),
+               CellResult(Cell((7,), "min-time"), FAILED, solver_status="Maximum_Iterations_Exceeded")]
+    text = markdown_table(results)
+    paper = PAPER_VALUES[((), "min-time", None)]
+    assert f"| none | min-time | 17.4300 | {paper:.4f} | +0.70 % | 5/8/8 |" in text
+    assert "| 7 | min-time | failed |  |  |" in text  # no paper value invented, no number for a failure
 
 
 def test_cli_bad_input_exit_code_2(tmp_path, capsys):
@@ -318,10 +334,10 @@ def test_cli_bad_input_exit_code_2(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_real_planner_sweep_on_dask(tmp_path, monkeypatch, tmp_path_factory):
-    """Real cells on a Dask LocalCluster: an STPP solve, and a failure set the §2.5 test rules out."""
+    """Real cells on a Dask LocalCluster: an STPP solve, and a failure set the planner refuses."""
     distributed = pytest.importorskip("distributed")
     monkeypatch.setenv("ODIN_PLANNER_CACHE", str(tmp_path_factory.getbasetemp() / "planner-cache"))
-    cells = [*build_cells([()], ["stpp-min-consumption"], [2.0]), Cell((1, 3), "min-time")]
+    cells = [*build_cells([()], ["stpp-min-consumption"], [2.0]), Cell(tuple(range(1, 9)), "min-time")]
     cfg = default_config(P, grid=100)  # the real planner, ground_station.planner
     cluster = distributed.LocalCluster(host="127.0.0.1", protocol="tcp://", n_workers=1, processes=False,
                                        dashboard_address=None)
@@ -332,4 +348,4 @@ def test_real_planner_sweep_on_dask(tmp_path, monkeypatch, tmp_path_factory):
     # Fully actuated STPP_2 at cT = 2: 171.72 A·s re-computed, 173.88 in the paper (coarse grid: 5 %).
     assert stpp.consumption == pytest.approx(171.72, rel=0.05)
     assert stpp.duration == pytest.approx(2.0 * P.tmin_reference)
-    assert unc.status == UNCONTROLLABLE and unc.consumption is None
+    assert unc.status == INFEASIBLE and unc.consumption is None and "no force or moment" in unc.message
