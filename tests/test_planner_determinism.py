@@ -8,6 +8,8 @@ plans/ are re-planned by the command their ``note`` records and compared bit for
 from __future__ import annotations
 
 import shlex
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -47,13 +49,22 @@ def test_replanner_from_a_mid_mission_state_is_bit_identical():
     assert np.all(first.knot_thrusts[:, 5] == 0.0)
 
 
-def test_replanner_budget_is_counts_not_seconds():
-    # The request the replanner makes carries iteration and start counts, and no wall-time field.
-    fields = PlanRequest.__dataclass_fields__
-    assert "budget" not in fields
-    assert StppReplanner.START_ITERATIONS >= 1 and StppReplanner.ENOUGH_CONVERGED >= 1
+def test_replanner_gives_the_same_plan_on_a_loaded_machine():
+    # Two busy processes compete for the cores during the second replan: a wall-time budget would
+    # run fewer starts or cut one short; counts do not care.
+    x0, xT = replan_frame(_mid_mission_state(0.25), XT)
+    quiet = StppReplanner().make(x0, xT, (7,))
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        loaded = StppReplanner().make(x0, xT, (7,))
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+    assert _hash(quiet) == _hash(loaded)
 
 
+@pytest.mark.slow
 def test_full_problem_multistart_does_not_depend_on_the_number_of_workers(monkeypatch):
     # The coarse multi-start in 2 forked workers and in this process: the same plan bit for bit.
     request = PlanRequest(criterion="min-time", x0=np.zeros(12), xT=XT, failed=(3,), n_intervals=60)
