@@ -447,7 +447,7 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
         what = f"T = {fixed_T:.3f} s" if fixed_T else "any T"
         raise PlanningError(
             f"STPP_{p}: no plan with {p} switching times and {junction} s junctions reaches χT in {what} "
-            f"(none of {n_starts} starts converged; statuses: "
+            f"(none of {len(outcomes)} candidates converged; statuses: "
             + ", ".join(sorted({s['status'] for s in stages if 'status' in s})) + ")")
     states, gamma, xi = lay.unpack(best.w)
     # IPOPT may end a hair outside a bound (bound_relax_factor): an arc of −1e-8 s is an arc of 0 s
