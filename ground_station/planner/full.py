@@ -197,14 +197,7 @@ class FullPlanner:
             if mid.outcome.success:
                 level = mid
         if level.lay.n != n:
-            direct = level.lay.n == coarse_n
             level = self.refine(level, n)
-            # A direct jump from the coarse grid that fails (seen: min time {1,2,6} "infeasible"
-            # at N = 1000 from a converged N = 40 plan) gets one more try through MID_N.
-            if not level.outcome.success and direct and n > 1.5 * MID_N and coarse_n < MID_N:
-                mid = self.refine(best, MID_N)
-                if mid.outcome.success:
-                    level = self.refine(mid, n)
         return level
 
 
