@@ -238,7 +238,10 @@ def run_cell(cell: Cell, config: SweepConfig) -> CellResult:
         try:
             result = planner.solve(request, params=params, progress=None)
         except planner.PlanningError as exc:
-            return CellResult(cell, INFEASIBLE, message=str(exc), solve_time=time.monotonic() - started,
+            # no converged start is a failed search, not a proof of infeasibility
+            no_plan = getattr(planner, "NoConvergenceError", None)
+            status = FAILED if no_plan is not None and isinstance(exc, no_plan) else INFEASIBLE
+            return CellResult(cell, status, message=str(exc), solve_time=time.monotonic() - started,
                               fingerprint=fp)
         if not result.success:
             # A failed solve's numbers are meaningless: keep only how it failed.

@@ -56,6 +56,10 @@ class PlanningError(Exception):
     pass
 
 
+class NoConvergenceError(PlanningError):
+    pass
+
+
 @dataclass(frozen=True)
 class PlanRequest:
     criterion: str
@@ -82,6 +86,8 @@ def solve(request: PlanRequest, params: Any = None, progress: Any = None) -> Sim
         os._exit(17)  # the worker process dies: the sweep must lose nothing already finished
     if request.failed == (2,) and request.c_t == 2.5:
         raise RuntimeError("boom")  # a bug in the planner
+    if request.failed == (4,):
+        raise NoConvergenceError("none of the 8 coarse starts converged")  # a failed search
     if request.failed == (1, 3):
         raise PlanningError("target unreachable: a certificate says so")  # the planner decides, not the sweep
     if request.failed == (1,) and request.criterion == "min-consumption" and request.c_t == 2.0:
@@ -156,6 +162,8 @@ def test_run_cell_statuses():
     assert failed.solver_status == "Maximum_Iterations_Exceeded"
     error = run_cell(Cell((2,), "min-consumption", 2.5), cfg)
     assert error.status == ERROR and "boom" in error.message and error.consumption is None
+    no_plan = run_cell(Cell((4,), "min-time"), cfg)  # no converged start: failed, not infeasible
+    assert no_plan.status == FAILED and "none of" in no_plan.message
     refused = run_cell(Cell((1, 3), "min-time"), cfg)  # the planner refuses it (the sweep asks it)
     assert refused.status == INFEASIBLE and "unreachable" in refused.message
 

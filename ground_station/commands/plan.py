@@ -249,7 +249,9 @@ def run_solve(args: argparse.Namespace) -> int:
         with SolveProgress(title, console=err, enabled=not args.quiet) as progress:
             result = solve(request, params=params, progress=progress)
     except PlanningError as exc:
-        err.print(f"[bold red]infeasible:[/] {exc}\nno plan written")
+        # a failed search is not a proof of infeasibility: say which it is
+        label = "no plan found" if type(exc).__name__ == "NoConvergenceError" else "infeasible"
+        err.print(f"[bold red]{label}:[/] {exc}\nno plan written")
         return EXIT_SOLVER_FAILED
     except ValueError as exc:  # the planner rejects a malformed request
         err.print(f"[bold red]error:[/] {exc}")

@@ -5,7 +5,8 @@ parameterisation STPP_p (p switching times, linear junctions) for both. See docs
 """
 
 from ground_station.planner.api import FEASIBILITY_TOL, solve, validate
-from ground_station.planner.errors import PlanningError
+from ground_station.planner.errors import NoConvergenceError, PlanningError
 from ground_station.planner.types import CRITERIA, PlanRequest, PlanResult
 
-__all__ = ["CRITERIA", "FEASIBILITY_TOL", "PlanRequest", "PlanResult", "PlanningError", "solve", "validate"]
+__all__ = ["CRITERIA", "FEASIBILITY_TOL", "NoConvergenceError", "PlanRequest", "PlanResult", "PlanningError",
+           "solve", "validate"]

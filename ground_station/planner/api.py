@@ -14,7 +14,7 @@ import numpy as np
 from ground_station.planner import full as full_mod
 from ground_station.planner import stpp as stpp_mod
 from ground_station.planner import verify
-from ground_station.planner.errors import PlanningError
+from ground_station.planner.errors import NoConvergenceError, PlanningError
 from ground_station.planner.solver import Progress
 from ground_station.planner.transcription import PITCH_LIMIT
 from ground_station.planner.types import CRITERIA, TRANSCRIPTIONS, PlanRequest, PlanResult
@@ -168,7 +168,7 @@ def solve(request: PlanRequest, params: VehicleParams | None = None,
             plan = _full(params, request, x0, xT, lo, hi, progress, stages)
     except PlanningError as exc:
         why = hint(params, failed)
-        raise PlanningError(f"{exc}; {why}" if why else str(exc)) from None
+        raise type(exc)(f"{exc}; {why}" if why else str(exc)) from None
     model = VehicleModel(params)
     final = verify.resimulate(model, x0, plan["knot_times"], plan["knot_thrusts"])
     err = float(np.linalg.norm(final - xT))
@@ -196,7 +196,7 @@ def _full(params, request, x0, xT, lo, hi, progress, stages) -> dict:
         planner = full_mod.FullPlanner(params, x0, xT, lo, hi, "time", None, progress, stages)
         level = planner.solve(n)
         if level is None:
-            raise PlanningError(
+            raise NoConvergenceError(
                 f"min-time: none of the {full_mod.N_STARTS} coarse starts converged (statuses: "
                 + ", ".join(sorted({s['status'] for s in stages})) + "); the target may be unreachable")
     else:
@@ -210,7 +210,7 @@ def _full(params, request, x0, xT, lo, hi, progress, stages) -> dict:
                     f"T = {duration:.3f} s (c_t = {request.c_t}) is unreachable: the minimum time for "
                     f"this request is about {tmin:.3f} s (coarse estimate) with thrusters "
                     f"{list(request.failed) or 'none'} failed")
-            raise PlanningError(
+            raise NoConvergenceError(
                 f"min-consumption: none of the {full_mod.N_STARTS} coarse starts converged at "
                 f"T = {duration:.3f} s "
                 "(statuses: " + ", ".join(sorted({s['status'] for s in stages})) + ")")

@@ -6,3 +6,7 @@ class PlanningError(Exception):
 
     The message names what is wrong and why, in words an operator can act on.
     """
+
+
+class NoConvergenceError(PlanningError):
+    """No start of the multi-start converged: not a proof that the request is impossible."""

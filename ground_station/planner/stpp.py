@@ -35,7 +35,7 @@ import numpy as np
 from ground_station.planner import initial_guess as ig
 from ground_station.planner import verify
 from ground_station.planner.blocknlp import BlockNLP
-from ground_station.planner.errors import PlanningError
+from ground_station.planner.errors import NoConvergenceError, PlanningError
 from ground_station.planner.full import HOMOTOPY, workers
 from ground_station.planner.multistart import choose
 from ground_station.planner.solver import COARSE_MAX_ITER, Progress, SolveOutcome, Solver
@@ -445,7 +445,7 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
                 "states": lay.unpack(outcomes[-1].w)[0]}
     if best is None:
         what = f"T = {fixed_T:.3f} s" if fixed_T else "any T"
-        raise PlanningError(
+        raise NoConvergenceError(
             f"STPP_{p}: no plan with {p} switching times and {junction} s junctions reaches χT in {what} "
             f"(none of {len(outcomes)} candidates converged; statuses: "
             + ", ".join(sorted({s['status'] for s in stages if 'status' in s})) + ")")
