@@ -150,7 +150,9 @@ class LockstepClock:
                 if time.monotonic() > deadline:
                     raise ClockError(f"the simulator's clock on {self.sim.url} did not answer within "
                                      f"{timeout:g} s (is it started with --clock gated?)") from None
-        return self.advance(self.period)
+        # The first tick waits for the flight controller to start (a separate process may take
+        # long to import, e.g. in an emulated guest): as long as the caller allows for start-up.
+        return self._grant(self.period, False, max(timeout, self.answer_timeout))
 
     def advance(self, until: float, pause_on_mode_change: bool = False) -> ClockStop:
         """Let the vehicle run until vehicle time ``until`` (or a mode change); returns where it stopped."""
