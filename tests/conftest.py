@@ -13,3 +13,15 @@ def _planner_cache_outside_home(tmp_path_factory: pytest.TempPathFactory) -> Non
     # shared by the whole session (and the solver's worker processes) so each shape compiles once.
     os.environ.setdefault("ODIN_PLANNER_CACHE", str(tmp_path_factory.mktemp("planner-cache")))
     os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> object:
+    # Where SocketCAN is promised (python -m tests.vcan_vm sets ODIN_VCAN_REQUIRED=1: in the guest,
+    # or on a host with vcan0), a vcan test that skips has found no bus: that is a failure.
+    outcome = yield
+    report = outcome.get_result()
+    if (report.skipped and os.environ.get("ODIN_VCAN_REQUIRED") == "1"
+            and item.get_closest_marker("vcan") is not None and not hasattr(report, "wasxfail")):
+        report.outcome = "failed"
+        report.longrepr = f"vcan test skipped where SocketCAN is required: {report.longrepr}"
