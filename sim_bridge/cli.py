@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
@@ -98,6 +99,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve MAV_CMD_INJECT_FAILURE on this UDP address (e.g. 127.0.0.1:14560)")
     v.add_argument("--sync-timeout", type=_positive, default=10.0,
                    help="wall s to wait for the FC each tick before giving up (default 10)")
+    v.add_argument("--fc-start-timeout", type=_positive,
+                   default=float(os.environ.get("ODIN_FC_START_TIMEOUT", "30")),
+                   help="--fc process: wall s for the FC process to answer its first tick (default 30, "
+                        "or $ODIN_FC_START_TIMEOUT: an emulated guest takes minutes to import it)")
 
     s = sub.add_parser("can-server", help="host a CAN bus on 127.0.0.1 for separate processes")
     s.add_argument("--port", type=int, default=None, help="TCP port (default: a free one)")
@@ -121,7 +126,7 @@ def _vehicle(args: argparse.Namespace) -> int:
         )
         config = LaunchConfig(sim=sim, can=args.can, fc=args.fc, out=out, faults=args.fault,
                               mavlink=args.mavlink, plan=args.plan, state_dir=args.state_dir,
-                              fault_endpoint=args.fault_endpoint)
+                              fault_endpoint=args.fault_endpoint, fc_start_timeout=args.fc_start_timeout)
         vehicle = SitlVehicle(config)
     except (ValueError, BusSpecError, FaultError) as exc:
         print(f"odin-sim: {exc}", file=sys.stderr)
