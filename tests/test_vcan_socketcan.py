@@ -1,27 +1,34 @@
 """SocketCAN for real, on ``socketcan:vcan0`` (``vcan``-marked; CI runs them in a guest, tests/vcan_vm.py).
 
 - every DBC frame (commands, ESC status, sensors, lockstep) round trips through the kernel, decoded
-  alike by our codec and by cantools, and seen as sent by ``candump -L``.
+  alike by our codec, by cantools, and as seen by ``candump -L``;
+- the pool mission with the FC as its own process on vcan0 ends within the tolerances of the same
+  mission on ``virtual`` (tests/test_mission_run.py);
+- the frame rates of that mission, counted on vcan0, are the ones the bus load is computed from.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import random
 import signal
 import subprocess
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from odin_fc.protocol.can import decode, encode, load_database, open_bus
 from odin_fc.protocol.can.bus import socketcan_available
+from odin_fc.protocol.can.busload import bus_load
 
 pytestmark = pytest.mark.vcan
 
 REPO = Path(__file__).resolve().parents[1]
-DBC = REPO / "odin_fc" / "protocol" / "can" / "odin.dbc"
+POOL_PLAN = REPO / "plans" / "pool-stpp2-failed23-ct1.75.json"
 IFACE = "vcan0"
 SPEC = f"socketcan:{IFACE}"
 MARK_ID = 0x7FF  # not in the DBC: a marker frame that tells a capture is listening
@@ -137,3 +144,95 @@ def test_every_dbc_frame_round_trips_through_the_kernel(vcan0, tmp_path):
             b.shutdown()
     assert len(sent) == 12 * len(db.messages)
     assert dump.frames() == sent  # the kernel's own tool saw exactly these frames, in order
+
+
+GUEST_START_S = 900.0  # wall s for the vehicle and its FC process to come up (minutes in a TCG guest)
+
+
+def _fly(out: Path, home: Path) -> tuple[int, dict]:  # type: ignore[type-arg]
+    """Run the pool mission on vcan0 with the FC as its own process; returns (exit code, report).
+
+    In-process through MissionRunner (what ``odin-gs mission run`` calls) so that the start-up
+    timeouts can be given: in a software-emulated guest, importing the FC takes minutes."""
+    from ground_station.mission.runner import MissionOptions, MissionRunner
+    from odin_fc.plan import load_plan
+
+    options = MissionOptions(plan_path=POOL_PLAN, plan=load_plan(POOL_PLAN), out=out, can=SPEC,
+                             fc="process", end_hold=1.0, heartbeat_timeout=GUEST_START_S)
+    result: list[object] = []
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("ODIN_FC_START_TIMEOUT", str(GUEST_START_S))  # read by the vehicle process's CLI
+        mp.setenv("HOME", str(home))
+        mp.setenv("MPLBACKEND", "Agg")
+        flying = threading.Thread(target=lambda: result.append(MissionRunner(options).run()), daemon=True)
+        flying.start()
+        flying.join(1800)
+    assert result, "the mission did not end within 30 min"
+    outcome = result[0]
+    report_path = out / "report" / "report.json"
+    assert report_path.exists(), f"mission: {outcome}"
+    return outcome.exit_code, json.loads(report_path.read_text())  # type: ignore[attr-defined]
+
+
+def _assert_like_on_virtual(code: int, report: dict, out: Path) -> None:  # type: ignore[type-arg]
+    """The tolerances of the same mission on `virtual` (tests/test_mission_run.py)."""
+    assert code == 0, report.get("outcome")
+    assert report["outcome"].startswith("completed"), report["outcome"]
+    assert report["position_error_m"] < 0.10
+    assert report["attitude_error_deg"] < 2.0
+    assert report["consumption_actual_As"] == pytest.approx(report["consumption_planned_As"], rel=0.02)
+    summary = json.loads((out / "vehicle" / "summary.json").read_text())
+    assert summary["can"] == SPEC and summary["fc_mode"] == "process"
+
+
+@pytest.fixture(scope="module")
+def vcan_mission(vcan0, tmp_path_factory) -> Iterator[tuple[int, dict, Path, Candump]]:  # type: ignore[type-arg]
+    """The pool mission on vcan0 (FC process), with ``candump -L vcan0`` running throughout."""
+    base = tmp_path_factory.mktemp("vcan-mission")
+    out = base / "run"
+    start = time.monotonic()
+    with Candump(base / "candump.log") as dump:
+        code, report = _fly(out, base)
+    wall = time.monotonic() - start
+    print(f"\npool mission on {vcan0} (FC process): exit {code}, {wall:.1f} s wall, "
+          f"position error {report['position_error_m']:.4f} m, attitude error "
+          f"{report['attitude_error_deg']:.3f} deg, consumption {report['consumption_actual_As']:.2f} "
+          f"of {report['consumption_planned_As']:.2f} A·s planned")
+    yield code, report, out, dump
+
+
+def test_pool_mission_with_the_fc_process_on_vcan_ends_as_on_virtual(vcan_mission):
+    code, report, out, _ = vcan_mission
+    _assert_like_on_virtual(code, report, out)
+
+
+def _log_frames(path: Path) -> list[tuple[float, str, str]]:
+    """(time, ID, DATA) of every line of a candump -L log (ours adds T/R: ignored)."""
+    frames = []
+    for line in path.read_text().splitlines():
+        stamp, _, frame, *_ = line.split()
+        ident, _, data = frame.partition("#")
+        frames.append((float(stamp.strip("()")), ident, data))
+    return frames
+
+
+def test_bus_load_measured_on_vcan_is_the_computed_one(vcan_mission):
+    from test_can_busload import default_rates
+
+    _, _, out, _ = vcan_mission
+    frames = _log_frames(out / "vehicle" / "can.log")
+    t0, t1 = 1.0, frames[-1][0] - 1.0  # whole seconds away from the start and the end
+    counts: dict[str, int] = {}
+    for t, ident, _ in frames:
+        if t0 <= t < t1:
+            counts[ident] = counts.get(ident, 0) + 1
+    db = load_database()
+    measured = {db.get_message_by_frame_id(int(i, 16)).name: n / (t1 - t0) for i, n in counts.items()}
+    expected = default_rates(sitl=True)
+    assert set(measured) == set(expected)
+    for name, rate in expected.items():
+        assert measured[name] == pytest.approx(rate, rel=0.03), name
+    load = bus_load(measured)
+    print(f"\nmeasured on {IFACE}: {load.frames_per_s:.0f} frames per vehicle second, "
+          f"{100 * load.load:.1f} % of 1 Mbit/s ({100 * load.load_worst:.1f} % with worst-case stuffing)")
+    assert load.load == pytest.approx(bus_load(expected).load, rel=0.03)

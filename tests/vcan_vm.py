@@ -64,7 +64,7 @@ def pytest_command(python: str, extra: Sequence[str]) -> list[str]:
     # others, hypothesis and pytest-benchmark, cost minutes of imports in the guest)
     return [python, "-m", "pytest", "-p", "pytest_timeout", "-m", "vcan", "-v", "-p", "no:cacheprovider",
             "--durations=10",
-            "-rfEsxX", *vcan_test_files(), *extra]
+            "-rfEsxXP", *vcan_test_files(), *extra]
 
 
 def has_vcan_here() -> bool:
