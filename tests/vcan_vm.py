@@ -244,7 +244,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     where.add_argument("--direct", action="store_true", help="never boot a guest (fail without vcan0)")
     parser.add_argument("--memory", default="2G", help="guest memory (default 2G)")
     parser.add_argument("--cpus", type=int, default=2, help="guest CPUs (default 2)")
-    parser.add_argument("--timeout", type=float, default=1200.0, help="wall s for the whole guest run")
+    parser.add_argument("--timeout", type=float, default=2400.0,
+                        help="wall s for the whole guest run (default 2400)")
     parser.add_argument("pytest_args", nargs="*", help="extra pytest arguments (after --)")
     args = parser.parse_args(argv)
     # SIGTERM (a CI time limit) unwinds like Ctrl-C, so the guest is killed on the way out
