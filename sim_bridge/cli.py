@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
@@ -107,6 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--gate-timeout", type=_positive, default=600.0,
                    help="gated clock: wall s without a grant before the run gives up (default 600)")
     add_key_options(v)  # the FC finds the key in --state-dir (required with these options)
+    v.add_argument("--fc-start-timeout", type=_positive,
+                   default=float(os.environ.get("ODIN_FC_START_TIMEOUT", "30")),
+                   help="--fc process: wall s for the FC process to answer its first tick (default 30, "
+                        "or $ODIN_FC_START_TIMEOUT: an emulated guest takes minutes to import it)")
 
     s = sub.add_parser("can-server", help="host a CAN bus on 127.0.0.1 for separate processes")
     s.add_argument("--port", type=int, default=None, help="TCP port (default: a free one)")
@@ -135,7 +140,7 @@ def _vehicle(args: argparse.Namespace) -> int:
         config = LaunchConfig(sim=sim, can=args.can, fc=args.fc, out=out, faults=args.fault,
                               mavlink=args.mavlink, plan=args.plan, state_dir=args.state_dir,
                               fault_endpoint=args.fault_endpoint, clock=args.clock,
-                              gate_timeout=args.gate_timeout)
+                              gate_timeout=args.gate_timeout, fc_start_timeout=args.fc_start_timeout)
         vehicle = SitlVehicle(config)
     except (ValueError, BusSpecError, FaultError) as exc:
         print(f"odin-sim: {exc}", file=sys.stderr)
