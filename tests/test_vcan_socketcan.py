@@ -231,6 +231,9 @@ def test_bus_load_measured_on_vcan_is_the_computed_one(vcan_mission):
     expected = default_rates(sitl=True)
     assert set(measured) == set(expected)
     for name, rate in expected.items():
+        if name == "FC_STATUS":  # 1 Hz, plus one frame at each of the mission's few mode changes
+            assert rate * 0.97 <= measured[name] <= rate + 12 / (t1 - t0), measured[name]
+            continue
         assert measured[name] == pytest.approx(rate, rel=0.03), name
     load = bus_load(measured)
     print(f"\nmeasured on {IFACE}: {load.frames_per_s:.0f} frames per vehicle second, "
