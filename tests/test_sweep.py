@@ -246,9 +246,10 @@ def test_crash_loses_nothing_and_rerun_skips_done_cells(tmp_path, monkeypatch):
     calls = tmp_path / "calls.txt"
     monkeypatch.setenv("FAKE_PLANNER_CALLS", str(calls))
     out = tmp_path / "out"
-    args = ["sweep", "--planner", FAKE, "--failed-sets", "none;3;4", "--ct", "2", "--grid", "60",
+    args = ["sweep", "--planner", FAKE, "--failed-sets", "none;3;5", "--ct", "2", "--grid", "60",
             "--workers", "1", "--out-dir", str(out), "--quiet"]
-    monkeypatch.setenv("FAKE_PLANNER_DIE_ON", "4")  # the worker dies on the first cell of set 4
+    # The worker dies on the first cell of set 5 (the fake planner's set 4 is a failed search).
+    monkeypatch.setenv("FAKE_PLANNER_DIE_ON", "5")
     assert main(args) == 1  # lost cells are errors: rerun to retry
     journalled = Journal(out / "cells.jsonl").load(config(grid=60).fingerprint)
     assert set(journalled) == {"failed=none|min-time|ct=-", "failed=none|min-consumption|ct=2",
@@ -257,7 +258,7 @@ def test_crash_loses_nothing_and_rerun_skips_done_cells(tmp_path, monkeypatch):
     monkeypatch.delenv("FAKE_PLANNER_DIE_ON")
     assert main(args) == 0
     solved_again = calls.read_text().splitlines()[before:]
-    assert sorted(solved_again) == ["(4,)|min-consumption|2.0", "(4,)|min-time|None"]
+    assert sorted(solved_again) == ["(5,)|min-consumption|2.0", "(5,)|min-time|None"]
     rows = list(csv.DictReader(io.StringIO((out / "sweep.csv").read_text())))
     assert len(rows) == 6 and all(r["status"] == "ok" for r in rows)
 

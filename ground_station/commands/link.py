@@ -262,7 +262,7 @@ def run_param(args: argparse.Namespace) -> int:
         if args.action == "get":
             print(f"{args.name} {param_get(gc, args.name):g}")
             return 0
-        began = gc.clock.now()
+        began = gc.clock.stamp()
         now = param_set(gc, args.name, args.value)
         if now != float(args.value):
             reason = gc.last_text(began)

@@ -163,7 +163,7 @@ class GroundConnection:
             if len(str(msg.text)) >= 50:
                 self._chunks[ident] = text
                 return
-        self.texts.append((self.clock.now(), int(msg.severity), text))
+        self.texts.append((self.clock.stamp(), int(msg.severity), text))
 
     def wait(
         self,
@@ -200,7 +200,7 @@ class GroundConnection:
         return msg
 
     def last_text(self, since: float = -float("inf")) -> str:
-        """The most recent STATUSTEXT received at or after ``since`` (connection clock; "" if none)."""
+        """The most recent STATUSTEXT received at or after ``since`` (a ``clock.stamp()``; "" if none)."""
         for stamp, _sev, text in reversed(self.texts):
             if stamp >= since:
                 return text

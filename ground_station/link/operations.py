@@ -45,7 +45,7 @@ def command_long(
 ) -> CommandOutcome:
     """Send COMMAND_LONG (retransmitted with ``confirmation`` + 1) until its COMMAND_ACK arrives."""
     p = [float(x) for x in params] + [0.0] * (7 - len(params))
-    began = gc.clock.now()
+    began = gc.clock.stamp()
     for confirmation in range(max(attempts, 1)):
         gc.mav.command_long_send(gc.target_system, gc.target_component, command, confirmation, *p)
         ack = gc.wait("COMMAND_ACK", timeout, lambda m: m.command == command)

@@ -125,7 +125,7 @@ def upload_plan(
 def _upload_once(gc: GroundConnection, wire: WirePlan, progress: Callable[[int, int], bool] | None,
                  max_retries: int) -> int:
     d = gc.d
-    began = gc.clock.now()
+    began = gc.clock.stamp()
 
     def send_count() -> None:
         gc.mav.mission_count_send(gc.target_system, gc.target_component, wire.n_knots, PLAN_MISSION_TYPE)
