@@ -38,3 +38,24 @@ def non_negative_int(text: str) -> int:
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
     return value
+
+
+def positive_number(text: str) -> float:
+    """A finite number > 0 (a speed-up, a tolerance)."""
+    value = _number(text)
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
+def probability(text: str) -> float:
+    """A probability in [0, 1) (frame loss)."""
+    value = _number(text)
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be a probability in [0, 1), got {text!r}")
+    return value
+
+
+def seconds_or_measured(text: str) -> float | str:
+    """``measured``, or a finite number of seconds >= 0 (the modelled replan latency)."""
+    return text if text == "measured" else non_negative_seconds(text)

@@ -12,7 +12,13 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from ground_station.argtypes import non_negative_int, non_negative_seconds
+from ground_station.argtypes import (
+    non_negative_int,
+    non_negative_seconds,
+    positive_number,
+    probability,
+    seconds_or_measured,
+)
 from ground_station.mission.monitor import TelemetryMonitor, mode_name
 from ground_station.mission.replan import DEFAULT_REPLANNER, REPLANNERS
 from ground_station.mission.runner import EXIT_BAD_INPUT, MissionOptions, MissionRunner, default_run_folder
@@ -26,38 +32,6 @@ def _fault(text: str) -> FaultEvent:
         return parse_fault(text, default_anchor=Anchor.PLAYBACK)
     except FaultError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _latency(text: str) -> float | str:
-    if text == "measured":
-        return text
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds or 'measured', got {text!r}") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"must be >= 0 s, got {text!r}")
-    return value
-
-
-def _speedup(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return value
-
-
-def _probability(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"must be a probability in [0, 1), got {text!r}")
-    return value
 
 
 def register(sub: Any) -> None:
@@ -78,12 +52,12 @@ def register(sub: Any) -> None:
                           "7:dead@hold+5 (first FAULT_HOLD), 7:dead@replan+0.5 (replanned playback "
                           "starts), 6:dead@t=40 (vehicle time) (repeatable)")
     pace = run.add_mutually_exclusive_group()
-    pace.add_argument("--speedup", type=_speedup, default=None, metavar="X",
+    pace.add_argument("--speedup", type=positive_number, default=None, metavar="X",
                       help="lockstep, but no faster than X times real time (default: as fast as possible)")
     pace.add_argument("--realtime", action="store_true",
                       help="real time on the wall clock, the ground station not in the lockstep "
                            "(for real-time tests; not reproducible)")
-    run.add_argument("--replan-latency", type=_latency, default=3.0, metavar="S|measured",
+    run.add_argument("--replan-latency", type=seconds_or_measured, default=3.0, metavar="S|measured",
                      help="lockstep: vehicle seconds a replan takes, as the vehicle sees it (default 3); "
                           "'measured': the real solve time x the speed-up (then runs differ)")
     run.add_argument("--signing-key", default=None, metavar="PASSPHRASE",
@@ -98,11 +72,11 @@ def register(sub: Any) -> None:
     run.add_argument("--replanner", choices=REPLANNERS, default=DEFAULT_REPLANNER,
                      help="after a thruster failure, replan with the STPP planner (default: minimum time, "
                           "multiple shooting, 1-4 s) or the guidance rollout (not optimal)")
-    run.add_argument("--frame-drop", type=_probability, default=0.0, metavar="P",
+    run.add_argument("--frame-drop", type=probability, default=0.0, metavar="P",
                      help="simulated CAN frame loss probability (default 0)")
-    run.add_argument("--tolerance", type=_speedup, default=0.5, metavar="M",
+    run.add_argument("--tolerance", type=positive_number, default=0.5, metavar="M",
                      help="final position error (m, truth) that counts as reaching the target (default 0.5)")
-    run.add_argument("--replan-timeout", type=_speedup, default=None, metavar="S",
+    run.add_argument("--replan-timeout", type=positive_number, default=None, metavar="S",
                      help="vehicle FS_REPLAN_S: seconds of vehicle time the vehicle holds for a new plan "
                           "before its failsafe (default: the vehicle's, 120 s)")
     run.set_defaults(func=_run)
