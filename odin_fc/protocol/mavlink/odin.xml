@@ -155,6 +155,51 @@
         <description>The run has ended (duration reached, stopped, or failed); no more time will pass.</description>
       </entry>
     </enum>
+    <enum name="ODIN_THRUSTER_FAULT_KIND">
+      <description>What the flight controller believes a faulty thruster delivers (its identification). Every kind maps to the delivered-thrust model thrust = gain * command + bias, clamped to [thrust_min, thrust_max] of ODIN_THRUSTER_FAULT.</description>
+      <entry value="0" name="ODIN_THRUSTER_FAULT_KIND_HEALTHY">
+        <description>No fault (sent when a detection is cleared, e.g. at disarm).</description>
+      </entry>
+      <entry value="1" name="ODIN_THRUSTER_FAULT_KIND_DEAD">
+        <description>Delivers no thrust: gain 0, bias 0.</description>
+      </entry>
+      <entry value="2" name="ODIN_THRUSTER_FAULT_KIND_STUCK">
+        <description>Delivers a fixed thrust whatever it is asked: gain 0, bias = the measured thrust.</description>
+      </entry>
+      <entry value="3" name="ODIN_THRUSTER_FAULT_KIND_WEAK">
+        <description>Delivers a fraction of what it is asked: gain in (0, 1), bias 0; its bounds are scaled by the gain.</description>
+      </entry>
+      <entry value="4" name="ODIN_THRUSTER_FAULT_KIND_SILENT">
+        <description>Sends no (fresh) status: what it delivers is not known; treated as not usable (gain 0), bias unknown (NaN).</description>
+      </entry>
+      <entry value="5" name="ODIN_THRUSTER_FAULT_KIND_PHANTOM">
+        <description>Its status agrees with the command but the vehicle's motion shows an unexplained thrust along its axis (model-based detection): gain and bias estimated from the estimator's innovations.</description>
+      </entry>
+      <entry value="6" name="ODIN_THRUSTER_FAULT_KIND_UNKNOWN">
+        <description>Detected as faulty but not identified: treated as not usable (gain 0).</description>
+      </entry>
+    </enum>
+    <enum name="ODIN_FAULT_EVIDENCE" bitmask="true">
+      <description>Which detectors saw the fault.</description>
+      <entry value="1" name="ODIN_FAULT_EVIDENCE_ESC_FLAGS">
+        <description>The ESC raised a hardware fault bit.</description>
+      </entry>
+      <entry value="2" name="ODIN_FAULT_EVIDENCE_STUCK">
+        <description>The reported thrust did not move while the command did.</description>
+      </entry>
+      <entry value="4" name="ODIN_FAULT_EVIDENCE_THRUST">
+        <description>Reported thrust differs from the ESC lag model of the command.</description>
+      </entry>
+      <entry value="8" name="ODIN_FAULT_EVIDENCE_CURRENT">
+        <description>Reported current differs from the current law of the expected thrust.</description>
+      </entry>
+      <entry value="16" name="ODIN_FAULT_EVIDENCE_SILENT">
+        <description>No fresh status frame (none at all, or only repeated counters).</description>
+      </entry>
+      <entry value="32" name="ODIN_FAULT_EVIDENCE_MODEL">
+        <description>The estimator's innovations show a wrench nobody commanded, isolated to this thruster.</description>
+      </entry>
+    </enum>
   </enums>
   <messages>
     <message id="290" name="ESC_INFO">
@@ -216,6 +261,21 @@
       <field type="uint32_t" name="tick">The next control tick to run.</field>
       <field type="uint8_t" name="state" enum="ODIN_SIM_CLOCK_STATE">What the clock is doing.</field>
       <field type="uint8_t" name="fc_mode">The flight controller's mode in its last FC_STATUS frame (HEARTBEAT custom_mode numbers); UINT8_MAX if none seen.</field>
+    </message>
+    <message id="50220" name="ODIN_THRUSTER_FAULT">
+      <description>The flight controller's identification of one faulty thruster. Sent when a thruster is declared faulty, each time its identification changes, and again at 1 Hz for every latched fault while armed (so a ground station that connects late learns them); a HEALTHY report follows a cleared fault. The delivered thrust is modelled as gain * command + bias clamped to [thrust_min, thrust_max]: a replanner plans delivered thrust within those bounds (dead [0, 0], stuck [s, s], weak gain * Table II bounds).</description>
+      <field type="uint64_t" name="time_usec" units="us">Vehicle time of this report.</field>
+      <field type="uint64_t" name="detected_usec" units="us">Vehicle time of the detection (latched).</field>
+      <field type="uint64_t" name="evidence_usec" units="us">Vehicle time of the first inconsistent observation of the detection.</field>
+      <field type="uint8_t" name="thruster">Thruster number, 1..8.</field>
+      <field type="uint8_t" name="kind" enum="ODIN_THRUSTER_FAULT_KIND">What the thruster is identified as.</field>
+      <field type="uint8_t" name="evidence" enum="ODIN_FAULT_EVIDENCE" display="bitmask">Which detectors saw it.</field>
+      <field type="float" name="gain">Estimated gain from command to delivered thrust (1 healthy, 0 dead or stuck); NaN if unknown.</field>
+      <field type="float" name="gain_sigma">Standard deviation of the gain estimate; NaN if unknown.</field>
+      <field type="float" name="bias" units="N">Estimated thrust delivered on top of gain * command (the stuck thrust for STUCK); NaN if unknown.</field>
+      <field type="float" name="bias_sigma" units="N">Standard deviation of the bias estimate; NaN if unknown.</field>
+      <field type="float" name="thrust_min" units="N">Lower bound of the thrust this thruster can deliver now (for the replanner and the allocator).</field>
+      <field type="float" name="thrust_max" units="N">Upper bound of the thrust this thruster can deliver now.</field>
     </message>
   </messages>
 </mavlink>

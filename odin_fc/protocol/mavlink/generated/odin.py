@@ -490,6 +490,44 @@ enums["ODIN_SIM_CLOCK_STATE"][3] = EnumEntry("ODIN_SIM_CLOCK_STATE_ENDED", """Th
 ODIN_SIM_CLOCK_STATE_ENUM_END = 4
 enums["ODIN_SIM_CLOCK_STATE"][4] = EnumEntry("ODIN_SIM_CLOCK_STATE_ENUM_END", """""")
 
+# ODIN_THRUSTER_FAULT_KIND
+enums["ODIN_THRUSTER_FAULT_KIND"] = Enum()
+enums["ODIN_THRUSTER_FAULT_KIND"].bitmask = False
+ODIN_THRUSTER_FAULT_KIND_HEALTHY = 0
+enums["ODIN_THRUSTER_FAULT_KIND"][0] = EnumEntry("ODIN_THRUSTER_FAULT_KIND_HEALTHY", """No fault (sent when a detection is cleared, e.g. at disarm).""")
+ODIN_THRUSTER_FAULT_KIND_DEAD = 1
+enums["ODIN_THRUSTER_FAULT_KIND"][1] = EnumEntry("ODIN_THRUSTER_FAULT_KIND_DEAD", """Delivers no thrust: gain 0, bias 0.""")
+ODIN_THRUSTER_FAULT_KIND_STUCK = 2
+enums["ODIN_THRUSTER_FAULT_KIND"][2] = EnumEntry("ODIN_THRUSTER_FAULT_KIND_STUCK", """Delivers a fixed thrust whatever it is asked: gain 0, bias = the measured thrust.""")
+ODIN_THRUSTER_FAULT_KIND_WEAK = 3
+enums["ODIN_THRUSTER_FAULT_KIND"][3] = EnumEntry("ODIN_THRUSTER_FAULT_KIND_WEAK", """Delivers a fraction of what it is asked: gain in (0, 1), bias 0; its bounds are scaled by the gain.""")
+ODIN_THRUSTER_FAULT_KIND_SILENT = 4
+enums["ODIN_THRUSTER_FAULT_KIND"][4] = EnumEntry("ODIN_THRUSTER_FAULT_KIND_SILENT", """Sends no (fresh) status: what it delivers is not known; treated as not usable (gain 0), bias unknown (NaN).""")
+ODIN_THRUSTER_FAULT_KIND_PHANTOM = 5
+enums["ODIN_THRUSTER_FAULT_KIND"][5] = EnumEntry("ODIN_THRUSTER_FAULT_KIND_PHANTOM", """Its status agrees with the command but the vehicle's motion shows an unexplained thrust along its axis (model-based detection): gain and bias estimated from the estimator's innovations.""")
+ODIN_THRUSTER_FAULT_KIND_UNKNOWN = 6
+enums["ODIN_THRUSTER_FAULT_KIND"][6] = EnumEntry("ODIN_THRUSTER_FAULT_KIND_UNKNOWN", """Detected as faulty but not identified: treated as not usable (gain 0).""")
+ODIN_THRUSTER_FAULT_KIND_ENUM_END = 7
+enums["ODIN_THRUSTER_FAULT_KIND"][7] = EnumEntry("ODIN_THRUSTER_FAULT_KIND_ENUM_END", """""")
+
+# ODIN_FAULT_EVIDENCE
+enums["ODIN_FAULT_EVIDENCE"] = Enum()
+enums["ODIN_FAULT_EVIDENCE"].bitmask = True
+ODIN_FAULT_EVIDENCE_ESC_FLAGS = 1
+enums["ODIN_FAULT_EVIDENCE"][1] = EnumEntry("ODIN_FAULT_EVIDENCE_ESC_FLAGS", """The ESC raised a hardware fault bit.""")
+ODIN_FAULT_EVIDENCE_STUCK = 2
+enums["ODIN_FAULT_EVIDENCE"][2] = EnumEntry("ODIN_FAULT_EVIDENCE_STUCK", """The reported thrust did not move while the command did.""")
+ODIN_FAULT_EVIDENCE_THRUST = 4
+enums["ODIN_FAULT_EVIDENCE"][4] = EnumEntry("ODIN_FAULT_EVIDENCE_THRUST", """Reported thrust differs from the ESC lag model of the command.""")
+ODIN_FAULT_EVIDENCE_CURRENT = 8
+enums["ODIN_FAULT_EVIDENCE"][8] = EnumEntry("ODIN_FAULT_EVIDENCE_CURRENT", """Reported current differs from the current law of the expected thrust.""")
+ODIN_FAULT_EVIDENCE_SILENT = 16
+enums["ODIN_FAULT_EVIDENCE"][16] = EnumEntry("ODIN_FAULT_EVIDENCE_SILENT", """No fresh status frame (none at all, or only repeated counters).""")
+ODIN_FAULT_EVIDENCE_MODEL = 32
+enums["ODIN_FAULT_EVIDENCE"][32] = EnumEntry("ODIN_FAULT_EVIDENCE_MODEL", """The estimator's innovations show a wrench nobody commanded, isolated to this thruster.""")
+ODIN_FAULT_EVIDENCE_ENUM_END = 33
+enums["ODIN_FAULT_EVIDENCE"][33] = EnumEntry("ODIN_FAULT_EVIDENCE_ENUM_END", """""")
+
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
 enums["HL_FAILURE_FLAG"].bitmask = True
@@ -6440,6 +6478,7 @@ MAVLINK_MSG_ID_ODIN_PLAN_ITEM = 50200
 MAVLINK_MSG_ID_ODIN_PLAN_STATUS = 50201
 MAVLINK_MSG_ID_ODIN_SIM_STEP = 50210
 MAVLINK_MSG_ID_ODIN_SIM_CLOCK = 50211
+MAVLINK_MSG_ID_ODIN_THRUSTER_FAULT = 50220
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6938,6 +6977,62 @@ class MAVLink_odin_sim_clock_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_odin_sim_clock_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_odin_thruster_fault_message(MAVLink_message):
+    """
+    The flight controller's identification of one faulty thruster.
+    Sent when a thruster is declared faulty, each time its
+    identification changes, and again at 1 Hz for every latched fault
+    while armed (so a ground station that connects late learns them);
+    a HEALTHY report follows a cleared fault. The delivered thrust is
+    modelled as gain * command + bias clamped to [thrust_min,
+    thrust_max]: a replanner plans delivered thrust within those
+    bounds (dead [0, 0], stuck [s, s], weak gain * Table II bounds).
+    """
+
+    id = MAVLINK_MSG_ID_ODIN_THRUSTER_FAULT
+    msgname = "ODIN_THRUSTER_FAULT"
+    fieldnames = ["time_usec", "detected_usec", "evidence_usec", "thruster", "kind", "evidence", "gain", "gain_sigma", "bias", "bias_sigma", "thrust_min", "thrust_max"]
+    ordered_fieldnames = ["time_usec", "detected_usec", "evidence_usec", "gain", "gain_sigma", "bias", "bias_sigma", "thrust_min", "thrust_max", "thruster", "kind", "evidence"]
+    fieldtypes = ["uint64_t", "uint64_t", "uint64_t", "uint8_t", "uint8_t", "uint8_t", "float", "float", "float", "float", "float", "float"]
+    fielddisplays_by_name: Dict[str, str] = {"evidence": "bitmask"}
+    fieldenums_by_name: Dict[str, str] = {"kind": "ODIN_THRUSTER_FAULT_KIND", "evidence": "ODIN_FAULT_EVIDENCE"}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "detected_usec": "us", "evidence_usec": "us", "bias": "N", "bias_sigma": "N", "thrust_min": "N", "thrust_max": "N"}
+    native_format = bytearray(b"<QQQffffffBBB")
+    orders = [0, 1, 2, 9, 10, 11, 3, 4, 5, 6, 7, 8]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+    crc_extra = 172
+    unpacker = struct.Struct("<QQQffffffBBB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, detected_usec: int, evidence_usec: int, thruster: int, kind: int, evidence: int, gain: float, gain_sigma: float, bias: float, bias_sigma: float, thrust_min: float, thrust_max: float):
+        MAVLink_message.__init__(self, MAVLink_odin_thruster_fault_message.id, MAVLink_odin_thruster_fault_message.msgname)
+        self._fieldnames = MAVLink_odin_thruster_fault_message.fieldnames
+        self._instance_field = MAVLink_odin_thruster_fault_message.instance_field
+        self._instance_offset = MAVLink_odin_thruster_fault_message.instance_offset
+        self.time_usec = time_usec
+        self.detected_usec = detected_usec
+        self.evidence_usec = evidence_usec
+        self.thruster = thruster
+        self.kind = kind
+        self.evidence = evidence
+        self.gain = gain
+        self.gain_sigma = gain_sigma
+        self.bias = bias
+        self.bias_sigma = bias_sigma
+        self.thrust_min = thrust_min
+        self.thrust_max = thrust_max
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.detected_usec, self.evidence_usec, self.gain, self.gain_sigma, self.bias, self.bias_sigma, self.thrust_min, self.thrust_max, self.thruster, self.kind, self.evidence), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_odin_thruster_fault_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -17019,6 +17114,7 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_ODIN_PLAN_STATUS: MAVLink_odin_plan_status_message,
     MAVLINK_MSG_ID_ODIN_SIM_STEP: MAVLink_odin_sim_step_message,
     MAVLINK_MSG_ID_ODIN_SIM_CLOCK: MAVLink_odin_sim_clock_message,
+    MAVLINK_MSG_ID_ODIN_THRUSTER_FAULT: MAVLink_odin_thruster_fault_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17852,6 +17948,62 @@ class MAVLink(object):
 
         """
         self.send(self.odin_sim_clock_encode(seq, time_usec, tick, state, fc_mode), force_mavlink1=force_mavlink1)
+
+    def odin_thruster_fault_encode(self, time_usec: int, detected_usec: int, evidence_usec: int, thruster: int, kind: int, evidence: int, gain: float, gain_sigma: float, bias: float, bias_sigma: float, thrust_min: float, thrust_max: float) -> MAVLink_odin_thruster_fault_message:
+        """
+        The flight controller's identification of one faulty thruster. Sent
+        when a thruster is declared faulty, each time its
+        identification changes, and again at 1 Hz for every latched
+        fault while armed (so a ground station that connects late
+        learns them); a HEALTHY report follows a cleared fault. The
+        delivered thrust is modelled as gain * command + bias clamped
+        to [thrust_min, thrust_max]: a replanner plans delivered
+        thrust within those bounds (dead [0, 0], stuck [s, s], weak
+        gain * Table II bounds).
+
+        time_usec                 : Vehicle time of this report. [us] (type:uint64_t)
+        detected_usec             : Vehicle time of the detection (latched). [us] (type:uint64_t)
+        evidence_usec             : Vehicle time of the first inconsistent observation of the detection. [us] (type:uint64_t)
+        thruster                  : Thruster number, 1..8. (type:uint8_t)
+        kind                      : What the thruster is identified as. (type:uint8_t, values:ODIN_THRUSTER_FAULT_KIND)
+        evidence                  : Which detectors saw it. (type:uint8_t, values:ODIN_FAULT_EVIDENCE)
+        gain                      : Estimated gain from command to delivered thrust (1 healthy, 0 dead or stuck); NaN if unknown. (type:float)
+        gain_sigma                : Standard deviation of the gain estimate; NaN if unknown. (type:float)
+        bias                      : Estimated thrust delivered on top of gain * command (the stuck thrust for STUCK); NaN if unknown. [N] (type:float)
+        bias_sigma                : Standard deviation of the bias estimate; NaN if unknown. [N] (type:float)
+        thrust_min                : Lower bound of the thrust this thruster can deliver now (for the replanner and the allocator). [N] (type:float)
+        thrust_max                : Upper bound of the thrust this thruster can deliver now. [N] (type:float)
+
+        """
+        return MAVLink_odin_thruster_fault_message(time_usec, detected_usec, evidence_usec, thruster, kind, evidence, gain, gain_sigma, bias, bias_sigma, thrust_min, thrust_max)
+
+    def odin_thruster_fault_send(self, time_usec: int, detected_usec: int, evidence_usec: int, thruster: int, kind: int, evidence: int, gain: float, gain_sigma: float, bias: float, bias_sigma: float, thrust_min: float, thrust_max: float, force_mavlink1: bool = False) -> None:
+        """
+        The flight controller's identification of one faulty thruster. Sent
+        when a thruster is declared faulty, each time its
+        identification changes, and again at 1 Hz for every latched
+        fault while armed (so a ground station that connects late
+        learns them); a HEALTHY report follows a cleared fault. The
+        delivered thrust is modelled as gain * command + bias clamped
+        to [thrust_min, thrust_max]: a replanner plans delivered
+        thrust within those bounds (dead [0, 0], stuck [s, s], weak
+        gain * Table II bounds).
+
+        time_usec                 : Vehicle time of this report. [us] (type:uint64_t)
+        detected_usec             : Vehicle time of the detection (latched). [us] (type:uint64_t)
+        evidence_usec             : Vehicle time of the first inconsistent observation of the detection. [us] (type:uint64_t)
+        thruster                  : Thruster number, 1..8. (type:uint8_t)
+        kind                      : What the thruster is identified as. (type:uint8_t, values:ODIN_THRUSTER_FAULT_KIND)
+        evidence                  : Which detectors saw it. (type:uint8_t, values:ODIN_FAULT_EVIDENCE)
+        gain                      : Estimated gain from command to delivered thrust (1 healthy, 0 dead or stuck); NaN if unknown. (type:float)
+        gain_sigma                : Standard deviation of the gain estimate; NaN if unknown. (type:float)
+        bias                      : Estimated thrust delivered on top of gain * command (the stuck thrust for STUCK); NaN if unknown. [N] (type:float)
+        bias_sigma                : Standard deviation of the bias estimate; NaN if unknown. [N] (type:float)
+        thrust_min                : Lower bound of the thrust this thruster can deliver now (for the replanner and the allocator). [N] (type:float)
+        thrust_max                : Upper bound of the thrust this thruster can deliver now. [N] (type:float)
+
+        """
+        self.send(self.odin_thruster_fault_encode(time_usec, detected_usec, evidence_usec, thruster, kind, evidence, gain, gain_sigma, bias, bias_sigma, thrust_min, thrust_max), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """
