@@ -112,6 +112,9 @@ class SitlVehicle:
         self.error: BaseException | None = None
         self.fc: LockstepFC | None = None
         self._thread: threading.Thread | None = None
+        #: Called once everything is started (the FC's link open, in thread mode), just before the
+        #: simulation runs: ``odin-sim vehicle`` prints its banner then.
+        self.on_ready: Callable[[], None] | None = None
 
     # -- background use ------------------------------------------------------------------------
     def start(self) -> SitlVehicle:
@@ -212,6 +215,8 @@ class SitlVehicle:
                 proc = fc_proc
                 fc_alive = lambda: proc.poll() is None  # noqa: E731
             sim.fc_alive = fc_alive
+            if self.on_ready is not None:
+                self.on_ready()
             self.result = sim.run(self.stop_event)
         finally:
             if endpoint is not None:

@@ -10,10 +10,14 @@ import pytest
 from sim_bridge.cli import main
 from sim_bridge.truth import load_truth
 
+#: A batch run: as fast as possible, no ground link, no fault endpoint, nothing kept (the defaults
+#: are ArduSub-style real time with fixed loopback ports: tests/test_sim_vehicle_start.py).
+BATCH = ["--fast", "--mavlink", "none", "--fault-endpoint", "none", "--state-dir", "none"]
+
 
 def test_vehicle_with_fc_in_a_thread(tmp_path, capsys):
     out = tmp_path / "run"
-    code = main(["vehicle", "--can", "local:cli-test", "--duration", "2", "--seed", "3", "--out", str(out),
+    code = main(["vehicle", *BATCH, "--can", "local:cli-test", "--duration", "2", "--seed", "3", "--out", str(out),
                  "--fault", "6:dead@1"])
     assert code == 0, capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())
@@ -28,7 +32,7 @@ def test_vehicle_with_fc_in_a_thread(tmp_path, capsys):
 
 def test_vehicle_with_fc_as_a_separate_process(tmp_path, capsys):
     out = tmp_path / "proc"
-    code = main(["vehicle", "--fc", "process", "--duration", "1", "--out", str(out)])
+    code = main(["vehicle", *BATCH, "--fc", "process", "--duration", "1", "--out", str(out)])
     assert code == 0, capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["can"].startswith("remote:ws://127.0.0.1:")
@@ -44,6 +48,7 @@ def test_vehicle_with_fc_as_a_separate_process(tmp_path, capsys):
         (["vehicle", "--fault", "9:dead"], "1..8"),
         (["vehicle", "--fault", "1:melted@3"], "unknown kind"),
         (["vehicle", "--speedup", "-2"], "must be > 0"),
+        (["vehicle", "--fast", "--realtime"], "not allowed with"),
     ],
 )
 def test_bad_arguments_exit_2_with_the_reason(argv, words, capsys):
@@ -54,13 +59,13 @@ def test_bad_arguments_exit_2_with_the_reason(argv, words, capsys):
 
 
 def test_bad_bus_exits_2_with_the_reason(tmp_path, capsys):
-    code = main(["vehicle", "--can", "serial:/dev/ttyS0", "--duration", "1", "--out", str(tmp_path / "x")])
+    code = main(["vehicle", *BATCH, "--can", "serial:/dev/ttyS0", "--duration", "1", "--out", str(tmp_path / "x")])
     assert code == 2
     assert "unknown kind 'serial'" in capsys.readouterr().err
 
 
 def test_bad_rates_exit_2_with_the_reason(tmp_path, capsys):
-    code = main(["vehicle", "--can", "local:rates", "--imu-rate", "70", "--duration", "1",
+    code = main(["vehicle", *BATCH, "--can", "local:rates", "--imu-rate", "70", "--duration", "1",
                  "--out", str(tmp_path / "x")])
     assert code == 2
     assert "imu_rate=70 Hz must divide the physics rate 200 Hz" in capsys.readouterr().err

@@ -48,7 +48,7 @@ def test_odin_fc_refuses_a_bad_key_file_with_exit_2(tmp_path, capsys):
 def test_odin_sim_key_options_need_a_state_dir(capsys):
     from sim_bridge.cli import main as sim_main
 
-    assert sim_main(["vehicle", "--signing-passphrase", "abc", "--duration", "1"]) == 2
+    assert sim_main(["vehicle", "--signing-passphrase", "abc", "--duration", "1", "--state-dir", "none"]) == 2
     assert "--state-dir" in capsys.readouterr().err
 
 

@@ -23,7 +23,10 @@ from odin_fc.protocol.mavlink import dialect as load_dialect
 from odin_fc.protocol.mavlink import mavlink_connection
 from odin_fc.protocol.mavlink.signing import signing_timestamp
 
-DEFAULT_VEHICLE_URL = "udpout:127.0.0.1:14550"
+#: ``odin-sim vehicle``'s TCP server (ArduPilot SITL's 5760): a TCP client leaves UDP 14550, where the
+#: vehicle sends too, free for QGroundControl or MAVProxy on the same host. ``udpin:127.0.0.1:14550``
+#: is the other matching side (when nothing else listens there).
+DEFAULT_VEHICLE_URL = "tcp:127.0.0.1:5760"
 DEFAULT_FAULT_URL = "udpout:127.0.0.1:14560"
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER

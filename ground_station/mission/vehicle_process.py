@@ -93,8 +93,8 @@ class VehicleProcess:
             "--fault-endpoint", f"{LOOPBACK}:{cfg.fault_port}",
             "--state-dir", str(cfg.out / "fc_state"),
         ]
-        if cfg.speedup is not None:
-            cmd += ["--speedup", repr(cfg.speedup)]
+        # The vehicle's own defaults are ArduSub-style (real time, fixed ports): ask for ours.
+        cmd += ["--speedup", repr(cfg.speedup)] if cfg.speedup is not None else ["--fast"]
         if cfg.gated:
             cmd += ["--clock", "gated"]
         for fault in cfg.faults:
