@@ -81,11 +81,28 @@ def test_fault_command_reaches_the_simulator(tmp_path, capsys):
     injector = FaultInjector()
     with FaultEndpoint(injector, f"udpin:127.0.0.1:{free_port()}") as ep:
         url = ["--url", f"udpout:127.0.0.1:{ep.address[1]}"]
-        assert main(["fault", "2", "slow", "--value", "0.3", *url]) == 0
+        assert main(["fault", "2", "weak=0.3", *url]) == 0  # the --fault vocabulary
         assert "accepted" in capsys.readouterr().out
         assert ep.applied[-1][1].kind is FaultKind.WEAK and ep.applied[-1][1].gain == pytest.approx(0.3)
-        assert main(["fault", "2", "garbage", *url]) == 1
-        assert "UNSUPPORTED" in capsys.readouterr().err
+        assert main(["fault", "4", "phantom=0.7,0.2", *url]) == 0
+        spec = ep.applied[-1][1]
+        assert (spec.kind, spec.gain, spec.bias) == (FaultKind.PHANTOM, pytest.approx(0.7), pytest.approx(0.2))
+        assert main(["fault", "3", "stuck=2.5", *url]) == 0
+        assert ep.applied[-1][1].kind is FaultKind.STUCK and ep.applied[-1][1].thrust == pytest.approx(2.5)
+        for alias, kind in (("off", FaultKind.DEAD), ("slow", FaultKind.WEAK), ("delayed", FaultKind.SILENT)):
+            assert main(["fault", "5", alias, *url]) == 0  # FAILURE_TYPE names as aliases
+            assert ep.applied[-1][1].kind is kind
+        assert main(["fault", "5", "ok", *url]) == 0 and ep.applied[-1][1] is None
+        assert main(["fault", "6", "silent", *url]) == 0 and ep.applied[-1][1].kind is FaultKind.SILENT
+        assert main(["fault", "6", "clear", *url]) == 0 and ep.applied[-1][1] is None
+        capsys.readouterr()
+        n = len(ep.applied)
+        assert main(["fault", "2", "garbage", *url]) == 2
+        assert "no simulator equivalent" in capsys.readouterr().err
+        assert main(["fault", "2", "melted", *url]) == 2
+        assert "dead, stuck=T" in capsys.readouterr().err
+        assert main(["fault", "2", "weak=1.5", *url]) == 2
+        assert len(ep.applied) == n  # nothing sent
 
 
 def test_user_errors_are_one_line_messages(tmp_path, capsys):

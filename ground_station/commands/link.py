@@ -1,8 +1,10 @@
 """``odin-gs connect|upload|download|arm|disarm|start|abort|resume|fault|param|monitor``: the MAVLink link.
 
 Each subcommand opens its own connection to a vehicle started separately (default
-``udpout:127.0.0.1:14550``), waits for its heartbeat, does one thing and exits, so a mission can
-be flown step by step. ``--tlog FILE`` logs the session (mavlogdump.py reads it), ``--key-file``
+``tcp:127.0.0.1:5760``, ``odin-sim vehicle``'s TCP server), waits for its heartbeat, does one thing
+and exits: for scripts. A one-shot command's heartbeat ends with it, so between commands the
+vehicle's link-loss failsafe (FS_LINK_S) counts; ``odin-gs console`` keeps one connection and its
+heartbeat for a whole session. ``--tlog FILE`` logs the session (mavlogdump.py reads it), ``--key-file``
 or ``$ODIN_MAVLINK_KEY`` sets the MAVLink 2 signing passphrase.
 """
 
@@ -17,10 +19,10 @@ from pathlib import Path
 from typing import Any
 
 from ground_station.argtypes import positive_seconds
+from ground_station.link.faults import ALIASES, KINDS, parse_fault_command, send_fault
 from ground_station.link import (
     DEFAULT_FAULT_URL,
     DEFAULT_VEHICLE_URL,
-    FAILURE_TYPES,
     CommandOutcome,
     GroundConnection,
     LinkError,
@@ -28,7 +30,6 @@ from ground_station.link import (
     arm,
     cancel_upload,
     download_plan,
-    inject_failure,
     param_get,
     param_list,
     param_set,
@@ -41,12 +42,16 @@ from odin_fc.model.params import default_params
 from odin_fc.plan import PlanError, load_plan, save_plan
 from odin_fc.protocol.mavlink.plan_items import plan_from_wire
 from odin_fc.protocol.mavlink.signing import key_from_passphrase
+from sim_bridge.faults import FaultError
 
 KEY_ENV = "ODIN_MAVLINK_KEY"
 
 
-def _common(p: argparse.ArgumentParser, default_url: str = DEFAULT_VEHICLE_URL) -> None:
-    p.add_argument("--url", default=default_url, help=f"MAVLink connection (default {default_url})")
+def add_connection_options(p: argparse.ArgumentParser, default_url: str = DEFAULT_VEHICLE_URL) -> None:
+    """--url, --tlog, --key-file, --timeout (every command that talks to a vehicle)."""
+    p.add_argument("--url", default=default_url,
+                   help=f"MAVLink connection: tcp:HOST:PORT, udpin:HOST:PORT (where the vehicle sends), "
+                        f"udpout:HOST:PORT (default {default_url})")
     p.add_argument("--tlog", type=Path, help="write every packet of this session to a .tlog file")
     p.add_argument("--key-file", type=Path,
                    help=f"file holding the signing passphrase (default: ${KEY_ENV} if set; none = unsigned)")
@@ -57,18 +62,18 @@ def _common(p: argparse.ArgumentParser, default_url: str = DEFAULT_VEHICLE_URL) 
 def register(subparsers: Any) -> None:
     """Add the link subcommands to the ``odin-gs`` parser."""
     p = subparsers.add_parser("connect", help="connect to the vehicle and print its status")
-    _common(p)
+    add_connection_options(p)
     p.set_defaults(func=run_connect)
 
     p = subparsers.add_parser("upload", help="upload a plan file to the vehicle (mission protocol)")
-    _common(p)
+    add_connection_options(p)
     p.add_argument("plan", type=Path, help="plan file (JSON)")
     p.add_argument("--ignore-params-hash", action="store_true",
                    help="accept a plan computed for other vehicle parameters (the vehicle still checks)")
     p.set_defaults(func=run_upload)
 
     p = subparsers.add_parser("download", help="read the vehicle's stored plan back")
-    _common(p)
+    add_connection_options(p)
     p.add_argument("--out", type=Path, help="write it as a plan file")
     p.set_defaults(func=run_download)
 
@@ -77,28 +82,40 @@ def register(subparsers: Any) -> None:
                        ("abort", "abort: thrusters to zero, the vehicle surfaces by buoyancy"),
                        ("resume", "resume playback after a replan in FAULT_HOLD")):
         p = subparsers.add_parser(name, help=text)
-        _common(p)
+        add_connection_options(p)
         p.set_defaults(func=run_command, action=name)
 
-    p = subparsers.add_parser("fault", help="inject a thruster fault (SITL: the simulator's fault endpoint)")
-    _common(p, DEFAULT_FAULT_URL)
+    p = subparsers.add_parser(
+        "fault", help="inject a thruster fault (SITL: the simulator's fault endpoint)",
+        description="Inject a thruster fault through the simulator's fault endpoint "
+                    "(MAV_CMD_INJECT_FAILURE). KIND is the --fault vocabulary: dead, stuck=T (N), "
+                    "weak=G (gain in (0,1)), phantom=G[,B] (gain, bias N), silent, clear; the MAVLink "
+                    "FAILURE_TYPE names are accepted too: off=dead, ok=clear, slow=weak, wrong=phantom, "
+                    "delayed/intermittent=silent (docs/mavlink.md).")
+    add_connection_options(p, DEFAULT_FAULT_URL)
     p.add_argument("thruster", type=int, help="thruster 1..8 (0 = all)")
-    p.add_argument("type", choices=list(FAILURE_TYPES), help="MAVLink FAILURE_TYPE (ok clears the fault)")
-    p.add_argument("--value", type=float, default=0.0,
-                   help="stuck: thrust (N); slow: gain in (0,1); wrong: gain (param4)")
-    p.add_argument("--bias", type=float, default=0.0, help="wrong: bias in N (param5)")
+    p.add_argument("kind", metavar="KIND[=ARGS]", help=f"one of {', '.join(KINDS)} (or {', '.join(ALIASES)})")
     p.set_defaults(func=run_fault)
 
-    p = subparsers.add_parser("param", help="list, get or set vehicle parameters")
-    _common(p)
-    p.add_argument("action", choices=["list", "get", "set"])
-    p.add_argument("name", nargs="?", help="parameter name (get, set)")
-    p.add_argument("value", nargs="?", type=float, help="new value (set)")
+    param = subparsers.add_parser("param", help="list, get or set vehicle parameters")
+    psub = param.add_subparsers(dest="action", required=True, metavar="ACTION")
+    p = psub.add_parser("list", help="print every parameter and its value")
+    add_connection_options(p)
+    p.set_defaults(func=run_param, name=None, value=None)
+    p = psub.add_parser("get", help="print one parameter's value")
+    add_connection_options(p)
+    p.add_argument("name", nargs="?", help="parameter name, e.g. DIVE_DEPTH")
+    p.set_defaults(func=run_param, value=None)
+    p = psub.add_parser("set", help="set a parameter; the vehicle may refuse (then exit 1 with its reason)")
+    add_connection_options(p)
+    p.add_argument("name", nargs="?", help="parameter name, e.g. DIVE_DEPTH")
+    p.add_argument("value", nargs="?", type=float, help="new value")
     p.set_defaults(func=run_param)
 
-    p = subparsers.add_parser("monitor", help="print live telemetry (Ctrl-C to stop)")
-    _common(p)
-    p.add_argument("--duration", type=positive_seconds, default=math.inf, help="stop after this many seconds")
+    p = subparsers.add_parser("monitor", help="print live telemetry and events (Ctrl-C to stop)")
+    add_connection_options(p)
+    p.add_argument("--duration", type=positive_seconds, default=math.inf,
+                   help="stop after this many seconds (default: until Ctrl-C)")
     p.add_argument("--period", type=positive_seconds, default=1.0, help="seconds between lines (default 1)")
     p.set_defaults(func=run_monitor)
 
@@ -106,7 +123,8 @@ def register(subparsers: Any) -> None:
 # --- plumbing ------------------------------------------------------------------------------------
 
 
-def _key(args: argparse.Namespace) -> bytes | None:
+def signing_key_from_args(args: argparse.Namespace) -> bytes | None:
+    """The signing key of --key-file or $ODIN_MAVLINK_KEY (None: unsigned)."""
     if args.key_file is not None:
         try:
             text = args.key_file.read_text(encoding="utf-8").strip()
@@ -117,8 +135,9 @@ def _key(args: argparse.Namespace) -> bytes | None:
     return key_from_passphrase(env) if env else None
 
 
-def _connect(args: argparse.Namespace) -> GroundConnection:
-    gc = GroundConnection(args.url, signing_key=_key(args), tlog=args.tlog)
+def connect_from_args(args: argparse.Namespace) -> GroundConnection:
+    """A connection to --url whose vehicle has answered (LinkError otherwise)."""
+    gc = GroundConnection(args.url, signing_key=signing_key_from_args(args), tlog=args.tlog)
     try:
         gc.wait_heartbeat(args.timeout)
     except LinkError:
@@ -140,13 +159,13 @@ def _bad_input(message: str) -> int:
 
 def _run(args: argparse.Namespace, body: Any) -> int:
     try:
-        with _connect(args) as gc:
+        with connect_from_args(args) as gc:
             return int(body(gc) or 0)
     except (LinkError, PlanError, ValueError) as exc:
         return _fail(str(exc))
 
 
-def _mode_name(gc: GroundConnection, value: int) -> str:
+def mode_label(gc: GroundConnection, value: int) -> str:
     """The executor mode of a HEARTBEAT.custom_mode (ODIN_MODE in the dialect)."""
     entry = gc.d.enums["ODIN_MODE"].get(int(value))
     if entry is None or entry.name.endswith("_ENUM_END"):
@@ -165,7 +184,7 @@ def run_connect(args: argparse.Namespace) -> int:
         kind = d.enums["MAV_TYPE"][hb.type].name if hb.type in d.enums["MAV_TYPE"] else str(hb.type)
         armed = bool(hb.base_mode & d.MAV_MODE_FLAG_SAFETY_ARMED)
         print(f"vehicle {gc.target_system}/{gc.target_component} on {args.url}: {kind}, "
-              f"{_mode_name(gc, hb.custom_mode)}, {'armed' if armed else 'disarmed'}")
+              f"{mode_label(gc, hb.custom_mode)}, {'armed' if armed else 'disarmed'}")
         ps = gc.wait("ODIN_PLAN_STATUS", 2.0)  # the plan identity (1 Hz, with MISSION_CURRENT)
         if ps is not None:
             plan = f"plan {ps.plan_id:08x} ({ps.n_knots} knots)" if ps.plan_id else "no plan stored"
@@ -234,16 +253,14 @@ def _report(what: str, outcome: CommandOutcome) -> int:
 
 def run_fault(args: argparse.Namespace) -> int:
     """MAV_CMD_INJECT_FAILURE to the simulator's fault endpoint."""
+    try:
+        fault = parse_fault_command(args.thruster, args.kind)
+    except FaultError as exc:
+        return _bad_input(str(exc))
+
     def body(gc: GroundConnection) -> int:
-        if args.thruster == 0 or args.value or args.bias:
-            from ground_station.link.operations import FAILURE_UNIT_SYSTEM_MOTOR, command_long
-            if not 0 <= args.thruster <= 8:
-                raise ValueError(f"thruster: {args.thruster} is not 0..8")
-            outcome = command_long(gc, gc.d.MAV_CMD_INJECT_FAILURE, (
-                FAILURE_UNIT_SYSTEM_MOTOR, FAILURE_TYPES[args.type], args.thruster, args.value, args.bias))
-        else:
-            outcome = inject_failure(gc, args.thruster, args.type)
-        return _report(f"fault {args.type} on thruster {args.thruster}", outcome)
+        who = "all thrusters" if fault.thruster == 0 else f"thruster {fault.thruster}"
+        return _report(f"fault {fault.kind} on {who}", send_fault(gc, fault))
     return _run(args, body)
 
 
@@ -273,31 +290,34 @@ def run_param(args: argparse.Namespace) -> int:
 
 
 def run_monitor(args: argparse.Namespace) -> int:
-    """One status line per period, and every STATUSTEXT as it arrives."""
+    """One status line per period, and every STATUSTEXT once, when its last chunk has arrived."""
     def body(gc: GroundConnection) -> int:
         end = time.monotonic() + args.duration
         next_line = time.monotonic()
+        seen = gc.text_count
         try:
             while time.monotonic() < end:
-                msg = gc.recv(0.1)
-                if msg is not None and msg.get_type() == "STATUSTEXT":
-                    print(f"  [{msg.severity}] {gc.texts[-1][2] if gc.texts else msg.text}")
+                gc.recv(0.1)
+                for _stamp, severity, text in gc.new_texts(seen):
+                    print(f"  [{severity}] {text}", flush=True)
+                seen = gc.text_count
                 if time.monotonic() >= next_line:
                     next_line += args.period
-                    print(_status_line(gc))
+                    print(status_line(gc), flush=True)
         except KeyboardInterrupt:
             pass
         return 0
     return _run(args, body)
 
 
-def _status_line(gc: GroundConnection) -> str:
+def status_line(gc: GroundConnection) -> str:
+    """One line: mode, depth, attitude, current, charge, plan progress (from the newest telemetry)."""
     m = gc.latest
     parts = []
     if "HEARTBEAT" in m:
         hb = m["HEARTBEAT"]
         armed = "armed" if hb.base_mode & gc.d.MAV_MODE_FLAG_SAFETY_ARMED else "disarmed"
-        parts.append(f"{_mode_name(gc, hb.custom_mode)} {armed}")
+        parts.append(f"{mode_label(gc, hb.custom_mode)} {armed}")
     if "LOCAL_POSITION_NED" in m:
         parts.append(f"depth {m['LOCAL_POSITION_NED'].z:.2f} m")
     if "ATTITUDE" in m:

@@ -62,6 +62,7 @@ class GroundConnection:
         self.target_component = target_component
         self.latest: dict[str, Any] = {}
         self.texts: deque[tuple[float, int, str]] = deque(maxlen=200)
+        self.text_count = 0  # texts completed so far (``texts`` keeps the newest 200)
         self._chunks: dict[int, str] = {}
         self._tlog: TlogWriter | None = None
         self._last_heartbeat = -float("inf")
@@ -167,6 +168,7 @@ class GroundConnection:
                 self._chunks[ident] = text
                 return
         self.texts.append((self.clock.stamp(), int(msg.severity), text))
+        self.text_count += 1
 
     def wait(
         self,
@@ -208,6 +210,11 @@ class GroundConnection:
             if stamp >= since:
                 return text
         return ""
+
+    def new_texts(self, seen: int) -> list[tuple[float, int, str]]:
+        """The texts completed after the first ``seen`` (compare with :attr:`text_count`)."""
+        n = min(self.text_count - seen, len(self.texts))
+        return list(self.texts)[len(self.texts) - n:] if n > 0 else []
 
     def signing_counts(self) -> dict[str, int]:
         """pymavlink's signing counters of this connection."""
