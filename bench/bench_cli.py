@@ -27,7 +27,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 CASES = {
     "help": [sys.executable, "-m", "ground_station.cli", "--help"],
-    "eager": [sys.executable, "-c", "from ground_station.cli import build_parser; build_parser('*').format_help()"],
+    "eager": [sys.executable, "-c",
+              "from ground_station.cli import build_parser; build_parser('*').format_help()"],
     "python": [sys.executable, "-c", "pass"],
 }
 

@@ -128,11 +128,13 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--physics-dt", type=_positive, default=0.005, help="RK4 substep, s")
     v.add_argument("--esc-timeout", type=_positive, default=EscConfig.timeout, help="ESC command timeout, s")
     v.add_argument("--imu-rate", type=_positive, default=SensorConfig.imu_rate, help="IMU rate, Hz")
-    v.add_argument("--depth-rate", type=_positive, default=SensorConfig.depth_rate, help="depth sensor rate, Hz")
+    v.add_argument("--depth-rate", type=_positive, default=SensorConfig.depth_rate,
+                   help="depth sensor rate, Hz")
     v.add_argument("--frame-drop", type=_probability, default=0.0, metavar="P",
                    help="lose each CAN frame with probability P (seeded; never the lockstep clock frames)")
     v.add_argument("--mavlink", default=None, metavar="ENDPOINTS",
-                   help=f"the FC's ground link, comma-separated udpout:/udpin:/tcpin:/tcp:/serial: endpoints, "
+                   help=f"the FC's ground link, comma-separated udpout:/udpin:/tcpin:/tcp:/serial: "
+                        f"endpoints, "
                         f"or 'none' (default: {default_mavlink()}, the TCP host from --bind)")
     v.add_argument("--bind", default="127.0.0.1", metavar="HOST",
                    help="address of the default TCP server (0.0.0.0: every interface)")
@@ -199,16 +201,17 @@ def banner(config: LaunchConfig, speedup: float | None) -> str:
         if config.fault_endpoint else "none (--fault-endpoint)"
     lines.append(f"  {'faults':<11}{fault}")
     lines.append(f"  {'CAN bus':<11}{config.can} (flight controller: {config.fc})")
-    if config.state_dir is not None:
-        stored = (config.state_dir / "plan.json").exists()
+    state_dir = config.state_dir
+    if state_dir is not None:
+        stored = (state_dir / "plan.json").exists()
         lines.append(f"  {'state dir':<11}{config.state_dir} (parameters, plan, signing key)")
     else:
         stored = False
         lines.append(f"  {'state dir':<11}none: nothing is kept after the run")
     if config.plan is not None:
         plan = f"{config.plan} (loaded at start)"
-    elif stored:
-        plan = f"the one stored in {config.state_dir / 'plan.json'}"
+    elif stored and state_dir is not None:
+        plan = f"the one stored in {state_dir / 'plan.json'}"
     else:
         plan = "none yet: upload one (odin-gs upload PLAN, or 'upload PLAN' in odin-gs console)"
     lines.append(f"  {'plan':<11}{plan}")

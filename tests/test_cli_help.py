@@ -89,7 +89,8 @@ def test_every_subcommand_has_its_own_description_and_shows_defaults():
             if isinstance(action, argparse._HelpAction):
                 continue
             shown = formatter._expand_help(action)
-            assert "default" in shown.lower(), f"odin-gs {' '.join(path)} {action.option_strings[-1]}: {shown!r}"
+            where = f"odin-gs {' '.join(path)} {action.option_strings[-1]}"
+            assert "default" in shown.lower(), f"{where}: {shown!r}"
     # a sub-subcommand describes itself, not its parent
     assert seen[("param", "list")] != seen[("param",)]
     assert seen[("log", "plot")] != seen[("log", "dump")]

@@ -98,7 +98,8 @@ def _chunked_texts_sender(port: int, texts: list[tuple[int, str]], stop: threadi
 
 
 LEAD_S = 3.0
-TEXTS = [(7, "A" * 49 + "-first text in three chunks-" + "B" * 60), (8, "second, exactly fifty chars: " + "C" * 21),
+TEXTS = [(7, "A" * 49 + "-first text in three chunks-" + "B" * 60),
+         (8, "second, exactly fifty chars: " + "C" * 21),
          (0, "third, unchunked")]
 
 
@@ -135,14 +136,17 @@ def test_monitor_and_console_print_each_statustext_once(tmp_path, capsys):
 def test_vehicle_started_separately_flown_from_a_piped_console(tmp_path):
     """The README's flow: odin-sim vehicle, then the console: upload, arm, start, fault, replan, resume.
 
-    FS_LINK_S is 2 s: the first STPP replan (compiling included) takes several seconds, so a console
-    whose heartbeat stopped during the solve (or between commands) would see the vehicle surface.
+    Real time, as the README runs it. FS_LINK_S is 2 s: the first STPP replan (compiling included)
+    takes seconds (a minute on a loaded machine), so a console whose heartbeat stopped during the
+    solve (or between commands) would see the vehicle surface. FS_REPLAN_S is raised so a slow solve
+    on a loaded machine does not end the hold first (a different failsafe, not the console's).
     """
     plan = PLANS / "min-time.json"
-    with sitl_vehicle(tmp_path, "--speedup", "2") as v:
+    with sitl_vehicle(tmp_path) as v:
         v.wait_for_line("Next, in another terminal")
         script = "\n".join([
-            "param set FS_LINK_S 2", f"upload {plan}", "arm", "start", "wait-for PLAYBACK 120", "wait 1",
+            "param set FS_LINK_S 2", "param set FS_REPLAN_S 900", f"upload {plan}", "arm", "start",
+            "wait-for PLAYBACK 120", "wait 1",
             "fault 6 dead", "wait-for FAULT_HOLD 30", "replan", "resume", "wait-for PLAN_END_HOLD 120",
             "status", "quit"]) + "\n"
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
@@ -152,7 +156,8 @@ def test_vehicle_started_separately_flown_from_a_piped_console(tmp_path):
             input=script, capture_output=True, text=True, timeout=540, env=env, cwd=tmp_path)
     text = proc.stdout
     assert proc.returncode == 0, text + proc.stderr
-    for words in ("FS_LINK_S = 2", "stored on the vehicle", "arm: accepted", "start: accepted",
+    for words in ("FS_LINK_S = 2", "FS_REPLAN_S = 900", "stored on the vehicle", "arm: accepted",
+                  "start: accepted",
                   "fault dead on thruster 6: accepted", "thrusters unusable (reported by the vehicle): [6]",
                   "mode FAULT_HOLD", "resume: accepted", "mode PLAN_END_HOLD"):
         assert words in text, (words, text)

@@ -86,7 +86,8 @@ def test_fault_command_reaches_the_simulator(tmp_path, capsys):
         assert ep.applied[-1][1].kind is FaultKind.WEAK and ep.applied[-1][1].gain == pytest.approx(0.3)
         assert main(["fault", "4", "phantom=0.7,0.2", *url]) == 0
         spec = ep.applied[-1][1]
-        assert (spec.kind, spec.gain, spec.bias) == (FaultKind.PHANTOM, pytest.approx(0.7), pytest.approx(0.2))
+        assert spec.kind is FaultKind.PHANTOM
+        assert (spec.gain, spec.bias) == (pytest.approx(0.7), pytest.approx(0.2))
         assert main(["fault", "3", "stuck=2.5", *url]) == 0
         assert ep.applied[-1][1].kind is FaultKind.STUCK and ep.applied[-1][1].thrust == pytest.approx(2.5)
         for alias, kind in (("off", FaultKind.DEAD), ("slow", FaultKind.WEAK), ("delayed", FaultKind.SILENT)):

@@ -17,8 +17,8 @@ BATCH = ["--fast", "--mavlink", "none", "--fault-endpoint", "none", "--state-dir
 
 def test_vehicle_with_fc_in_a_thread(tmp_path, capsys):
     out = tmp_path / "run"
-    code = main(["vehicle", *BATCH, "--can", "local:cli-test", "--duration", "2", "--seed", "3", "--out", str(out),
-                 "--fault", "6:dead@1"])
+    code = main(["vehicle", *BATCH, "--can", "local:cli-test", "--duration", "2", "--seed", "3",
+                 "--out", str(out), "--fault", "6:dead@1"])
     assert code == 0, capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ticks"] == 100 and summary["fc_mode"] == "thread"
@@ -59,7 +59,8 @@ def test_bad_arguments_exit_2_with_the_reason(argv, words, capsys):
 
 
 def test_bad_bus_exits_2_with_the_reason(tmp_path, capsys):
-    code = main(["vehicle", *BATCH, "--can", "serial:/dev/ttyS0", "--duration", "1", "--out", str(tmp_path / "x")])
+    code = main(["vehicle", *BATCH, "--can", "serial:/dev/ttyS0", "--duration", "1",
+                 "--out", str(tmp_path / "x")])
     assert code == 2
     assert "unknown kind 'serial'" in capsys.readouterr().err
 

@@ -36,7 +36,8 @@ def register(sub: Any) -> None:
     p.add_argument("--status-period", type=non_negative_seconds, default=5.0,
                    help="seconds between status lines (0: only on 'status')")
     p.add_argument("--out", type=Path, default=None,
-                   help="folder for replanned plans and the replanner's log (default runs/console-<UTC time>)")
+                   help="folder for replanned plans and the replanner's log "
+                        "(default runs/console-<UTC time>)")
     p.set_defaults(func=run_console)
 
 

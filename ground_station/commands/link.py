@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 from ground_station.argtypes import positive_seconds
-from ground_station.link.faults import ALIASES, KINDS, parse_fault_command, send_fault
 from ground_station.link import (
     DEFAULT_FAULT_URL,
     DEFAULT_VEHICLE_URL,
@@ -38,6 +37,7 @@ from ground_station.link import (
     start_mission,
     upload_plan,
 )
+from ground_station.link.faults import ALIASES, KINDS, parse_fault_command, send_fault
 from odin_fc.model.params import default_params
 from odin_fc.plan import PlanError, load_plan, save_plan
 from odin_fc.protocol.mavlink.plan_items import plan_from_wire

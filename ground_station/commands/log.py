@@ -28,7 +28,8 @@ def register(sub: Any) -> None:
     d.add_argument("--format", choices=("text", "json"), default="text", help="output form")
     d.set_defaults(func=run_dump)
     p = lsub.add_parser("plot", help="plot message fields against time into a PNG (instead of mavgraph.py)",
-                        description="Plot one or more fields (TYPE.field or TYPE.field[i], e.g. ATTITUDE.roll "
+                        description="Plot one or more fields (TYPE.field or TYPE.field[i], e.g. "
+                                    "ATTITUDE.roll "
                                     "LOCAL_POSITION_NED.z) of RUN's telemetry log against time, into a PNG.")
     p.add_argument("run", type=Path, help="run folder or .tlog file")
     p.add_argument("fields", nargs="+", metavar="FIELD", help="TYPE.field or TYPE.field[i]")

@@ -66,7 +66,8 @@ def run_replan(args: argparse.Namespace) -> int:
     try:
         with connect_from_args(args) as gc:
             monitor = TelemetryMonitor(vehicle_system=gc.target_system, vehicle_component=gc.target_component)
-            gc.conn.message_hooks.append(lambda _c, m: monitor.handle(m) if m.get_type() != "BAD_DATA" else None)
+            gc.conn.message_hooks.append(
+                lambda _c, m: monitor.handle(m) if m.get_type() != "BAD_DATA" else None)
 
             def pump(seconds: float) -> None:
                 gc.clock.pump(gc, seconds)

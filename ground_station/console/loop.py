@@ -8,6 +8,7 @@ is how scripts and tests drive it.
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import sys
 import threading
@@ -40,10 +41,8 @@ def run(session: ConsoleSession, stream: TextIO | None = None) -> int:
     stream = stream or sys.stdin
     interactive = stream.isatty()
     if interactive:
-        try:
+        with contextlib.suppress(ImportError):
             import readline  # noqa: F401  (line editing and history for input())
-        except ImportError:
-            pass
     lines: queue.Queue[str | None] = queue.Queue()
     threading.Thread(target=_reader, args=(stream, lines, interactive), name="console-input",
                      daemon=True).start()

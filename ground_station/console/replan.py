@@ -69,7 +69,8 @@ def settled_state(monitor: TelemetryMonitor, pump: Callable[[float], None],
 
 def replan_vehicle(gc: GroundConnection, monitor: TelemetryMonitor, target: Plan, replanner: Replanner,
                    pump: Callable[[float], None], *, extra_failed: tuple[int, ...] = (),
-                   settle_time: float = 10.0, status: Callable[[str], None] = lambda _s: None) -> VehicleReplan:
+                   settle_time: float = 10.0,
+                   status: Callable[[str], None] = lambda _s: None) -> VehicleReplan:
     """Replan from the vehicle's state to ``target.xT`` and upload; ReplanError/LinkError say why not."""
     state_time, state = settled_state(monitor, pump, settle_time)
     failed = failed_set(monitor, target, extra_failed)

@@ -64,7 +64,8 @@ HELP = f"""commands (one per line; '#' starts a comment):
   help | quit"""
 
 #: ``mode NAME``: the vehicle changes mode on its own; these are the operator commands leading to one.
-MODE_COMMANDS = {"ARMED": "arm", "DISARMED": "disarm", "DIVE": "start", "PLAYBACK": "resume", "ABORT": "abort"}
+MODE_COMMANDS = {"ARMED": "arm", "DISARMED": "disarm", "DIVE": "start", "PLAYBACK": "resume",
+                 "ABORT": "abort"}
 
 
 class CommandError(Exception):
@@ -84,7 +85,8 @@ class ConsoleSession:
         self.status_period = status_period
         self.run_dir = run_dir or Path("runs") / datetime.now(UTC).strftime("console-%Y%m%d-%H%M%S")
         self.timeout = timeout
-        self.monitor = TelemetryMonitor(vehicle_system=gc.target_system, vehicle_component=gc.target_component)
+        self.monitor = TelemetryMonitor(vehicle_system=gc.target_system,
+                                        vehicle_component=gc.target_component)
         self.plan: Plan | None = None  # the last plan uploaded: the target of a replan
         self.fault_gc: GroundConnection | None = None
         self.failures = 0
@@ -269,7 +271,8 @@ class ConsoleSession:
     def _cmd_mode(self, args: list[str]) -> None:
         if not args:
             hb = self.gc.latest.get("HEARTBEAT")
-            self.say("mode unknown (no heartbeat yet)" if hb is None else f"mode {mode_label(self.gc, hb.custom_mode)}")
+            self.say("mode unknown (no heartbeat yet)" if hb is None
+                     else f"mode {mode_label(self.gc, hb.custom_mode)}")
             return
         wanted = args[0].upper()
         if wanted not in MODE_COMMANDS:
@@ -291,11 +294,13 @@ class ConsoleSession:
         try:
             mode = Mode[args[0].upper()]
         except KeyError:
-            raise CommandError(f"unknown mode {args[0]!r} (one of {', '.join(m.name for m in Mode)})") from None
-        deadline = time.monotonic() + (float(args[1]) if len(args) == 2 else 120.0)
+            names = ", ".join(m.name for m in Mode)
+            raise CommandError(f"unknown mode {args[0]!r} (one of {names})") from None
+        limit = float(args[1]) if len(args) == 2 else 120.0
+        deadline = time.monotonic() + limit
         while not self.monitor.mode_is(mode):
             if time.monotonic() > deadline:
-                raise CommandError(f"the vehicle is not in {mode.name} after {args[1] if len(args) == 2 else 120} s")
+                raise CommandError(f"the vehicle is not in {mode.name} after {limit:g} s")
             self.pump(0.05)
 
     def _cmd_replan(self, args: list[str]) -> None:
@@ -309,7 +314,8 @@ class ConsoleSession:
             else:
                 target = load_plan(word)
         if target is None:
-            raise CommandError("no target: upload the mission's plan in this session or give it (replan PLAN)")
+            raise CommandError("no target: upload the mission's plan in this session, or give it "
+                               "(replan PLAN)")
         self._start_replanner()
         done = replan_vehicle(self.gc, self.monitor, target, self._replanner, self.pump, extra_failed=extra,
                               status=self.say)
