@@ -18,6 +18,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from sitl_process import ROOT, free_port, sitl_vehicle
 from test_mavlink_fixtures import make_plan, running_vehicle, vehicle_url
@@ -167,4 +168,7 @@ def test_vehicle_started_separately_flown_from_a_piped_console(tmp_path):
     texts = [line for line in text.splitlines() if line.startswith("[")]
     assert len(texts) == len(set(texts)), text
     replanned = load_plan(tmp_path / "console" / "replan-1.json")
-    assert 6 in replanned.failed and replanned.xT.tolist() == load_plan(plan).xT.tolist()
+    assert 6 in replanned.failed and "replan (stpp)" in replanned.note
+    # posed in the frame of the vehicle's pose when it replanned: x0 at the origin, the target ahead
+    assert replanned.x0[:3].tolist() == [0.0, 0.0, 0.0] and replanned.x0[5] == 0.0
+    assert 1.0 < float(np.linalg.norm(replanned.xT[:3])) < float(np.linalg.norm(load_plan(plan).xT[:3]))
