@@ -54,7 +54,9 @@ class GroundConnection:
         self.d = load_dialect()
         self.clock: GroundClock = clock if clock is not None else WallClock()
         try:
-            self.conn = mavlink_connection(url, source_system=system_id, source_component=component_id)
+            # A TCP client reconnects when the vehicle restarts (a console outlives its vehicle).
+            self.conn = mavlink_connection(url, source_system=system_id, source_component=component_id,
+                                           autoreconnect=url.startswith("tcp:"))
         except (OSError, ValueError) as exc:
             raise LinkError(f"cannot open MAVLink connection '{url}': {exc}") from exc
         self.url = url
