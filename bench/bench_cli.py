@@ -8,6 +8,8 @@ Cases, each a fresh ``python`` process (wall and CPU time of the child, medians)
   which imports no command module;
 - ``eager``: the same help text built with every command module imported
   (``build_parser("*")``), which is what ``--help`` did before the CLI became lazy;
+- ``entry``: the installed ``odin-gs --help`` console script, when there is one on PATH (with
+  this tree first on PYTHONPATH);
 - ``python``: an empty interpreter start, the floor of both.
 """
 
@@ -18,6 +20,7 @@ import json
 import os
 import platform
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -31,6 +34,8 @@ CASES = {
               "from ground_station.cli import build_parser; build_parser('*').format_help()"],
     "python": [sys.executable, "-c", "pass"],
 }
+if shutil.which("odin-gs"):
+    CASES["entry"] = [str(shutil.which("odin-gs")), "--help"]
 
 
 def _once(cmd: list[str]) -> tuple[float, float]:
