@@ -172,3 +172,30 @@ def test_vehicle_started_separately_flown_from_a_piped_console(tmp_path):
     # posed in the frame of the vehicle's pose when it replanned: x0 at the origin, the target ahead
     assert replanned.x0[:3].tolist() == [0.0, 0.0, 0.0] and replanned.x0[5] == 0.0
     assert 1.0 < float(np.linalg.norm(replanned.xT[:3])) < float(np.linalg.norm(load_plan(plan).xT[:3]))
+
+
+def test_one_shot_replan_plans_from_the_vehicle_state_and_uploads(tmp_path, capsys, monkeypatch):
+    import dataclasses
+
+    import test_mavlink_fixtures as fx
+
+    # the fake vehicle has played back from the origin: it sends ODOMETRY (its state, yaw 0.3 rad)
+    telemetry = fx.FakeExecutor.telemetry
+    monkeypatch.setattr(fx.FakeExecutor, "telemetry",
+                        lambda self, now: dataclasses.replace(telemetry(self, now), plan_origin=np.zeros(12)))
+    out = tmp_path / "replan.json"
+    with running_vehicle(tmp_path / "v", parameters=Parameters()) as vehicle:
+        code = main(["replan", str(PLANS / "min-time.json"), "--url", vehicle_url(vehicle), "--failed", "6",
+                     "--replanner", "rollout", "--listen", "1", "--out", str(out)])
+        text = capsys.readouterr()
+        assert code == 0, text.out + text.err
+        stored = vehicle.link.plans.current()
+    new = load_plan(out)
+    assert new.failed == (6,) and "rollout" in new.note
+    assert f"plan {new.plan_id:08x} stored on the vehicle" in text.out
+    assert stored is not None and stored.plan_id == new.plan_id
+    # posed from the vehicle's state: yaw 0.3 rad, so the target (5, 4) is turned by -0.3 rad
+    target = load_plan(PLANS / "min-time.json").xT
+    assert float(np.linalg.norm(new.xT[:2])) == pytest.approx(float(np.linalg.norm(target[:2])), abs=1e-6)
+    assert new.xT[5] == pytest.approx(target[5] - 0.3, abs=1e-3)
+    assert main(["replan", str(tmp_path / "missing.json")]) == 2
