@@ -107,3 +107,12 @@ def test_subcommand_help_runs(argv, capsys):
     assert exc.value.code == 0
     out = capsys.readouterr().out
     assert out.startswith(f"usage: odin-gs {' '.join(argv[:-1])}")
+
+
+def test_every_command_module_is_in_the_table():
+    """cli.py imports only the modules COMMANDS names: a module missing there would be unreachable."""
+    modules = {p.stem for p in (ROOT / "ground_station" / "commands").glob("*.py") if p.stem != "__init__"}
+    assert modules == {module for _, module, _ in COMMANDS}
+    full = build_parser("*")
+    sub = next(a for a in full._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(sub.choices) == {name for name, _, _ in COMMANDS}  # and no command outside it
