@@ -71,6 +71,20 @@ def test_console_reports_errors_and_carries_on(tmp_path):
     assert "DIVE_DEPTH 1.5" in text  # still connected after all that
 
 
+def test_console_says_when_the_vehicle_falls_silent(tmp_path):
+    out = io.StringIO()
+    with running_vehicle(tmp_path / "v", parameters=Parameters()) as vehicle, \
+            GroundConnection(vehicle_url(vehicle)) as gc:
+        gc.wait_heartbeat(5)
+        session = ConsoleSession(gc, out=out, status_period=0, run_dir=tmp_path / "c")
+        session.pump(1.5)
+        assert "no heartbeat" not in out.getvalue()
+        vehicle.stop()
+        session.pump(4.0)
+        session.close()
+    assert out.getvalue().count("no heartbeat from the vehicle for 3 s") == 1, out.getvalue()
+
+
 def _chunked_texts_sender(port: int, texts: list[tuple[int, str]], stop: threading.Event) -> None:
     """A fake vehicle on udp ``port`` (we send to a udpin ground station): heartbeats and chunked texts."""
     d = dialect()

@@ -68,6 +68,10 @@ MODE_COMMANDS = {"ARMED": "arm", "DISARMED": "disarm", "DIVE": "start", "PLAYBAC
                  "ABORT": "abort"}
 
 
+#: Wall seconds without the vehicle's heartbeat (1 Hz) before the console says so.
+HEARTBEAT_LOST_S = 3.0
+
+
 class CommandError(Exception):
     """A console command that could not be done; the message says why."""
 
@@ -97,13 +101,19 @@ class ConsoleSession:
         self._unusable_seen: set[int] = set()
         self._next_status = time.monotonic() + status_period if status_period > 0 else float("inf")
         self._replans = 0
+        self._heard = time.monotonic()  # wall time of the vehicle's last heartbeat
+        self._silent = False
         gc.conn.message_hooks.append(self._hook)
 
     # --- telemetry and events ----------------------------------------------------------------------
 
     def _hook(self, _conn: Any, msg: Any) -> None:
-        if msg.get_type() != "BAD_DATA":
-            self.monitor.handle(msg)
+        if msg.get_type() == "BAD_DATA":
+            return
+        self.monitor.handle(msg)
+        if msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == self.gc.target_system \
+                and msg.get_srcComponent() == self.gc.target_component:
+            self._heard = time.monotonic()
 
     def say(self, text: str) -> None:
         """One line of output."""
@@ -139,6 +149,14 @@ class ConsoleSession:
         if new:
             self.say(f"thrusters unusable (reported by the vehicle): {sorted(mon.unusable)}")
             self._unusable_seen |= new
+        silent_for = time.monotonic() - self._heard
+        if silent_for >= HEARTBEAT_LOST_S and not self._silent:
+            self._silent = True
+            self.say(f"no heartbeat from the vehicle for {silent_for:.0f} s "
+                     "(link down, or the vehicle stopped)")
+        elif silent_for < HEARTBEAT_LOST_S and self._silent:
+            self._silent = False
+            self.say("vehicle heartbeat back")
         if time.monotonic() >= self._next_status:
             self._next_status = time.monotonic() + self.status_period
             self.say(status_line(gc))
