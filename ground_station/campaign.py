@@ -30,7 +30,7 @@ from rich.table import Table
 
 from ground_station.mission.replan import DEFAULT_REPLANNER
 from odin_fc.plan import Plan, load_plan
-from sim_bridge.faults import Anchor, FaultEvent, FaultSpec, parse_fault
+from odin_fc.protocol.faults import Anchor, FaultEvent, FaultSpec, parse_fault
 
 #: Moments of the plan (fractions of its duration) at which single failures are injected.
 DEFAULT_FRACTIONS = (0.25, 0.5, 0.75)

@@ -40,8 +40,8 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
-from odin_fc.files import atomic_write_text
 from odin_fc.model.params import N_STATES, N_THRUSTERS, VehicleParams, default_params
+from odin_fc.util.files import atomic_write_text
 
 SWEEP_FORMAT = "odin-sweep"
 SWEEP_VERSION = 1

@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from odin_fc.files import atomic_write_text
+from odin_fc.util.files import atomic_write_text
 
 MAX_NAME_LENGTH = 16
 

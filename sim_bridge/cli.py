@@ -25,32 +25,14 @@ from types import FrameType
 
 from odin_fc.link.signing import add_key_options, key_from_options
 from odin_fc.protocol.can.bus import BusSpecError
+from odin_fc.util.argtypes import positive_seconds as _positive
+from odin_fc.util.argtypes import probability as _probability
 from sim_bridge.can_server import CanServerError, RemoteCanServer
 from sim_bridge.esc import EscConfig
 from sim_bridge.faults import FaultError, FaultEvent, parse_fault
 from sim_bridge.launcher import CLOCK_MODES, FC_MODES, LaunchConfig, SitlVehicle
 from sim_bridge.sensors import SensorConfig
 from sim_bridge.simulator import SimConfig, SimError
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
-def _probability(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"must be a probability in [0, 1), got {text}")
-    return value
 
 
 def _fault(text: str) -> FaultEvent:

@@ -1,7 +1,11 @@
 """Import rules between the three parts (docs/architecture.md), checked on the source with ast.
 
 - odin_fc imports neither sim_bridge nor ground_station;
-- sim_bridge never imports ground_station.
+- sim_bridge never imports ground_station;
+- ground_station imports of odin_fc only what the real vehicle also publishes (odin_fc.model,
+  odin_fc.plan, odin_fc.protocol) and the helpers with no vehicle knowledge (odin_fc.util), and
+  nothing of sim_bridge: it reaches the simulator through its CLI, its fault endpoint (MAVLink) and
+  its run files, never through an import.
 
 Every .py file is parsed (no import is executed), including imports inside functions, relative
 imports (resolved against the file's package) and importlib.import_module / __import__ calls with
@@ -12,6 +16,7 @@ from __future__ import annotations
 
 import ast
 import sys
+from collections.abc import Set
 from pathlib import Path
 
 import pytest
@@ -20,6 +25,21 @@ ROOT = Path(__file__).resolve().parents[1]
 FORBIDDEN = {
     "odin_fc": ("sim_bridge", "ground_station"),
     "sim_bridge": ("ground_station",),
+    "ground_station": ("sim_bridge",),
+}
+#: Of another part, only these subpackages (an allow-list: a new odin_fc package is refused until
+#: the rule in docs/architecture.md says the ground station may use it).
+ALLOWED = {
+    "ground_station": {"odin_fc": ("odin_fc.model", "odin_fc.plan", "odin_fc.protocol", "odin_fc.util")},
+}
+#: Known breaks of the rule that are being moved (issue 15): (file, imported module). Each one must
+#: still exist (test_pending_breaks_still_exist), so the entry goes when the import does.
+PENDING = {
+    # relative_state moves to odin_fc.model (issue 15, "model logic outside odin_fc/model").
+    ("ground_station/report/mission.py", "odin_fc.executor.playback"),
+    ("ground_station/report/mission.py", "odin_fc.executor.playback.relative_state"),
+    ("ground_station/mission/replan.py", "odin_fc.executor.playback"),
+    ("ground_station/mission/replan.py", "odin_fc.executor.playback.relative_state"),
 }
 
 
@@ -58,20 +78,65 @@ def imported_modules(path: Path) -> list[tuple[int, str]]:
     return found
 
 
-def _violations(part: str) -> list[str]:
+def _breaks_rule(part: str, name: str) -> bool:
+    top = name.split(".")[0]
+    if top in FORBIDDEN[part]:
+        return True
+    allowed = ALLOWED.get(part, {}).get(top)
+    if allowed is None or name == top:  # not restricted, or the bare package (its __init__ docstring)
+        return False
+    return not any(name == a or name.startswith(a + ".") for a in allowed)
+
+
+def _violations(part: str, pending: Set[tuple[str, str]] = frozenset()) -> list[str]:
     bad = []
     for path in sorted((ROOT / part).rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
         for line, name in imported_modules(path):
-            top = name.split(".")[0]
-            if top in FORBIDDEN[part]:
-                bad.append(f"{path.relative_to(ROOT)}:{line} imports {name}")
+            if _breaks_rule(part, name) and (rel, name) not in pending:
+                bad.append(f"{rel}:{line} imports {name}")
     return bad
 
 
 @pytest.mark.parametrize("part", sorted(FORBIDDEN))
 def test_import_rules(part):
     assert (ROOT / part).is_dir()
-    assert _violations(part) == []
+    assert _violations(part, PENDING) == []
+
+
+def test_pending_breaks_still_exist():
+    """A PENDING entry whose import is gone must be deleted, so the list cannot hide a new break."""
+    found = {(path, name) for path, name in PENDING
+             if any(n == name for _, n in imported_modules(ROOT / path))} if PENDING else set()
+    assert found == PENDING
+
+
+def test_ground_station_rule_refuses_internals(tmp_path, monkeypatch):
+    """Plant ground-station imports of FC internals and of the simulator: each found, allowed ones not."""
+    pkg = tmp_path / "ground_station" / "sub"
+    pkg.mkdir(parents=True)
+    (tmp_path / "ground_station" / "__init__.py").write_text("")
+    (pkg / "__init__.py").write_text("")
+    (pkg / "bad.py").write_text(
+        "from odin_fc.executor.playback import relative_state\n"
+        "import odin_fc.messages\n"
+        "def f():\n    from sim_bridge.truth import load_truth\n"
+        "from odin_fc import app\n"
+        "from odin_fc.modelling import x\n"  # a prefix of an allowed name is not allowed
+    )
+    (pkg / "good.py").write_text(
+        "from odin_fc.model.params import N_THRUSTERS\nfrom odin_fc.plan import Plan\n"
+        "from odin_fc.protocol.faults import parse_fault\nimport odin_fc.protocol.mavlink\n"
+        "from odin_fc.util.files import atomic_write_text\nfrom odin_fc import plan\n"
+    )
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    bad = _violations("ground_station")
+    assert all(b.startswith("ground_station/sub/bad.py:") for b in bad), bad
+    assert sorted(b.split(" imports ")[1] for b in bad) == sorted([
+        "odin_fc.executor.playback", "odin_fc.executor.playback.relative_state", "odin_fc.messages",
+        "sim_bridge.truth", "sim_bridge.truth.load_truth", "odin_fc.app",
+        "odin_fc.modelling", "odin_fc.modelling.x",
+    ])
 
 
 def test_the_checker_sees_every_kind_of_import(tmp_path, monkeypatch):

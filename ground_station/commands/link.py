@@ -16,7 +16,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ground_station.argtypes import positive_seconds
 from ground_station.link import (
     DEFAULT_FAULT_URL,
     DEFAULT_VEHICLE_URL,
@@ -41,6 +40,7 @@ from odin_fc.model.params import default_params
 from odin_fc.plan import PlanError, load_plan, save_plan
 from odin_fc.protocol.mavlink.plan_items import plan_from_wire
 from odin_fc.protocol.mavlink.signing import key_from_passphrase
+from odin_fc.util.argtypes import positive_seconds
 
 KEY_ENV = "ODIN_MAVLINK_KEY"
 

@@ -12,19 +12,19 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from ground_station.argtypes import (
+from ground_station.mission.monitor import TelemetryMonitor, mode_name
+from ground_station.mission.replan import DEFAULT_REPLANNER, REPLANNERS
+from ground_station.mission.runner import EXIT_BAD_INPUT, MissionOptions, MissionRunner, default_run_folder
+from odin_fc.plan import PlanError, load_plan
+from odin_fc.protocol.faults import Anchor, FaultError, FaultEvent, parse_fault
+from odin_fc.protocol.mavlink.signing import key_from_passphrase
+from odin_fc.util.argtypes import (
     non_negative_int,
     non_negative_seconds,
     positive_number,
     probability,
     seconds_or_measured,
 )
-from ground_station.mission.monitor import TelemetryMonitor, mode_name
-from ground_station.mission.replan import DEFAULT_REPLANNER, REPLANNERS
-from ground_station.mission.runner import EXIT_BAD_INPUT, MissionOptions, MissionRunner, default_run_folder
-from odin_fc.plan import PlanError, load_plan
-from odin_fc.protocol.mavlink.signing import key_from_passphrase
-from sim_bridge.faults import Anchor, FaultError, FaultEvent, parse_fault
 
 
 def _fault(text: str) -> FaultEvent:

@@ -33,13 +33,13 @@ from ground_station.mission.monitor import TelemetryMonitor
 from ground_station.mission.recovery import Recovery, RecoveryRecord
 from ground_station.mission.replan import DEFAULT_REPLANNER
 from ground_station.mission.replan_service import ReplanService
+from ground_station.mission.run_files import load_truth
 from ground_station.mission.vehicle_process import VehicleProcess, VehicleProcessConfig
 from ground_station.report import MissionRecord, write_report
 from ground_station.report.recovery import RecoveryInfo, ReplanSegment, fault_onsets
 from odin_fc.plan import Plan
+from odin_fc.protocol.faults import FaultEvent
 from odin_fc.protocol.modes import Mode
-from sim_bridge.faults import FaultEvent
-from sim_bridge.truth import load_truth
 
 #: Exit codes of ``odin-gs mission run``.
 EXIT_COMPLETED = 0
@@ -63,7 +63,7 @@ class MissionOptions:
     plan_path: Path
     plan: Plan
     out: Path
-    faults: list[FaultEvent] = field(default_factory=list)  # anchored: see sim_bridge.faults.Anchor
+    faults: list[FaultEvent] = field(default_factory=list)  # anchored: see odin_fc.protocol.faults.Anchor
     speedup: float | None = None
     lockstep: bool = True  # the ground station in the SITL lockstep (False: wall clock, --realtime)
     # Vehicle seconds a replan takes as the vehicle sees it (lockstep): a number, or "measured" for

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from odin_fc.files import atomic_write_text
+from odin_fc.util.files import atomic_write_text
 from odin_fc.model.params import N_STATES, N_THRUSTERS, FloatArray, VehicleParams, default_params
 
 PLAN_FORMAT = "odin-thrust-plan"

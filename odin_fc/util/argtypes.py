@@ -1,4 +1,4 @@
-"""argparse value types shared by the ``odin-gs`` commands: bad values exit 2 with a clear message."""
+"""argparse value types shared by `odin-gs` and `odin-sim`: bad values exit 2 with a clear message."""
 
 from __future__ import annotations
 
