@@ -387,11 +387,11 @@ class FlightController:
 
     def _link_silence(self) -> float | None:
         """Seconds since a ground station was heard, when the link can tell (None: unknown)."""
-        silence = getattr(self.link, "ground_silence", None)
-        if not callable(silence):
+        if self.link is None:
             return None
         try:
-            return float(silence())
+            silence = self.link.ground_silence()
+            return None if silence is None else float(silence)
         except Exception as exc:
             self._link_failed("ground_silence", exc)
             return None

@@ -93,6 +93,11 @@ class GroundLink(Protocol):
         """Hand over the latest telemetry; the link streams it at its own rates."""
         ...
 
+    def ground_silence(self) -> float | None:
+        """Seconds since a ground station was last heard (inf: never), or None when the link cannot
+        tell (a scripted link): then the executor's link-loss failsafe does not run."""
+        ...
+
     def close(self) -> None:
         """Release sockets and files."""
         ...

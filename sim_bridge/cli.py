@@ -25,7 +25,7 @@ from types import FrameType
 
 from odin_fc.link.signing import add_key_options, key_from_options
 from odin_fc.protocol.can.bus import BusSpecError
-from odin_fc.util.argtypes import positive_seconds as _positive
+from odin_fc.util.argtypes import positive as _positive
 from odin_fc.util.argtypes import probability as _probability
 from sim_bridge.can_server import CanServerError, RemoteCanServer
 from sim_bridge.esc import EscConfig

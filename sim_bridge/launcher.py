@@ -16,7 +16,7 @@ Every run writes into its output folder: ``can.log`` (candump -L, vehicle clock)
 
 from __future__ import annotations
 
-import inspect
+import contextlib
 import json
 import math
 import subprocess
@@ -47,8 +47,11 @@ CLOCK_MODES = ("free", "gated")
 class LockstepFC(Protocol):
     """What the launcher needs from an in-process flight controller (odin_fc.app.FlightController)."""
 
-    def run_lockstep(self, stop: threading.Event) -> Any:
-        """Serve SITL ticks until ``stop`` is set (a ``timeout_s`` keyword, if taken, gets inf)."""
+    def run_lockstep(self, stop: threading.Event, timeout_s: float = ...) -> Any:
+        """Serve SITL ticks until ``stop`` is set or no tick arrives for ``timeout_s`` wall seconds."""
+
+    def close(self) -> None:
+        """Free the FC's link, log and bus (after :meth:`run_lockstep` returned)."""
 
 
 FcFactory = Callable[[can.BusABC], LockstepFC]
@@ -148,98 +151,45 @@ class SitlVehicle:
         out = cfg.out
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
-        spec = cfg.can
-        server: RemoteCanServer | None = None
-        kind, _ = parse_spec(spec)
-        if cfg.fc == "process" and kind in ("virtual", "local"):
-            server = RemoteCanServer(log_path=(out / "can_server.log") if out else None).start()
-            spec = server.spec
-        log = CandumpLogger(out / "can.log") if out is not None else None
-        bus = open_bus(spec)
-        fc_stop = threading.Event()
-        fc_thread: threading.Thread | None = None
-        fc_proc: subprocess.Popen[bytes] | None = None
-        fc_log: IO[bytes] | None = None
-        fc_alive: Callable[[], bool] | None = None
-        fc_bus: can.BusABC | None = None
-        fc_error: list[BaseException] = []
-        endpoint: FaultEndpoint | None = None
-        try:
-            gate: ClockGate | None = None
-            if cfg.fault_endpoint:
-                endpoint = FaultEndpoint(self.faults, cfg.fault_endpoint)
-                if cfg.clock == "gated":
-                    gate = endpoint.gate = ClockGate(endpoint.send_clock, cfg.gate_timeout)
-                endpoint.start()
-            sim_cfg = cfg.sim
-            if cfg.fc == "process":
-                # A fresh process imports numpy/casadi first: allow for it (tick 0 waits for the FC).
-                sim_cfg = replace(sim_cfg, sync_timeout=max(sim_cfg.sync_timeout, cfg.fc_start_timeout))
-            # Built before the FC starts, so a bad configuration fails before anything runs.
-            sim = Simulator(sim_cfg, bus, faults=self.faults, log=log, announce=cfg.fc != "thread", gate=gate)
-            if cfg.fc == "thread":
-                fc_bus = open_bus(spec)
-                factory = self.fc_factory or _default_fc_factory(spec, cfg.mavlink, cfg.plan, cfg.state_dir)
-                self.fc = factory(fc_bus)
-                fc = self.fc
-
-                # No wall-clock give-up of its own: this launcher stops it (a gated clock may stand
-                # still for as long as the ground station solves a replan). Simple stubs take no timeout.
-                takes_timeout = "timeout_s" in inspect.signature(fc.run_lockstep).parameters
-                no_timeout = {"timeout_s": math.inf} if takes_timeout else {}
-
-                def serve() -> None:
-                    try:
-                        fc.run_lockstep(fc_stop, **no_timeout)
-                    except BaseException as exc:
-                        fc_error.append(exc)
-
-                fc_thread = threading.Thread(target=serve, name="odin-fc", daemon=True)
-                fc_thread.start()
-                fc_alive = fc_thread.is_alive
-            elif cfg.fc == "process":
-                cmd = [sys.executable, "-m", "odin_fc.cli", "run", "--can", spec]
-                if cfg.mavlink:
-                    cmd += ["--mavlink", cfg.mavlink]
-                if cfg.plan:
-                    cmd += ["--plan", str(cfg.plan)]
-                if cfg.state_dir:
-                    cmd += ["--state-dir", str(cfg.state_dir)]
-                cmd += list(cfg.fc_args)
-                fc_log = open(out / "fc.log", "wb") if out else None  # noqa: SIM115 - closed below
-                sink = fc_log if fc_log is not None else subprocess.DEVNULL
-                fc_proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=sink, stderr=sink)
-                proc = fc_proc
-                fc_alive = lambda: proc.poll() is None  # noqa: E731
-            sim.fc_alive = fc_alive
-            self.result = sim.run(self.stop_event)
-        finally:
-            if endpoint is not None:
-                endpoint.stop()
-            fc_stop.set()
-            if fc_thread is not None:
-                fc_thread.join(10)
-            if fc_proc is not None:
-                _end_process(fc_proc)
-            if fc_log is not None:
-                fc_log.close()
-            close = getattr(self.fc, "close", None)
-            if callable(close):
-                try:
-                    close()
-                except Exception as exc:  # a failing FC shutdown must not hide the run's result
-                    fc_error.append(exc)
-            if fc_bus is not None:
-                fc_bus.shutdown()  # idempotent if the FC closed it already
-            bus.shutdown()
+        runner = _fc_runner(self)
+        # Everything started is stopped in reverse order, whatever happens (ExitStack).
+        with contextlib.ExitStack() as stack:
+            spec = cfg.can
+            if cfg.fc == "process" and parse_spec(spec)[0] in ("virtual", "local"):
+                # A separate process cannot join an in-process bus: host it on loopback for both sides.
+                server = RemoteCanServer(log_path=(out / "can_server.log") if out else None).start()
+                stack.callback(server.stop)
+                spec = server.spec
+            log = CandumpLogger(out / "can.log") if out is not None else None
             if log is not None:
-                log.close()
-            if server is not None:
-                server.stop()
-        if fc_error:
-            raise SimError(f"the flight controller failed: {fc_error[0]!r}") from fc_error[0]
+                stack.callback(log.close)
+            bus = open_bus(spec)
+            stack.callback(bus.shutdown)
+            sim = self._simulator(bus, log, stack)  # before the FC starts: a bad config fails first
+            stack.callback(runner.stop)
+            sim.fc_alive = runner.start(spec)
+            self.result = sim.run(self.stop_event)
+        if runner.errors:
+            raise SimError(f"the flight controller failed: {runner.errors[0]!r}") from runner.errors[0]
         self.summary = self._write(self.result, spec)
         return self.summary
+
+    def _simulator(self, bus: can.BusABC, log: CandumpLogger | None,
+                   stack: contextlib.ExitStack) -> Simulator:
+        """The simulator on ``bus``, with the fault endpoint (and its clock gate) started if asked for."""
+        cfg = self.config
+        gate: ClockGate | None = None
+        if cfg.fault_endpoint:
+            endpoint = FaultEndpoint(self.faults, cfg.fault_endpoint)
+            if cfg.clock == "gated":
+                gate = endpoint.gate = ClockGate(endpoint.send_clock, cfg.gate_timeout)
+            endpoint.start()
+            stack.callback(endpoint.stop)
+        sim_cfg = cfg.sim
+        if cfg.fc == "process":
+            # A fresh process imports numpy/casadi first: allow for it (tick 0 waits for the FC).
+            sim_cfg = replace(sim_cfg, sync_timeout=max(sim_cfg.sync_timeout, cfg.fc_start_timeout))
+        return Simulator(sim_cfg, bus, faults=self.faults, log=log, announce=cfg.fc != "thread", gate=gate)
 
     def _write(self, result: SimResult, spec: str) -> dict[str, Any]:
         cfg = self.config
@@ -264,6 +214,104 @@ class SitlVehicle:
             (cfg.out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n",
                                                   encoding="utf-8")
         return summary
+
+
+class _FcRunner:
+    """Where the flight controller runs (``LaunchConfig.fc``): :meth:`start` it, :meth:`stop` it.
+
+    ``none``: not at all (an external flight controller joins the bus); this base class is that case.
+    """
+
+    def __init__(self) -> None:
+        self.errors: list[BaseException] = []  # raised by the launcher once everything is stopped
+
+    def start(self, spec: str) -> Callable[[], bool] | None:
+        """Start it on bus ``spec``; returns its liveness check for the simulator (None: none to check)."""
+        return None
+
+    def stop(self) -> None:
+        """End it and free what it holds (safe after a failed or partial :meth:`start`)."""
+
+
+class _ThreadFc(_FcRunner):
+    """In-process, in a thread, on its own handle of the (in-process) bus."""
+
+    def __init__(self, vehicle: SitlVehicle) -> None:
+        super().__init__()
+        self.vehicle = vehicle
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._bus: can.BusABC | None = None
+
+    def start(self, spec: str) -> Callable[[], bool]:
+        cfg = self.vehicle.config
+        self._bus = open_bus(spec)
+        factory = self.vehicle.fc_factory or _default_fc_factory(spec, cfg.mavlink, cfg.plan, cfg.state_dir)
+        fc = self.vehicle.fc = factory(self._bus)
+
+        def serve() -> None:
+            try:
+                # No wall-clock give-up of its own: the launcher stops it (a gated clock may stand
+                # still for as long as the ground station solves a replan).
+                fc.run_lockstep(self._stop, timeout_s=math.inf)
+            except BaseException as exc:
+                self.errors.append(exc)
+
+        self._thread = threading.Thread(target=serve, name="odin-fc", daemon=True)
+        self._thread.start()
+        return self._thread.is_alive
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(10)
+        if self.vehicle.fc is not None:
+            try:
+                self.vehicle.fc.close()
+            except Exception as exc:  # a failing FC shutdown must not hide the run's result
+                self.errors.append(exc)
+        if self._bus is not None:
+            self._bus.shutdown()  # idempotent if the FC closed it already
+
+
+class _ProcessFc(_FcRunner):
+    """A separate OS process, ``python -m odin_fc.cli run --can SPEC``; its output goes to ``fc.log``."""
+
+    def __init__(self, config: LaunchConfig) -> None:
+        super().__init__()
+        self.config = config
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._log: IO[bytes] | None = None
+
+    def start(self, spec: str) -> Callable[[], bool]:
+        cfg = self.config
+        cmd = [sys.executable, "-m", "odin_fc.cli", "run", "--can", spec]
+        if cfg.mavlink:
+            cmd += ["--mavlink", cfg.mavlink]
+        if cfg.plan:
+            cmd += ["--plan", str(cfg.plan)]
+        if cfg.state_dir:
+            cmd += ["--state-dir", str(cfg.state_dir)]
+        cmd += list(cfg.fc_args)
+        self._log = open(cfg.out / "fc.log", "wb") if cfg.out else None  # noqa: SIM115 - closed in stop()
+        sink = self._log if self._log is not None else subprocess.DEVNULL
+        proc = self._proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=sink, stderr=sink)
+        return lambda: proc.poll() is None
+
+    def stop(self) -> None:
+        if self._proc is not None:
+            _end_process(self._proc)
+        if self._log is not None:
+            self._log.close()
+
+
+def _fc_runner(vehicle: SitlVehicle) -> _FcRunner:
+    """The runner strategy for ``vehicle.config.fc`` (one of :data:`FC_MODES`)."""
+    if vehicle.config.fc == "thread":
+        return _ThreadFc(vehicle)
+    if vehicle.config.fc == "process":
+        return _ProcessFc(vehicle.config)
+    return _FcRunner()
 
 
 def _end_process(proc: subprocess.Popen[bytes]) -> None:

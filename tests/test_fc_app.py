@@ -127,6 +127,9 @@ class BrokenLink:
     def publish(self, telemetry):
         raise OSError("network unreachable")
 
+    def ground_silence(self):
+        raise OSError("network unreachable")
+
     def close(self):
         pass
 

@@ -51,6 +51,9 @@ class ScriptLink:
         if not self.modes or self.modes[-1][1] != telemetry.status.mode:
             self.modes.append((telemetry.time, telemetry.status.mode))
 
+    def ground_silence(self) -> None:
+        return None  # scripted: no ground station to hear, no link-loss failsafe
+
     def close(self) -> None:
         pass
 

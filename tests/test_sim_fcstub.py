@@ -8,6 +8,7 @@ status frames it received, so tests can look at what the "vehicle" reported.
 from __future__ import annotations
 
 import itertools
+import math
 import threading
 from collections.abc import Callable
 
@@ -71,7 +72,13 @@ class ScriptedFC:
         finally:
             self.bus.shutdown()
 
-    run_lockstep = run  # the launcher's in-process FC interface
+    # The launcher's in-process FC interface (sim_bridge.launcher.LockstepFC).
+    def run_lockstep(self, stop: threading.Event, timeout_s: float = math.inf) -> None:
+        """Serve ticks until ``stop`` (no wall-clock give-up of its own: ``timeout_s`` is not used)."""
+        self.run(stop)
+
+    def close(self) -> None:
+        """Nothing to free: :meth:`run` shuts its bus down when it ends."""
 
     def start(self) -> tuple[threading.Thread, threading.Event]:
         stop = threading.Event()

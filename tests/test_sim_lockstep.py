@@ -228,6 +228,9 @@ def _diving_real_fc():
         def publish(self, telemetry):
             pass
 
+        def ground_silence(self):
+            return None  # scripted: no link-loss failsafe
+
         def close(self):
             pass
 

@@ -34,8 +34,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from odin_fc.util.files import atomic_write_text
 from odin_fc.protocol.mavlink.signing import key_from_passphrase, signing_timestamp
+from odin_fc.util.files import atomic_write_text
 
 log = logging.getLogger(__name__)
 

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from odin_fc.util.files import atomic_write_text
 from odin_fc.model.params import N_STATES, N_THRUSTERS, FloatArray, VehicleParams, default_params
+from odin_fc.util.files import atomic_write_text
 
 PLAN_FORMAT = "odin-thrust-plan"
 PLAN_VERSION = 1

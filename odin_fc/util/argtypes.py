@@ -21,12 +21,21 @@ def non_negative_seconds(text: str) -> float:
     return value
 
 
-def positive_seconds(text: str) -> float:
-    """A number of seconds > 0 (inf allowed: "no limit")."""
+def _positive(text: str, unit: str) -> float:
     value = _number(text)
     if not value > 0:  # also refuses nan
-        raise argparse.ArgumentTypeError(f"must be a number of seconds > 0, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be {unit}> 0, got {text!r}")
     return value
+
+
+def positive(text: str) -> float:
+    """A number > 0 (inf allowed: "no limit"; a speed-up, a rate)."""
+    return _positive(text, "")
+
+
+def positive_seconds(text: str) -> float:
+    """A number of seconds > 0 (inf allowed: "no limit")."""
+    return _positive(text, "a number of seconds ")
 
 
 def non_negative_int(text: str) -> int:
