@@ -426,8 +426,6 @@ class FlightController:
                     *self.executor.drain_events()),
             plan_origin=ex.plan_origin(),
             sensor_health=self._merged_sensor_health(),
-            sensor_seen=dict(self.sensors.health.last_seen),
-            sensor_timeout=self.params.get("SENSOR_TIMEOUT_S"),
             water_temperature=self.water_temperature,
         )
 
@@ -437,7 +435,8 @@ class FlightController:
 
     def _merged_sensor_health(self) -> tuple[SensorStatus, ...]:
         """Per channel: the sensor checks' status, else the innovation gate's (rebuilt on change)."""
-        checks = self.sensors.latest.health if self.sensors.latest is not None else ()
+        known = self.sensors.last_known  # its health is the latest sample's
+        checks = known.health if known is not None else ()
         gated = self.estimator.gated_status(self.now)
         src = self._health_src
         if src is None or src[0] is not checks or src[1] is not gated:

@@ -45,12 +45,9 @@ class VehicleTelemetry:
     # that ODOMETRY reports in (None before playback). Added for the fault recovery (replanning).
     plan_origin: FloatArray | None = None
     # Per sensor channel (messages.SENSOR_NAMES): refused by the sensor checks or the estimator's
-    # innovation gate recently, or silent (SYS_STATUS health bits).
+    # innovation gate recently, or silent (no accepted reading for SENSOR_TIMEOUT_S): the one source
+    # of the SYS_STATUS sensor health bits (a channel not listed is not healthy).
     sensor_health: tuple[SensorStatus, ...] = ()
-    # Vehicle time each sensor frame last arrived (SENSOR_DEPTH, SENSOR_GYRO, ...) and how old one may
-    # be and still count as healthy (SENSOR_TIMEOUT_S): SYS_STATUS health comes from these.
-    sensor_seen: dict[str, float] = field(default_factory=dict)
-    sensor_timeout: float = 0.5
     water_temperature: float | None = None  # °C, from the depth sensor's frame
 
 

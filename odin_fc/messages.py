@@ -11,8 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import IntEnum, StrEnum
 
-import numpy as np
-
 from odin_fc.model.params import FloatArray
 from odin_fc.protocol.modes import Mode as Mode  # re-exported: the stages use it from here
 
@@ -124,11 +122,6 @@ class ExecutorStatus:
     plan_id: int | None
     plan_progress: float  # seconds into playback
     reason: str = ""
-
-
-def zeros(n: int) -> FloatArray:
-    """A fresh float vector of zeros (messages must not share mutable arrays)."""
-    return np.zeros(n, dtype=float)
 
 
 # --- Operator side: what the ground link hands to the executor, and what it reports back ---------

@@ -73,11 +73,6 @@ def _decimation(rate: float, physics_rate: float, name: str) -> int:
     return m
 
 
-def wrap_angle(angle: FloatArray | float) -> FloatArray:
-    """Wrap to [-π, π)."""
-    return np.mod(np.asarray(angle) + math.pi, _TWO_PI) - math.pi
-
-
 class SensorSuite:
     """Turns true states on the substep grid into sensor frames.
 

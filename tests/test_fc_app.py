@@ -142,7 +142,7 @@ def test_a_failing_ground_link_does_not_stop_the_control_loop(tmp_path):
         for k in range(3):
             _sensors(hw, 0.5, k)
             fc.step(0.02 * k)
-        assert fc.cost.ticks == 3 and fc.link_errors == 6  # poll + publish, each tick
+        assert fc.cost.ticks == 3 and fc.link_errors == 9  # poll, ground_silence, publish: each tick
         assert len(_commands(hw)) == 24  # the thrusters were still commanded every tick
     finally:
         fc.close()

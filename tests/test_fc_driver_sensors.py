@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from odin_fc.driver import ThrusterDriver
-from odin_fc.messages import ThrustCommand
+from odin_fc.health import HealthMonitor
+from odin_fc.messages import SENSOR_NAMES, SensorFault, ThrustCommand, ThrusterStatus
 from odin_fc.model import default_params
 from odin_fc.parameters import Parameters
 from odin_fc.protocol.can.codec import EscFault, decode, encode, thruster_status_name
@@ -58,7 +59,10 @@ def test_repeated_counter_is_dropped_and_other_frames_ignored():
     assert s.health.duplicates["SENSOR_GYRO"] == 1
     assert not _feed(s, encode("SITL_SYNC", Tick=1, PeriodUs=20000), 0.0)
     np.testing.assert_allclose(_vec(s.sample(0.0).gyro), [0.1, 0, 0], atol=1e-4)
-    assert s.health.silent(10.0, 1.0) == ["SENSOR_DEPTH", "SENSOR_GYRO", "SENSOR_ACCEL", "SENSOR_ATTITUDE"]
+    # Nothing more for 10 s: every channel is silent (SYS_STATUS reports it unhealthy).
+    later = s.sample(10.0).health
+    assert [h.sensor for h in later] == list(SENSOR_NAMES)
+    assert all(not h.healthy and h.fault is SensorFault.SILENT for h in later)
 
 
 def test_command_frames_carry_setpoint_arm_and_rolling_counter():
@@ -99,17 +103,25 @@ def test_charge_is_integrated_from_esc_currents_while_armed():
     assert d.consumed_charge == 0.0
 
 
-def test_fault_needs_persistence_and_status_silence_is_a_fault():
-    d = ThrusterDriver(Parameters())
-    d.update(0.0, armed=True)
-    for k in range(2):
-        _feed(d, _status(3, 1.0, flags=int(EscFault.MISMATCH), counter=k), 0.1)
-    assert 3 not in d.faults(0.1)
-    _feed(d, _status(3, 1.0, flags=int(EscFault.MISMATCH | EscFault.DISARMED), counter=2), 0.1)
-    assert "mismatch" in d.faults(0.1)[3]
-    # State bits (disarmed, clamped) are not failures.
-    _feed(d, _status(3, 1.0, flags=int(EscFault.CLAMPED | EscFault.DISARMED), counter=3), 0.1)
-    assert 3 not in d.faults(0.1)
-    # Thrusters that never answered are faulty once armed past the grace time.
-    faults = d.faults(0.55)  # thruster 3 answered 0.45 s ago: within ESC_TIMEOUT_S
-    assert set(faults) == {1, 2, 4, 5, 6, 7, 8} and "no ESC status" in faults[1]
+def test_esc_fault_bits_need_persistence_and_state_bits_are_not_failures():
+    """The health stage (which replaced the driver's own watchdog) on the ESCs' fault bits."""
+    params = Parameters()
+    n = int(params.get("HLTH_FLAG_N"))
+    start = params.get("HLTH_GRACE_S") + 0.02  # checks run once the grace after arming is over
+    mon = HealthMonitor(params, P)
+
+    def tick(k: int, flags: int) -> dict[int, str]:
+        t = start + k * 0.02
+        mon.observe_command(ThrustCommand(t, np.zeros(8), True))
+        for i in range(1, 9):  # all at 0 N / 0 A as commanded: only the flags can be wrong
+            mon.observe_status(ThrusterStatus(t, i, 0.0, 0.0, 0.0, 20.0, flags if i == 3 else 0, k & 0xFF))
+        mon.update(t, True)
+        return mon.faults()
+
+    mon.update(0.0, True)  # armed at t = 0
+    for k in range(3):  # state bits (disarmed, clamped) are not failures, however long
+        assert tick(k, int(EscFault.CLAMPED | EscFault.DISARMED)) == {}
+    for k in range(3, 3 + n - 1):
+        assert tick(k, int(EscFault.MISMATCH)) == {}  # not yet persistent
+    faults = tick(3 + n - 1, int(EscFault.MISMATCH | EscFault.DISARMED))
+    assert list(faults) == [3] and "mismatch" in faults[3] and "disarmed" not in faults[3]

@@ -171,13 +171,14 @@ def test_sys_status_health_bit_is_cleared_for_a_refused_sensor():
                            attitude=np.zeros(3))
     bits = {"depth": d.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE, "gyro": d.MAV_SYS_STATUS_SENSOR_3D_GYRO,
             "accel": d.MAV_SYS_STATUS_SENSOR_3D_ACCEL, "attitude": d.MAV_SYS_STATUS_AHRS}
-    for bad in (None, "depth", "gyro", "accel", "attitude"):
-        health = tuple(SensorStatus(n) if n != bad else
-                       SensorStatus(n, False, SensorFault.RANGE, "refused", 3, 0.5) for n in bits)
+    # Refused, silent (no accepted reading: frames stopped) and not reported at all: not healthy.
+    cases = [(None, None)] + [(n, f) for n in bits for f in (SensorFault.RANGE, SensorFault.SILENT, None)]
+    for bad, fault in cases:
+        health = tuple(SensorStatus(n) if n != bad else SensorStatus(n, False, fault, "refused", 3, 0.5)
+                       for n in bits if not (n == bad and fault is None))
         tel = VehicleTelemetry(time=1.0, status=ExecutorStatus(1.0, Mode.DIVE, None, 0.0), estimate=None,
                                sensors=reading, command=None, thrusters=(None,) * 8, consumed_charge=0.0,
-                               current=0.0, sensor_health=health,
-                               sensor_seen={f"SENSOR_{n.upper()}": 1.0 for n in bits})  # all arriving
+                               current=0.0, sensor_health=health)
         sent.clear()
         streamer._send_sys_status(tel)
         (args,) = [a for name, a in sent if name == "sys_status_send"]

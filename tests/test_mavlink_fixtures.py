@@ -21,19 +21,20 @@ from ground_station.link.lossy_relay import LossyRelay
 from odin_fc.ground_link import ParameterSource, VehicleTelemetry
 from odin_fc.link import LinkConfig, MavlinkLink, PlanStore
 from odin_fc.messages import (
+    SENSOR_NAMES,
     CommandKind,
     CommandResult,
     ExecutorStatus,
     Mode,
     OperatorCommand,
     SensorSample,
+    SensorStatus,
     StateEstimate,
     ThrustCommand,
     ThrusterStatus,
 )
 from odin_fc.model.params import default_params
 from odin_fc.plan import Plan
-from odin_fc.sensors.input import SENSOR_FRAMES
 
 P = default_params()
 
@@ -99,7 +100,7 @@ class FakeExecutor:
                                  accel=np.zeros(3), attitude=state[3:6].copy()),
             command=ThrustCommand(now, np.arange(8, dtype=float) * 0.5, self.mode != Mode.DISARMED),
             thrusters=statuses, consumed_charge=12.5, current=4.0,
-            sensor_seen=dict.fromkeys(SENSOR_FRAMES, now),
+            sensor_health=tuple(SensorStatus(n) for n in SENSOR_NAMES),  # all healthy
             water_temperature=19.99,
         )
 

@@ -10,11 +10,8 @@
   and counted (``rejected_status``).
 - The consumed charge (A·s, the paper's criterion) is integrated from the ESC-reported currents
   (zero-order hold between status frames) while armed; it restarts at each arming.
-- :meth:`ThrusterDriver.faults` is the original, flags-and-silence-only watchdog (a thruster is
-  faulty when its ESC raises a hardware fault bit in several consecutive status frames, or sends
-  no status for ESC_TIMEOUT_S while armed). The flight controller now uses the health stage
-  instead (:mod:`odin_fc.health`: the same rules plus thrust/current/stuck checks against the
-  command, with parameters); this method stays for tools and tests that use the driver alone.
+- Whether a thruster is faulty is not decided here: the health stage (:mod:`odin_fc.health`)
+  checks every status frame against the command (ESC fault bits, thrust, current, stuck, silence).
 """
 
 from __future__ import annotations
@@ -22,20 +19,12 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import can
-import numpy as np
 
 from odin_fc.ground_link import ParameterSource
 from odin_fc.messages import ThrustCommand, ThrusterStatus
 from odin_fc.model import VehicleParams, default_params
 from odin_fc.model.params import N_THRUSTERS
-from odin_fc.protocol.can.codec import EscFault, encode_thruster_command, thruster_of
-
-#: ESC fault bits that mean the thruster cannot be trusted (the others are states, not failures).
-HARD_FAULTS = EscFault.OVERCURRENT | EscFault.OVERTEMP | EscFault.MISMATCH | EscFault.INTERNAL
-#: Consecutive status frames with a hard fault before the thruster is reported faulty.
-FAULT_PERSISTENCE = 3
-#: After arming, give the ESCs this long (s) to answer before the status watchdog applies.
-ARM_GRACE = 0.5
+from odin_fc.protocol.can.codec import encode_thruster_command, thruster_of
 
 
 class ThrusterDriver:
@@ -51,8 +40,6 @@ class ThrusterDriver:
         self.stale_status = [0] * N_THRUSTERS  # status frames repeating the previous counter
         self.rejected_status = [0] * N_THRUSTERS  # implausible status frames dropped
         self.status: list[ThrusterStatus | None] = [None] * N_THRUSTERS
-        self._fault_streak = [0] * N_THRUSTERS
-        self._last_status_time = [-np.inf] * N_THRUSTERS
         self.consumed_charge = 0.0  # A·s since arming
         self._charge_time: float | None = None
         self._armed_since: float | None = None
@@ -105,8 +92,6 @@ class ThrusterDriver:
             current=current, temperature=float(signals["Temperature"]),
             fault_flags=flags, counter=counter,
         )
-        self._last_status_time[i - 1] = now
-        self._fault_streak[i - 1] = self._fault_streak[i - 1] + 1 if flags & HARD_FAULTS else 0
         return True
 
     def total_current(self) -> float:
@@ -124,17 +109,3 @@ class ThrusterDriver:
         if self._charge_time is not None:
             self.consumed_charge += self.total_current() * max(0.0, now - self._charge_time)
         self._charge_time = now if armed else None
-
-    def faults(self, now: float) -> dict[int, str]:
-        """Thrusters (1..8) that look faulty now, with the reason."""
-        out: dict[int, str] = {}
-        timeout = self.tunables.get("ESC_TIMEOUT_S")
-        watching = self._armed_since is not None and now - self._armed_since > ARM_GRACE
-        for k in range(N_THRUSTERS):
-            st = self.status[k]
-            if self._fault_streak[k] >= FAULT_PERSISTENCE and st is not None:
-                names = [f.name or "" for f in EscFault if st.fault_flags & f & HARD_FAULTS]
-                out[k + 1] = f"ESC reports {'+'.join(names).lower()} (flags 0x{st.fault_flags:02X})"
-            elif watching and now - self._last_status_time[k] > timeout:
-                out[k + 1] = f"no ESC status for more than {timeout:.2f} s"
-        return out

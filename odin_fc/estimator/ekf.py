@@ -151,10 +151,6 @@ class StateEstimator:
                              horizontal_dead_reckoned=True, gated=self.gated_status(self.time),
                              resets=self.resets)
 
-    def reset_horizontal(self, x: float = 0.0, y: float = 0.0) -> None:
-        """Put the dead-reckoned horizontal position back to (x, y) (e.g. at a known start point)."""
-        self.ekf.x[0], self.ekf.x[1] = x, y
-
     # --- filter -------------------------------------------------------------------------------
 
     def _try_initialize(self, s: SensorSample) -> None:

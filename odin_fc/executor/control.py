@@ -24,7 +24,6 @@ from odin_fc.ground_link import ParameterSource
 from odin_fc.messages import StateEstimate, WrenchRequest
 from odin_fc.model import VehicleParams, hold_wrench
 from odin_fc.model.frames import rotation
-from odin_fc.model.params import FloatArray
 
 #: (KP, KI, KD) parameter names of the roll, pitch and yaw loops.
 _ATTITUDE_GAINS = tuple((f"{a}_KP", f"{a}_KI", f"{a}_KD") for a in ("ROLL", "PITCH", "YAW"))
@@ -67,11 +66,6 @@ class PoseController:
     def freeze(self) -> None:
         """Stop integrating until the next :meth:`update` (open-loop phases): no jump in dt."""
         self._last_time = None
-
-    @property
-    def integrals(self) -> FloatArray:
-        """Current integral terms (depth N, roll/pitch/yaw N m), for logs and tests."""
-        return self._integral.copy()
 
     def update(self, est: StateEstimate, sp: Setpoint) -> WrenchRequest:
         """The body wrench that drives ``est`` towards ``sp``."""

@@ -261,21 +261,19 @@ class TelemetryStreamer:
     def _send_sys_status(self, t: VehicleTelemetry) -> None:
         d = self._d
         bits = {
-            d.MAV_SYS_STATUS_SENSOR_3D_GYRO: "SENSOR_GYRO",
-            d.MAV_SYS_STATUS_SENSOR_3D_ACCEL: "SENSOR_ACCEL",
-            d.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE: "SENSOR_DEPTH",
-            d.MAV_SYS_STATUS_AHRS: "SENSOR_ATTITUDE",
+            d.MAV_SYS_STATUS_SENSOR_3D_GYRO: "gyro",
+            d.MAV_SYS_STATUS_SENSOR_3D_ACCEL: "accel",
+            d.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE: "depth",
+            d.MAV_SYS_STATUS_AHRS: "attitude",
         }
         present = d.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
         healthy = 0
-        # A channel whose readings are being refused (checks, innovation gate) is not healthy.
-        refused = {h.sensor for h in t.sensor_health if not h.healthy}  # depth, attitude, gyro, accel
-        for bit, frame in bits.items():
+        # Healthy while its readings keep coming and are accepted: SensorStatus is unhealthy when
+        # they are refused (checks, innovation gate) or silent (none accepted for SENSOR_TIMEOUT_S).
+        status = {h.sensor: h.healthy for h in t.sensor_health}
+        for bit, channel in bits.items():
             present |= bit
-            channel = frame.removeprefix("SENSOR_").lower()
-            # Healthy only while its frames keep coming (the last *arrival*, not the last value) and
-            # its readings are accepted.
-            if t.time - t.sensor_seen.get(frame, -math.inf) <= t.sensor_timeout and channel not in refused:
+            if status.get(channel, False):
                 healthy |= bit
         if not t.unusable_thrusters and all(x is not None for x in t.thrusters):
             healthy |= d.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS

@@ -45,18 +45,13 @@ EVENT_INTERVAL = 10.0
 
 @dataclass
 class SensorHealth:
-    """Per-sensor frame counts and last arrival (vehicle time), for telemetry and watchdogs."""
+    """Per-sensor frame counts, for logs and tests (health itself is :class:`SensorStatus`)."""
 
     frames: dict[str, int] = field(default_factory=lambda: dict.fromkeys(SENSOR_FRAMES, 0))
     duplicates: dict[str, int] = field(default_factory=lambda: dict.fromkeys(SENSOR_FRAMES, 0))
-    last_seen: dict[str, float] = field(default_factory=dict)
     #: Readings refused by the checks, per frame name and per SensorFault value.
     rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(SENSOR_FRAMES, 0))
     rejected_by_kind: dict[str, int] = field(default_factory=dict)
-
-    def silent(self, now: float, timeout: float) -> list[str]:
-        """Sensors with no frame for more than ``timeout`` seconds (or never)."""
-        return [n for n in SENSOR_FRAMES if now - self.last_seen.get(n, -np.inf) > timeout]
 
 
 @dataclass
@@ -99,7 +94,6 @@ class SensorInput:
         self._depth: float | None = None
         self._events: list[VehicleEvent] = []
         self._status: tuple[SensorStatus, ...] = ()
-        self.latest: SensorSample | None = None
         self.last_known: SensorSample | None = None  # every field at its most recent value
 
     def handle(self, name: str, signals: Mapping[str, float], now: float) -> bool:
@@ -115,7 +109,6 @@ class SensorInput:
             return False
         self._counters[name] = counter
         self.health.frames[name] += 1
-        self.health.last_seen[name] = now
         ch = self._channels[CHANNEL_OF[name]]
         dt = now - ch.last_time
         lim = self._limits
@@ -167,7 +160,6 @@ class SensorInput:
                          attitude=self._attitude, health=self._health(now))
         self._gyro, self._accel = [], []
         self._attitude, self._pressure, self._depth = None, None, None
-        self.latest = s
         k = self.last_known
         self.last_known = s if k is None else SensorSample(
             time=now,
