@@ -182,7 +182,6 @@ class FlightController:
         self._lock = threading.RLock()
         self._pending_sync: tuple[int, int, bool] | None = None  # (tick, period µs, repeat)
         self._period_us: int | None = None  # PeriodUs of tick 0: every later SITL_SYNC must match
-        self.startup_repeats = 0  # ESC status repeated by the simulator's tick-0 announcements
         self._events: list[VehicleEvent] = []
         self._health_src: tuple[object, object] | None = None
         self._sensor_health: tuple[SensorStatus, ...] = ()
@@ -253,14 +252,14 @@ class FlightController:
             verdict = self.driver.verdict
             if verdict == "fresh" and status is not None:
                 self.health.observe_status(status)
-            elif verdict == "stale" and self.tick == 0:
-                # The simulator repeats tick 0's frames until a late-joining FC answers: repeats
-                # between tick 0 and tick 1 are that start-up, not a frozen ESC (and how many arrive
-                # depends on how long the FC took to start, which must not show in a reproducible run).
-                self.startup_repeats += 1
             elif verdict == "stale":
-                self.health.observe_stale(i)
-                self._frame_error("status-stale", f"{name} repeated counter {int(signals['Counter'])}")
+                # The simulator repeats tick 0's frames until a late-joining FC answers: repeats
+                # between tick 0 and tick 1 are that start-up, not a frozen ESC, and are not counted
+                # (how many arrive depends on how long the FC took to start, which must not show in a
+                # reproducible run).
+                if self.tick > 0:
+                    self.health.observe_stale(i)
+                    self._frame_error("status-stale", f"{name} repeated counter {int(signals['Counter'])}")
             else:
                 self._frame_error("status-implausible", f"{name}: thrust {signals['Thrust']:.3f} N, "
                                   f"current {signals['Current']:.3f} A")

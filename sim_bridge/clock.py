@@ -150,7 +150,6 @@ class ClockGate:
         self._pause_on_mode = False
         self._last_report: ClockReport | None = None
         self.idle = 0.0  # wall s spent paused
-        self.pauses = 0
 
     def grant(self, seq: int, until_us: int, pause_on_mode_change: bool) -> None:
         """A grant from the ground station (any thread). A repeated ``seq`` re-sends the last report."""
@@ -182,7 +181,6 @@ class ClockGate:
                     served = self._seq
                     report = ClockReport(self._seq, time_us, tick, state, 255 if fc_mode is None else fc_mode)
                     self._last_report = report
-                    self.pauses += 1
                     self._on_pause(report)
                     paused_since = paused_since or time.perf_counter()
                     last_grant = time.perf_counter()

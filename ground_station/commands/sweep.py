@@ -25,6 +25,7 @@ from ground_station.planner_io import parse_numbers, target_state
 from ground_station.sweep import (
     DEFAULT_PLANNER,
     ERROR,
+    JOURNAL_NAME,
     OK,
     SWEEP_CRITERIA,
     CellResult,
@@ -133,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         err.print(f"[bold red]error:[/] --params: cannot read {args.params} ({exc.strerror})")
         return EXIT_BAD_INPUT
-    journal = Journal(args.out_dir / "cells.jsonl")
+    journal = Journal(args.out_dir / JOURNAL_NAME)
     local = f"{args.workers or os.cpu_count()} local workers"
     where = f"Dask cluster {args.scheduler}" if args.scheduler else local
     err.print(f"sweep: {len(cells)} cells on {where}; journal {journal.path}")

@@ -24,7 +24,6 @@ from scipy.optimize import linprog
 from odin_fc.model.params import N_THRUSTERS, FloatArray, VehicleParams
 
 #: The six test directions of §2.5: pure surge, sway and heave, both senses.
-AXIS_NAMES = ("surge", "sway", "heave", "roll", "pitch", "yaw")
 TRANSLATION_TESTS = (("+surge", 0, 1.0), ("-surge", 0, -1.0), ("+sway", 1, 1.0),
                      ("-sway", 1, -1.0), ("+heave", 2, 1.0), ("-heave", 2, -1.0))
 

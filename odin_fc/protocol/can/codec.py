@@ -48,11 +48,6 @@ from odin_fc.protocol.can.packers import build_packers
 DBC_PATH = Path(str(resources.files("odin_fc.protocol.can").joinpath("odin.dbc")))
 
 THRUSTER_CMD_BASE_ID = 0x100  # THRUSTER_CMD_i has id 0x100 + i
-THRUSTER_STATUS_BASE_ID = 0x180  # THRUSTER_STATUS_i has id 0x180 + i
-SENSOR_DEPTH_ID = 0x301
-SENSOR_GYRO_ID = 0x311
-SENSOR_ACCEL_ID = 0x312
-SENSOR_ATTITUDE_ID = 0x321
 SITL_SYNC_ID = 0x7F0
 FC_SYNC_ID = 0x7F1
 FC_STATUS_ID = 0x500
