@@ -2,8 +2,8 @@
 
 Why a process: IPOPT runs inside one CasADi call that keeps Python's GIL for the whole solve (up
 to seconds), and building and compiling the NLP does too. In a thread of the mission runner that
-froze the MAVLink pump: in SITL, which runs ~10× real time, 1.5 s without a ground heartbeat is
-the vehicle's 15 s ``FS_LINK_S`` and the vehicle surfaced by its failsafe (seen in a campaign).
+froze the MAVLink pump: in SITL, which runs ~10× real time, 1 s without a ground heartbeat is
+the vehicle's 10 s ``FS_LINK_S`` and the vehicle surfaced by its failsafe (seen in a campaign).
 
 :class:`ReplanService` starts ``python -m ground_station.mission.replan_worker NAME`` when the
 mission starts; the worker builds and compiles its replanner at once (while the vehicle dives)

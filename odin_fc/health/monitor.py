@@ -1,6 +1,6 @@
 """Thruster fault detection from ESC status frames and the thrust the flight controller commanded.
 
-Per thruster, per received ``THRUSTER_STATUS`` frame (25 Hz), the monitor compares what the ESC
+Per thruster, per received ``THRUSTER_STATUS`` frame (50 Hz), the monitor compares what the ESC
 reports with what it was asked, through a model of the ESC's first-order lag (``HLTH_TAU``):
 
 =================  ========================================================================  ===============
