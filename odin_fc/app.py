@@ -257,7 +257,7 @@ class FlightController:
                 # between tick 0 and tick 1 are that start-up, not a frozen ESC, and are not counted
                 # (how many arrive depends on how long the FC took to start, which must not show in a
                 # reproducible run).
-                if self.tick > 0:
+                if self.tick != 0:
                     self.health.observe_stale(i)
                     self._frame_error("status-stale", f"{name} repeated counter {int(signals['Counter'])}")
             else:
