@@ -29,6 +29,7 @@ from typing import Any
 from rich.table import Table
 
 from ground_station.mission.replan import DEFAULT_REPLANNER
+from ground_station.planner_io import parse_thruster_sets
 from odin_fc.plan import Plan, load_plan
 from odin_fc.protocol.faults import Anchor, FaultEvent, FaultSpec, parse_fault
 
@@ -265,20 +266,13 @@ def write_summary(results: Sequence[CaseResult], settings: CampaignSettings, out
 
 
 def parse_sets(text: str) -> list[tuple[int, ...]]:
-    """``"2,3;1,2,3"`` → [(2, 3), (1, 2, 3)]; ``""``/``none`` → []."""
-    text = text.strip()
-    if text.lower() in ("", "none"):
+    """``"2,3;1,2,3"`` → [(2, 3), (1, 2, 3)]; ``""``/``none`` → [] (no multi-thruster cases)."""
+    if text.strip().lower() in ("", "none"):
         return []
-    sets = []
-    for token in text.split(";"):
-        try:
-            group = tuple(sorted({int(p) for p in token.replace(" ", "").split(",") if p}))
-        except ValueError:
-            raise CampaignError(f"--sets: '{token}' is not a list of thruster numbers") from None
-        if not group or any(not 1 <= i <= 8 for i in group):
-            raise CampaignError(f"--sets: '{token}' must name thrusters 1..8")
-        sets.append(group)
-    return sets
+    try:
+        return parse_thruster_sets(text, "--sets", allow_empty=False)
+    except ValueError as exc:
+        raise CampaignError(str(exc)) from None
 
 
 def parse_fractions(text: str) -> list[float]:

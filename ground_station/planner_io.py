@@ -8,6 +8,7 @@ plan written by ``odin-gs plan`` (and the reference plans in ``plans/``) carries
 from __future__ import annotations
 
 import datetime as _dt
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -59,6 +60,30 @@ def parse_thrusters(text: str, name: str = "--failed") -> tuple[int, ...]:
             raise ValueError(f"{name}: thruster {value} does not exist (thrusters are 1..{N_THRUSTERS})")
         numbers.append(value)
     return tuple(sorted(set(numbers)))
+
+
+def parse_thruster_sets(text: str, name: str, keywords: Mapping[str, Sequence[tuple[int, ...]]] | None = None,
+                        allow_empty: bool = True) -> list[tuple[int, ...]]:
+    """Parse ``"2,3;1,2,3"`` (';' between sets) into thruster sets, in order, each as
+    :func:`parse_thrusters` reads it; a token that is a key of ``keywords`` (e.g. ``singles``) stands
+    for its sets. Empty tokens are skipped; ``allow_empty=False`` refuses a set naming no thruster."""
+    sets: list[tuple[int, ...]] = []
+    for token in (t.strip() for t in text.split(";")):
+        if not token:
+            continue
+        if keywords and token in keywords:
+            sets.extend(tuple(s) for s in keywords[token])
+            continue
+        try:
+            group = parse_thrusters(token, name)
+        except ValueError as exc:
+            if not keywords:
+                raise
+            raise ValueError(f"{exc} (or one of: {', '.join(keywords)})") from None
+        if not group and not allow_empty:
+            raise ValueError(f"{name}: '{token}' names no thruster")
+        sets.append(group)
+    return sets
 
 
 def target_state(position: ArrayLike | None = None, full: ArrayLike | None = None) -> FloatArray:

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
+from ground_station.planner_io import parse_thruster_sets
 from odin_fc.model.params import N_STATES, N_THRUSTERS, VehicleParams, default_params
 from odin_fc.util.files import atomic_write_text
 
@@ -160,29 +161,17 @@ def parse_failure_sets(spec: str, params: VehicleParams | None = None) -> list[t
     pairs, ``all-tables`` the rows of the paper's Tables III/IV (:data:`TABLE_SETS`), anything else
     one explicit set.
     """
-    sets: list[tuple[int, ...]] = []
-    for token in (t.strip() for t in spec.split(";")):
-        if not token:
-            continue
-        if token == "none":
-            new: list[tuple[int, ...]] = [()]
-        elif token == "singles":
-            new = [(i,) for i in range(1, N_THRUSTERS + 1)]
-        elif token == "pairs":
-            new = list(itertools.combinations(range(1, N_THRUSTERS + 1), 2))
-        elif token == "all-tables":
-            new = list(TABLE_SETS)
-        else:
-            try:
-                numbers = sorted({int(t) for t in token.replace(" ", "").split(",")})
-            except ValueError as exc:
-                raise SweepError(
-                    f"--failed-sets: '{token}' is not none/singles/pairs/all-tables or a list like 2,3"
-                ) from exc
-            if any(not 1 <= n <= N_THRUSTERS for n in numbers):
-                raise SweepError(f"--failed-sets: '{token}' names a thruster outside 1..{N_THRUSTERS}")
-            new = [tuple(numbers)]
-        sets.extend(s for s in new if s not in sets)
+    keywords = {
+        "none": [()],
+        "singles": [(i,) for i in range(1, N_THRUSTERS + 1)],
+        "pairs": list(itertools.combinations(range(1, N_THRUSTERS + 1), 2)),
+        "all-tables": list(TABLE_SETS),
+    }
+    try:
+        given = parse_thruster_sets(spec, "--failed-sets", keywords)
+    except ValueError as exc:
+        raise SweepError(str(exc)) from None
+    sets = list(dict.fromkeys(given))  # order kept, duplicates dropped
     if not sets:
         raise SweepError("--failed-sets: no failure set given")
     return sets

@@ -43,8 +43,10 @@ def test_default_table_has_every_single_at_three_times_and_the_sets():
 
 def test_option_parsing_names_the_option():
     assert parse_sets("2,3; 1,2,3") == [(2, 3), (1, 2, 3)] and parse_sets("none") == []
-    with pytest.raises(CampaignError, match=r"--sets: '9' must name thrusters 1\.\.8"):
+    with pytest.raises(CampaignError, match=r"--sets: thruster 9 does not exist \(thrusters are 1\.\.8\)"):
         parse_sets("9")
+    with pytest.raises(CampaignError, match="--sets: '-' names no thruster"):
+        parse_sets("2,3;-")
     assert parse_fractions("0.2,0.8") == [0.2, 0.8]
     with pytest.raises(CampaignError, match="--at"):
         parse_fractions("0.5,1.5")
