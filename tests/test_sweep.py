@@ -126,7 +126,7 @@ def test_failure_set_spec():
     assert len(parse_failure_sets("pairs")) == 28
     with pytest.raises(SweepError, match="--failed-sets"):
         parse_failure_sets("2,9")
-    with pytest.raises(SweepError, match=r"--failed-sets: 'twos' is not a thruster number \(or one of: none, "):
+    with pytest.raises(SweepError, match=r"--failed-sets: 'twos' is not a thruster number \(or one of: none"):
         parse_failure_sets("twos")
 
 
