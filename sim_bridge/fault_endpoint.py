@@ -28,13 +28,13 @@ stopped (sim_bridge.clock.ClockGate, docs/sitl.md).
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import socket
+import math
 import threading
 import time
 from typing import Any, Protocol
 
+from odin_fc.link.udp import UdpEndpoint
 from odin_fc.model.params import N_THRUSTERS
 from odin_fc.protocol.mavlink import dialect as load_dialect
 from sim_bridge.clock import ClockGate, ClockReport
@@ -72,14 +72,6 @@ def fault_for(failure_type: int, param4: float, param5: float) -> FaultSpec | No
     raise ValueError(f"FAILURE_TYPE {failure_type} has no simulator equivalent")
 
 
-def _parse_endpoint(spec: str) -> tuple[str, int]:
-    text = spec.removeprefix("udpin:")
-    host, sep, port = text.rpartition(":")
-    if not sep or not port.isdigit():
-        raise ValueError(f"fault endpoint '{spec}': expected [udpin:]HOST:PORT")
-    return host or "127.0.0.1", int(port)
-
-
 class FaultEndpoint:
     """Serves MAV_CMD_INJECT_FAILURE on a UDP port in a background thread; a context manager."""
 
@@ -89,11 +81,10 @@ class FaultEndpoint:
         self.system_id = system_id
         self.component_id = component_id
         self._d = load_dialect()
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind(_parse_endpoint(endpoint))
-        self._sock.settimeout(0.1)
-        self._peers: dict[tuple[str, int], Any] = {}
-        self._mav = self._d.MAVLink(self, system_id, component_id)
+        # Every ground station heard gets the clock reports for as long as the run lasts (a gated
+        # clock may stand still for minutes while the ground station solves a replan).
+        self._endpoint = UdpEndpoint(endpoint, self._make_parser, peer_timeout=math.inf)
+        self._mav = self._d.MAVLink(self._endpoint, system_id, component_id)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fault-endpoint", daemon=True)
         self._last_heartbeat = 0.0
@@ -110,14 +101,12 @@ class FaultEndpoint:
     @property
     def address(self) -> tuple[str, int]:
         """The bound (host, port)."""
-        host, port = self._sock.getsockname()
-        return str(host), int(port)
+        return self._endpoint.address
 
-    def write(self, buf: bytes) -> None:
-        """pymavlink's file interface: send to every peer heard from."""
-        for addr in list(self._peers):
-            with contextlib.suppress(OSError):
-                self._sock.sendto(buf, addr)
+    def _make_parser(self) -> Any:
+        parser = self._d.MAVLink(None, self.system_id, self.component_id)
+        parser.robust_parsing = True
+        return parser
 
     def start(self) -> FaultEndpoint:
         """Serve in a background thread."""
@@ -129,7 +118,7 @@ class FaultEndpoint:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
-        self._sock.close()
+        self._endpoint.close()
 
     def __enter__(self) -> FaultEndpoint:
         return self.start()
@@ -147,29 +136,28 @@ class FaultEndpoint:
                                              d.MAV_STATE_ACTIVE)
                 self._last_heartbeat = now
             try:
-                data, addr = self._sock.recvfrom(65535)
-            except (TimeoutError, OSError):
+                received = self._endpoint.receive() if self._endpoint.wait(0.1) else []
+            except OSError:
                 continue
-            parser = self._peers.get(addr)
-            if parser is None:
-                if len(self._peers) >= 8:
-                    self._peers.pop(next(iter(self._peers)))
-                parser = self._d.MAVLink(None, self.system_id, self.component_id)
-                parser.robust_parsing = True
-                self._peers[addr] = parser
+            if self._endpoint.new_peer:
+                self._endpoint.new_peer = False
                 self._last_heartbeat = 0.0  # greet a new ground station at once
-            try:
-                messages = parser.parse_buffer(data) or []
-            except Exception:  # garbage must never stop the simulator
-                continue
-            for msg in messages:
-                if msg.get_type() == "ODIN_SIM_STEP":
-                    self._on_step(msg)
-                elif msg.get_type() == "COMMAND_LONG":
-                    try:
-                        self._on_command(msg)
-                    except Exception:
-                        log.exception("fault endpoint: error handling a command")
+            for parser, data in received:
+                self._handle_datagram(parser, data)
+
+    def _handle_datagram(self, parser: Any, data: bytes) -> None:
+        try:
+            messages = parser.parse_buffer(data) or []
+        except Exception:  # garbage must never stop the simulator
+            return
+        for msg in messages:
+            if msg.get_type() == "ODIN_SIM_STEP":
+                self._on_step(msg)
+            elif msg.get_type() == "COMMAND_LONG":
+                try:
+                    self._on_command(msg)
+                except Exception:
+                    log.exception("fault endpoint: error handling a command")
 
     def _on_step(self, msg: Any) -> None:
         if self.gate is None or msg.target_system not in (0, self.system_id) \

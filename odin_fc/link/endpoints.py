@@ -2,7 +2,7 @@
 
 ===============================  =======================================================
 ``udpin:HOST:PORT``              listen on UDP, answer every ground station heard (udp.py)
-``udpout:HOST:PORT``             send to HOST:PORT (QGroundControl/MAVProxy listen on 14550)
+``udpout:HOST:PORT``             send to HOST:PORT (QGroundControl/MAVProxy listen on 14550; udp.py)
 ``tcpin:HOST:PORT``              TCP server (ArduPilot SITL serves 5760), several clients
 ``tcp:HOST:PORT``                TCP client, reconnecting
 ``serial:/dev/ttyX[:BAUD]``      a serial line (raw, 8N1, default 57600 baud)
@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from odin_fc.link.udp import MAX_DATAGRAMS_PER_POLL, UdpEndpoint, parse_endpoint
+from odin_fc.link.udp import UdpEndpoint, UdpOutEndpoint, parse_endpoint
 
 DEFAULT_BAUD = 57600
 MAX_TCP_CLIENTS = 8
@@ -42,48 +42,6 @@ def _host_port(spec: str, prefix: str) -> tuple[str, int]:
     if not port.isdigit() or not 0 <= int(port) <= 65535:
         raise ValueError(f"MAVLink endpoint '{spec}': expected {prefix}HOST:PORT")
     return host or "127.0.0.1", int(port)
-
-
-class UdpOutEndpoint:
-    """Send to one address (and answer whoever replies through it), like ArduPilot's udpclient."""
-
-    def __init__(self, spec: str, make_parser: Callable[[], Parser], clock: Callable[[], float]) -> None:
-        self.target = _host_port(spec, "udpout:")
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind(("0.0.0.0" if self.target[0] not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
-        self._sock.setblocking(False)
-        self._make_parser = make_parser
-        self._parsers: dict[tuple[str, int], Parser] = {}
-        self.new_peer = True  # the target: greet it at once
-
-    @property
-    def address(self) -> tuple[str, int]:
-        """The local (host, port) we send from."""
-        return self._sock.getsockname()
-
-    def receive(self) -> Received:
-        out: Received = []
-        for _ in range(MAX_DATAGRAMS_PER_POLL):
-            try:
-                data, addr = self._sock.recvfrom(_READ_SIZE)
-            except BlockingIOError:
-                break
-            except OSError:
-                continue  # ICMP port unreachable: nobody listens on the target yet
-            parser = self._parsers.get(addr)
-            if parser is None:
-                if len(self._parsers) >= MAX_TCP_CLIENTS:
-                    self._parsers.clear()
-                parser = self._parsers[addr] = self._make_parser()
-            out.append((parser, data))
-        return out
-
-    def write(self, buf: bytes) -> None:
-        with contextlib.suppress(OSError):
-            self._sock.sendto(buf, self.target)
-
-    def close(self) -> None:
-        self._sock.close()
 
 
 class _Stream:

@@ -1,14 +1,17 @@
-"""The vehicle's UDP endpoint: listen on one port, answer every ground station heard from.
+"""MAVLink over UDP: the one implementation of a UDP endpoint with a peer table.
 
-Like mavutil's ``udpin`` but with one MAVLink parser per peer (a garbage datagram from one peer
-cannot corrupt another's stream), no protocol auto-switching, no blocking, and socket errors
-(ICMP "port unreachable" after a ground station quits) swallowed instead of raised.
+Like mavutil's ``udpin``/``udpout`` but with one MAVLink parser per peer (a garbage datagram from
+one peer cannot corrupt another's stream), no protocol auto-switching, no blocking, and socket
+errors (ICMP "port unreachable" after a ground station quits) swallowed instead of raised. Used by
+the vehicle link (``udpin:`` / ``udpout:``, :mod:`odin_fc.link.endpoints`) and by the simulator's
+fault endpoint (``sim_bridge.fault_endpoint``).
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
+import select
 import socket
 import time
 from collections.abc import Callable
@@ -19,11 +22,12 @@ PEER_TIMEOUT = 30.0
 MAX_PEERS = 8
 #: Upper bound of datagrams handled per poll, so a flood cannot stall the control loop.
 MAX_DATAGRAMS_PER_POLL = 4000
+_ICMP_ERRORS = (errno.ECONNREFUSED, errno.EHOSTUNREACH, errno.ENETUNREACH)
 
 
 def parse_endpoint(spec: str) -> tuple[str, int]:
     """'udpin:127.0.0.1:14550', '127.0.0.1:14550' or ':14550' -> (host, port); ValueError names the spec."""
-    text = spec.removeprefix("udpin:").removeprefix("udp:")
+    text = spec.removeprefix("udpin:").removeprefix("udp:").removeprefix("udpout:")
     host, sep, port_text = text.rpartition(":")
     if not sep or not port_text.isdigit() or not 0 <= int(port_text) <= 65535:
         raise ValueError(f"MAVLink endpoint '{spec}': expected [udpin:]HOST:PORT")
@@ -31,21 +35,17 @@ def parse_endpoint(spec: str) -> tuple[str, int]:
 
 
 class UdpEndpoint:
-    """Non-blocking UDP socket with a peer table; ``write`` sends to all live peers."""
+    """``udpin``: a non-blocking UDP socket bound to ``bind``; ``write`` sends to all live peers.
 
-    def __init__(
-        self, bind: str, make_parser: Callable[[], Any], clock: Callable[[], float] = time.monotonic
-    ) -> None:
-        host, port = parse_endpoint(bind)
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self._sock.bind((host, port))
-        except OSError as exc:
-            self._sock.close()
-            raise OSError(exc.errno, f"cannot listen on {host}:{port}: {exc.strerror}") from exc
-        self._sock.setblocking(False)
+    ``peer_timeout``: seconds (``clock``) a silent peer still gets what is written (inf: for ever).
+    """
+
+    def __init__(self, bind: str, make_parser: Callable[[], Any], clock: Callable[[], float] = time.monotonic,
+                 peer_timeout: float = PEER_TIMEOUT) -> None:
+        self._sock = _bound_socket(*parse_endpoint(bind))
         self._make_parser = make_parser
         self._clock = clock
+        self._peer_timeout = peer_timeout
         self._peers: dict[tuple[str, int], tuple[float, Any]] = {}  # addr -> (last heard, parser)
         #: Set when a new peer was heard; the link answers with a heartbeat at once.
         self.new_peer = False
@@ -53,13 +53,20 @@ class UdpEndpoint:
     @property
     def address(self) -> tuple[str, int]:
         """The bound (host, port)."""
-        return self._sock.getsockname()
+        host, port = self._sock.getsockname()
+        return str(host), int(port)
 
     @property
     def peers(self) -> list[tuple[str, int]]:
         """Addresses heard from recently."""
         now = self._clock()
-        return [a for a, (seen, _) in self._peers.items() if now - seen <= PEER_TIMEOUT]
+        # list() first: another thread may add a peer meanwhile (the fault endpoint's).
+        return [a for a, (seen, _) in list(self._peers.items()) if now - seen <= self._peer_timeout]
+
+    def wait(self, timeout: float) -> bool:
+        """Block up to ``timeout`` s until a datagram is waiting (for a thread serving this endpoint)."""
+        readable, _, _ = select.select([self._sock], [], [], timeout)
+        return bool(readable)
 
     def receive(self) -> list[tuple[Any, bytes]]:
         """Drain the socket: [(parser of the sending peer, datagram)], at most MAX_DATAGRAMS_PER_POLL."""
@@ -70,7 +77,7 @@ class UdpEndpoint:
             except BlockingIOError:
                 break
             except OSError as exc:
-                if exc.errno in (errno.ECONNREFUSED, errno.EHOSTUNREACH, errno.ENETUNREACH):
+                if exc.errno in _ICMP_ERRORS:
                     continue  # an ICMP error for an earlier send to a peer that went away
                 raise
             out.append((self._parser_for(addr), data))
@@ -79,13 +86,16 @@ class UdpEndpoint:
     def write(self, buf: bytes) -> None:
         """Send one packet to every live peer (the file interface pymavlink's MAVLink.send uses)."""
         for addr in self.peers:
-            # A full buffer or an unreachable peer must not stop the flight controller.
-            with contextlib.suppress(OSError):
-                self._sock.sendto(buf, addr)
+            self._send(buf, addr)
 
     def close(self) -> None:
         """Close the socket."""
         self._sock.close()
+
+    def _send(self, buf: bytes, addr: tuple[str, int]) -> None:
+        # A full buffer or an unreachable peer must not stop the flight controller (or the simulator).
+        with contextlib.suppress(OSError):
+            self._sock.sendto(buf, addr)
 
     def _parser_for(self, addr: tuple[str, int]) -> Any:
         now = self._clock()
@@ -99,3 +109,35 @@ class UdpEndpoint:
             self.new_peer = True
         self._peers[addr] = (now, parser)
         return parser
+
+
+class UdpOutEndpoint(UdpEndpoint):
+    """``udpout``: send to one address (and answer whoever replies through it), like ArduPilot's udpclient."""
+
+    def __init__(self, spec: str, make_parser: Callable[[], Any], clock: Callable[[], float] = time.monotonic
+                 ) -> None:
+        self.target = _target(spec)
+        local = "127.0.0.1" if self.target[0] in ("127.0.0.1", "localhost") else "0.0.0.0"
+        super().__init__(f"udpin:{local}:0", make_parser, clock)
+        self.new_peer = True  # the target: greet it at once
+
+    def write(self, buf: bytes) -> None:
+        """Send one packet to the target."""
+        self._send(buf, self.target)
+
+
+def _target(spec: str) -> tuple[str, int]:
+    if not spec.startswith("udpout:"):
+        raise ValueError(f"MAVLink endpoint '{spec}': expected udpout:HOST:PORT")
+    return parse_endpoint(spec)
+
+
+def _bound_socket(host: str, port: int) -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind((host, port))
+    except OSError as exc:
+        sock.close()
+        raise OSError(exc.errno, f"cannot listen on {host}:{port}: {exc.strerror}") from exc
+    sock.setblocking(False)
+    return sock
