@@ -139,22 +139,23 @@ def check_attitude(att: tuple[float, float, float], last: tuple[float, ...] | No
     return _rate(att, last, dt, lim.att_rate, lim.noise_att, "attitude", "rad", _ATT_ANGLES)
 
 
+def _check_vector(v: tuple[float, float, float], last: tuple[float, ...] | None, dt: float, bound: float,
+                  rate: float, allowance: float, what: str, unit: str) -> Refusal | None:
+    """A 3-axis reading: every |component| ≤ ``bound``, then the rate check."""
+    if _within(v, bound):
+        return _rate(v, last, dt, rate, allowance, what, unit)
+    # Out of range or NaN (a NaN fails every comparison): say which.
+    return _finite(v, what) or Refusal(
+        SensorFault.RANGE, f"{what} ({v[0]:.4g}, {v[1]:.4g}, {v[2]:.4g}) {unit} beyond +-{bound:g} {unit}")
+
+
 def check_gyro(rates: tuple[float, float, float], last: tuple[float, ...] | None, dt: float,
                lim: Limits) -> Refusal | None:
     """Body rates (rad/s)."""
-    if _within(rates, lim.gyro_max):
-        return _rate(rates, last, dt, lim.gyro_rate, lim.noise_gyro, "gyro", "rad/s")
-    # Out of range or NaN (a NaN fails every comparison): say which.
-    return _finite(rates, "gyro") or Refusal(
-        SensorFault.RANGE, f"gyro ({rates[0]:.4g}, {rates[1]:.4g}, {rates[2]:.4g}) rad/s "
-                           f"beyond +-{lim.gyro_max:g} rad/s")
+    return _check_vector(rates, last, dt, lim.gyro_max, lim.gyro_rate, lim.noise_gyro, "gyro", "rad/s")
 
 
 def check_accel(force: tuple[float, float, float], last: tuple[float, ...] | None, dt: float,
                 lim: Limits) -> Refusal | None:
     """Body specific force (m/s²)."""
-    if _within(force, lim.acc_max):
-        return _rate(force, last, dt, lim.acc_rate, lim.noise_acc, "accel", "m/s^2")
-    return _finite(force, "accel") or Refusal(
-        SensorFault.RANGE, f"accel ({force[0]:.4g}, {force[1]:.4g}, {force[2]:.4g}) m/s^2 "
-                           f"beyond +-{lim.acc_max:g} m/s^2")
+    return _check_vector(force, last, dt, lim.acc_max, lim.acc_rate, lim.noise_acc, "accel", "m/s^2")
