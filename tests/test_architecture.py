@@ -111,24 +111,30 @@ def test_pending_breaks_still_exist():
     assert found == PENDING
 
 
+def _plant(root: Path, part: str, files: dict[str, str]) -> Path:
+    """A package ``part``/sub under ``root`` with ``files`` (name -> source); returns the sub folder."""
+    pkg = root / part / "sub"
+    pkg.mkdir(parents=True)
+    (root / part / "__init__.py").write_text("")
+    (pkg / "__init__.py").write_text("")
+    for name, text in files.items():
+        (pkg / name).write_text(text)
+    return pkg
+
+
 def test_ground_station_rule_refuses_internals(tmp_path, monkeypatch):
     """Plant ground-station imports of FC internals and of the simulator: each found, allowed ones not."""
-    pkg = tmp_path / "ground_station" / "sub"
-    pkg.mkdir(parents=True)
-    (tmp_path / "ground_station" / "__init__.py").write_text("")
-    (pkg / "__init__.py").write_text("")
-    (pkg / "bad.py").write_text(
+    _plant(tmp_path, "ground_station", {"bad.py": (
         "from odin_fc.executor.playback import relative_state\n"
         "import odin_fc.messages\n"
         "def f():\n    from sim_bridge.truth import load_truth\n"
         "from odin_fc import app\n"
         "from odin_fc.modelling import x\n"  # a prefix of an allowed name is not allowed
-    )
-    (pkg / "good.py").write_text(
+    ), "good.py": (
         "from odin_fc.model.params import N_THRUSTERS\nfrom odin_fc.plan import Plan\n"
         "from odin_fc.protocol.faults import parse_fault\nimport odin_fc.protocol.mavlink\n"
         "from odin_fc.util.files import atomic_write_text\nfrom odin_fc import plan\n"
-    )
+    )})
     monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
     bad = _violations("ground_station")
     assert all(b.startswith("ground_station/sub/bad.py:") for b in bad), bad
@@ -141,16 +147,12 @@ def test_ground_station_rule_refuses_internals(tmp_path, monkeypatch):
 
 def test_the_checker_sees_every_kind_of_import(tmp_path, monkeypatch):
     """The check itself must be able to fail: plant each kind of forbidden import and find it."""
-    pkg = tmp_path / "odin_fc" / "sub"
-    pkg.mkdir(parents=True)
-    (tmp_path / "odin_fc" / "__init__.py").write_text("")
-    (pkg / "__init__.py").write_text("")
-    (pkg / "a.py").write_text(
+    pkg = _plant(tmp_path, "odin_fc", {"a.py": (
         "import sim_bridge.physics\n"
         "def f():\n    from ground_station import planner\n"
         "import importlib\nm = importlib.import_module('sim_bridge.esc')\n"
         "from .. import ok\n"
-    )
+    )})
     monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
     names = [n for _, n in imported_modules(pkg / "a.py")]
     assert "sim_bridge.physics" in names and "ground_station" in names and "sim_bridge.esc" in names
