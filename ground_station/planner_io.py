@@ -205,8 +205,8 @@ def plan_from_result(
         c_t=c_t,
         p=int(request.p) if stpp else None,
         junction=float(junction) if stpp else None,
-        predicted_consumption=_finite_or_none(result.consumption),
-        predicted_final_error=_finite_or_none(result.final_state_error),
+        predicted_consumption=finite_or_none(result.consumption),
+        predicted_final_error=finite_or_none(result.final_state_error),
         predicted_times=traj_t,
         predicted_states=traj_x,
         solver=SolverInfo(
@@ -224,7 +224,8 @@ def plan_from_result(
     return plan
 
 
-def _finite_or_none(value: Any) -> float | None:
+def finite_or_none(value: Any) -> float | None:
+    """``value`` as a finite float, or None (not a number, NaN or infinite: a solver field left empty)."""
     try:
         f = float(value)
     except (TypeError, ValueError):

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
-from ground_station.planner_io import parse_thruster_sets
+from ground_station.planner_io import finite_or_none, parse_thruster_sets
 from odin_fc.model.params import N_STATES, N_THRUSTERS, VehicleParams, default_params
 from odin_fc.util.files import atomic_write_text
 
@@ -202,14 +202,6 @@ def build_cells(
 # --- one cell (runs in a worker process) ----------------------------------------------------------
 
 
-def _number(value: Any) -> float | None:
-    try:
-        f = float(value)
-    except (TypeError, ValueError):
-        return None
-    return f if math.isfinite(f) else None
-
-
 def run_cell(cell: Cell, config: SweepConfig) -> CellResult:
     """Solve one cell; never raises (any exception becomes an ``error`` result)."""
     fp = config.fingerprint
@@ -237,12 +229,12 @@ def run_cell(cell: Cell, config: SweepConfig) -> CellResult:
             return CellResult(cell, FAILED, iterations=int(result.iterations),
                               solve_time=float(result.solve_time), solver_status=str(result.status),
                               message="solver did not converge", fingerprint=fp)
-        duration, consumption = _number(result.duration), _number(result.consumption)
+        duration, consumption = finite_or_none(result.duration), finite_or_none(result.consumption)
         if duration is None or consumption is None:
             return CellResult(cell, FAILED, solver_status=str(result.status),
                               message="solver reported success with non-finite values", fingerprint=fp)
         return CellResult(cell, OK, duration=duration, consumption=consumption,
-                          final_state_error=_number(result.final_state_error),
+                          final_state_error=finite_or_none(result.final_state_error),
                           iterations=int(result.iterations), solve_time=float(result.solve_time),
                           solver_status=str(result.status), fingerprint=fp, starts=_starts(result),
                           knots_sha256=_knots_of(result))
@@ -479,7 +471,7 @@ def markdown_table(results: Sequence[CellResult]) -> str:
     for r in results:
         paper = PAPER_VALUES.get((r.cell.failed, r.cell.criterion, r.cell.c_t))
         ours = cell_text(r)
-        value = _number(ours) if _is_number(ours) else None
+        value = finite_or_none(ours) if _is_number(ours) else None
         diff = f"{100 * (value - paper) / paper:+.2f} %" if value is not None and paper else ""
         crit = r.cell.criterion + ("" if r.cell.c_t is None else f" cT {r.cell.c_t:g}")
         err = "" if r.final_state_error is None else f"{r.final_state_error:.1e}"
