@@ -161,7 +161,7 @@ def parse_failure_sets(spec: str, params: VehicleParams | None = None) -> list[t
     pairs, ``all-tables`` the rows of the paper's Tables III/IV (:data:`TABLE_SETS`), anything else
     one explicit set.
     """
-    keywords = {
+    keywords: dict[str, list[tuple[int, ...]]] = {
         "none": [()],
         "singles": [(i,) for i in range(1, N_THRUSTERS + 1)],
         "pairs": list(itertools.combinations(range(1, N_THRUSTERS + 1), 2)),
