@@ -6,6 +6,7 @@ Tests and benchmarks are read as users of the packages; their own findings are n
 
 from __future__ import annotations
 
+import functools
 import re
 import subprocess
 import sys
@@ -37,8 +38,10 @@ def vulture(*args: str, cwd: Path = ROOT) -> list[tuple[str, str, str]]:
     return found
 
 
-def _package_findings() -> set[tuple[str, str]]:
-    return {(path, name) for path, name, _ in vulture() if path.split("/")[0] in PACKAGES}
+@functools.cache
+def _package_findings() -> frozenset[tuple[str, str]]:
+    """One vulture run over the tree, shared by the tests below."""
+    return frozenset((path, name) for path, name, _ in vulture() if path.split("/")[0] in PACKAGES)
 
 
 def test_no_dead_code_in_the_packages():
