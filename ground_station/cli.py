@@ -13,7 +13,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from odin_fc.cli_format import HelpFormatter, apply_to_tree
+from odin_fc.util.cli_format import HelpFormatter, apply_to_tree
 
 #: (command, module in ground_station.commands, one-line help), in workflow order.
 COMMANDS: tuple[tuple[str, str, str], ...] = (

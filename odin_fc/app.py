@@ -182,7 +182,6 @@ class FlightController:
         self._lock = threading.RLock()
         self._pending_sync: tuple[int, int, bool] | None = None  # (tick, period µs, repeat)
         self._period_us: int | None = None  # PeriodUs of tick 0: every later SITL_SYNC must match
-        self.startup_repeats = 0  # ESC status repeated by the simulator's tick-0 announcements
         self._events: list[VehicleEvent] = []
         self._health_src: tuple[object, object] | None = None
         self._sensor_health: tuple[SensorStatus, ...] = ()
@@ -253,14 +252,14 @@ class FlightController:
             verdict = self.driver.verdict
             if verdict == "fresh" and status is not None:
                 self.health.observe_status(status)
-            elif verdict == "stale" and self.tick == 0:
-                # The simulator repeats tick 0's frames until a late-joining FC answers: repeats
-                # between tick 0 and tick 1 are that start-up, not a frozen ESC (and how many arrive
-                # depends on how long the FC took to start, which must not show in a reproducible run).
-                self.startup_repeats += 1
             elif verdict == "stale":
-                self.health.observe_stale(i)
-                self._frame_error("status-stale", f"{name} repeated counter {int(signals['Counter'])}")
+                # The simulator repeats tick 0's frames until a late-joining FC answers: repeats
+                # between tick 0 and tick 1 are that start-up, not a frozen ESC, and are not counted
+                # (how many arrive depends on how long the FC took to start, which must not show in a
+                # reproducible run).
+                if self.tick != 0:
+                    self.health.observe_stale(i)
+                    self._frame_error("status-stale", f"{name} repeated counter {int(signals['Counter'])}")
             else:
                 self._frame_error("status-implausible", f"{name}: thrust {signals['Thrust']:.3f} N, "
                                   f"current {signals['Current']:.3f} A")
@@ -387,11 +386,11 @@ class FlightController:
 
     def _link_silence(self) -> float | None:
         """Seconds since a ground station was heard, when the link can tell (None: unknown)."""
-        silence = getattr(self.link, "ground_silence", None)
-        if not callable(silence):
+        if self.link is None:
             return None
         try:
-            return float(silence())
+            silence = self.link.ground_silence()
+            return None if silence is None else float(silence)
         except Exception as exc:
             self._link_failed("ground_silence", exc)
             return None
@@ -426,8 +425,6 @@ class FlightController:
                     *self.executor.drain_events()),
             plan_origin=ex.plan_origin(),
             sensor_health=self._merged_sensor_health(),
-            sensor_seen=dict(self.sensors.health.last_seen),
-            sensor_timeout=self.params.get("SENSOR_TIMEOUT_S"),
             water_temperature=self.water_temperature,
         )
 
@@ -437,7 +434,8 @@ class FlightController:
 
     def _merged_sensor_health(self) -> tuple[SensorStatus, ...]:
         """Per channel: the sensor checks' status, else the innovation gate's (rebuilt on change)."""
-        checks = self.sensors.latest.health if self.sensors.latest is not None else ()
+        known = self.sensors.last_known  # its health is the latest sample's
+        checks = known.health if known is not None else ()
         gated = self.estimator.gated_status(self.now)
         src = self._health_src
         if src is None or src[0] is not checks or src[1] is not gated:

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 
 from ground_station.link.faults import ALIASES, parse_fault_command
+from odin_fc.protocol.faults import FaultError, parse_fault
 from sim_bridge.fault_endpoint import fault_for
-from sim_bridge.faults import FaultError, parse_fault
 
 
 @pytest.mark.parametrize("kind", ["dead", "stuck=2.5", "stuck=-1", "weak=0.3", "phantom=0.7,0.2",

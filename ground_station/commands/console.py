@@ -12,10 +12,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ground_station.argtypes import non_negative_seconds
 from ground_station.commands.link import add_connection_options, connect_from_args, mode_label
 from ground_station.link import DEFAULT_FAULT_URL, LinkError
 from ground_station.mission.replan import DEFAULT_REPLANNER, REPLANNERS
+from odin_fc.util.argtypes import non_negative_seconds
 
 
 def register(sub: Any) -> None:

@@ -40,8 +40,8 @@ from ground_station.link import (
 from ground_station.link.faults import ALIASES, KINDS, parse_fault_command, send_fault
 from ground_station.mission.monitor import TelemetryMonitor
 from odin_fc.plan import Plan, PlanError, load_plan, save_plan
+from odin_fc.protocol.faults import FaultError
 from odin_fc.protocol.modes import Mode
-from sim_bridge.faults import FaultError
 
 HELP = f"""commands (one per line; '#' starts a comment):
   status                      one status line now
@@ -175,7 +175,7 @@ class ConsoleSession:
         name, args = words[0].lower(), words[1:]
         if name in ("quit", "exit"):
             return False
-        handler: Callable[[list[str]], None] | None = getattr(self, f"_cmd_{name.replace('-', '_')}", None)
+        handler = self._handlers().get(name)
         if handler is None:
             self._error(f"unknown command '{name}' (help lists them)")
             return True
@@ -187,6 +187,26 @@ class ConsoleSession:
             self._error(f"{name}: {type(exc).__name__}: {exc}")
         self.show_events()
         return True
+
+    def _handlers(self) -> dict[str, Callable[[list[str]], None]]:
+        """Command word -> handler (the words HELP lists)."""
+        return {
+            "help": self._cmd_help,
+            "status": self._cmd_status,
+            "upload": self._cmd_upload,
+            "download": self._cmd_download,
+            "arm": self._cmd_arm,
+            "disarm": self._cmd_disarm,
+            "start": self._cmd_start,
+            "abort": self._cmd_abort,
+            "resume": self._cmd_resume,
+            "fault": self._cmd_fault,
+            "param": self._cmd_param,
+            "mode": self._cmd_mode,
+            "wait": self._cmd_wait,
+            "wait-for": self._cmd_wait_for,
+            "replan": self._cmd_replan,
+        }
 
     def _error(self, text: str) -> None:
         self.failures += 1

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 from ground_station.link.connection import GroundConnection
 from ground_station.link.operations import FAILURE_UNIT_SYSTEM_MOTOR, CommandOutcome, command_long
-from sim_bridge.faults import FaultError, FaultKind, parse_fault
+from odin_fc.protocol.faults import FaultError, FaultKind, parse_fault
 
 #: FAILURE_TYPE names accepted as aliases, and the kind (with default arguments) they stand for.
 ALIASES = {"off": "dead", "ok": "clear", "slow": "weak", "wrong": "phantom", "delayed": "silent",
