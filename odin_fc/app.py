@@ -44,6 +44,7 @@ from odin_fc.estimator import StateEstimator
 from odin_fc.executor import Executor, ExecutorOutput
 from odin_fc.ground_link import GroundLink, PlanSource, VehicleTelemetry
 from odin_fc.health import HealthMonitor
+from odin_fc.health.reports import FaultReporter
 from odin_fc.messages import (
     SENSOR_NAMES,
     CommandResult,
@@ -52,6 +53,7 @@ from odin_fc.messages import (
     SensorStatus,
     StateEstimate,
     ThrustCommand,
+    ThrusterFault,
     VehicleEvent,
 )
 from odin_fc.model import VehicleModel, VehicleParams, default_params
@@ -164,6 +166,8 @@ class FlightController:
         self.driver = ThrusterDriver(self.params, self.vehicle)
         self.node_status = NodeStatusPublisher()
         self.health = HealthMonitor(self.params, self.vehicle)
+        self.reporter = FaultReporter()
+        self._fault_reports: list[ThrusterFault] = []
         self.can_log = CandumpLogger(cfg.log_dir / "can.log") if cfg.log_dir else None
         self.cost = TickCost()  # CPU µs per tick (frames decoded + pipeline)
         self.latency = TickCost()  # wall µs per tick of the pipeline (SITL_SYNC to commands sent)
@@ -339,12 +343,16 @@ class FlightController:
         t2 = clock()
         # Health: what the ESCs were told last tick decides whether the checks run.
         self.health.update(now, self.command is not None and self.command.armed)
-        self.executor.report_faults(self.health.faults(), now)
+        faults = self.health.identified()
+        self._fault_reports, fault_events = self.reporter.update(now, faults)
+        self._events.extend(fault_events)
+        self.executor.report_identified(faults, now)
         self.executor.note_link(self._link_silence(), now)
         out = self.executor.step(now, est)
         t3 = clock()
-        cmd = self.allocator.allocate(out.request, now, out.armed, out.unusable)
-        self.estimator.set_thrust(cmd.thrust)
+        cmd = self.allocator.allocate(out.request, now, out.armed, out.unusable, out.faults)
+        # The model is driven by what the thrusters are expected to deliver (identified faults).
+        self.estimator.set_thrust(cmd.thrust if cmd.delivered is None else cmd.delivered)
         self.health.observe_command(cmd)
         t4 = clock()
         for frame in self.driver.frames(cmd):
@@ -429,7 +437,13 @@ class FlightController:
             sensor_seen=dict(self.sensors.health.last_seen),
             sensor_timeout=self.params.get("SENSOR_TIMEOUT_S"),
             water_temperature=self.water_temperature,
+            thruster_faults=tuple(self.reporter.published.values()),
+            fault_reports=tuple(self._take_fault_reports()),
         )
+
+    def _take_fault_reports(self) -> list[ThrusterFault]:
+        out, self._fault_reports = self._fault_reports, []
+        return out
 
     def _drain_events(self) -> list[VehicleEvent]:
         out, self._events = self._events, []

@@ -20,6 +20,7 @@ from odin_fc.messages import (
     SensorStatus,
     StateEstimate,
     ThrustCommand,
+    ThrusterFault,
     ThrusterStatus,
     VehicleEvent,
 )
@@ -52,6 +53,10 @@ class VehicleTelemetry:
     sensor_seen: dict[str, float] = field(default_factory=dict)
     sensor_timeout: float = 0.5
     water_temperature: float | None = None  # °C, from the depth sensor's frame
+    # The identification of every latched thruster fault (ODIN_THRUSTER_FAULT at 1 Hz while armed)...
+    thruster_faults: tuple[ThrusterFault, ...] = ()
+    # ... and the news of this tick, sent at once: new, re-identified, cleared (kind HEALTHY).
+    fault_reports: tuple[ThrusterFault, ...] = ()
 
 
 class PlanSource(Protocol):

@@ -8,8 +8,9 @@ the vehicle clock (simulated time in SITL).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
-from enum import IntEnum, StrEnum
+from enum import IntEnum, IntFlag, StrEnum
 
 import numpy as np
 
@@ -113,6 +114,9 @@ class ThrustCommand:
     armed: bool
     saturated: tuple[bool, ...] = field(default=(False,) * 8)
     residual: float = 0.0  # |requested − achieved| wrench norm, when a wrench was requested
+    # What the thrusters are expected to deliver (8, N) through the identified fault models
+    # (gain·command + bias, clamped); None: the command itself (no identified fault).
+    delivered: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -168,3 +172,92 @@ class VehicleEvent:
     time: float
     severity: int  # MAV_SEVERITY: 0 emergency .. 6 info
     text: str
+
+
+# --- Thruster fault identification (odin_fc.health -> executor, allocator, ground link) ----------
+
+
+class ThrusterFaultKind(IntEnum):
+    """What a faulty thruster is identified as; the values of MAVLink ODIN_THRUSTER_FAULT_KIND."""
+
+    HEALTHY = 0
+    DEAD = 1  # gain 0, bias 0
+    STUCK = 2  # gain 0, bias = the measured thrust
+    WEAK = 3  # gain in (0, 1), bias 0
+    SILENT = 4  # no fresh status: not used, delivery unknown
+    PHANTOM = 5  # status agrees with the command, the motion does not: gain, bias from the estimator
+    UNKNOWN = 6  # faulty, not identified: not used
+
+
+class FaultEvidence(IntFlag):
+    """Which detectors saw a fault; the bits of MAVLink ODIN_FAULT_EVIDENCE."""
+
+    NONE = 0
+    ESC_FLAGS = 1
+    STUCK = 2
+    THRUST = 4
+    CURRENT = 8
+    SILENT = 16
+    MODEL = 32
+
+
+#: Kinds whose thruster is still commanded (through its model); the others are commanded 0.
+COMMANDED_KINDS = frozenset({ThrusterFaultKind.HEALTHY, ThrusterFaultKind.WEAK, ThrusterFaultKind.PHANTOM})
+
+
+@dataclass(frozen=True)
+class ThrusterFault:
+    """The identification of one thruster (1..8): delivered = gain·command + bias in [thrust_min, thrust_max].
+
+    ``thrust_min``/``thrust_max`` bound the thrust it can *deliver* now (dead [0, 0], stuck [s, s],
+    weak gain × Table II bounds); the sigmas are 1-σ of the estimates (NaN: unknown).
+    """
+
+    time: float
+    thruster: int
+    kind: ThrusterFaultKind
+    evidence: FaultEvidence
+    gain: float
+    gain_sigma: float
+    bias: float
+    bias_sigma: float
+    thrust_min: float
+    thrust_max: float
+    detected_at: float
+    evidence_since: float
+    reason: str = ""
+
+    @property
+    def commanded(self) -> bool:
+        """True when the thruster is still used through its model (weak, phantom)."""
+        return self.kind in COMMANDED_KINDS and self.gain > 0.0
+
+    @property
+    def disturbance(self) -> float:
+        """Thrust (N) it delivers whatever it is asked: the stuck thrust, else 0 (not known: 0)."""
+        if self.kind == ThrusterFaultKind.STUCK and math.isfinite(self.bias):
+            return self.bias
+        return 0.0
+
+    def delivered(self, command: float) -> float:
+        """The thrust the model says ``command`` produces."""
+        if not self.commanded:
+            return self.disturbance
+        return min(max(self.gain * command + self.bias, self.thrust_min), self.thrust_max)
+
+    def command_for(self, delivered: float) -> float:
+        """The command that makes it deliver ``delivered`` (clamped to what it can); 0 if not commanded."""
+        if not self.commanded:
+            return 0.0
+        d = min(max(delivered, self.thrust_min), self.thrust_max)
+        return (d - self.bias) / self.gain
+
+    def same_identification(self, other: ThrusterFault | None, rel: float = 0.1, abs_n: float = 0.1) -> bool:
+        """True when ``other`` says the same (kind, and gain/bias within a tenth): no re-publication."""
+        if other is None or other.kind != self.kind or other.evidence != self.evidence:
+            return False
+
+        def close(a: float, b: float, tol: float) -> bool:
+            return (math.isnan(a) and math.isnan(b)) or abs(a - b) <= tol
+
+        return close(self.gain, other.gain, rel) and close(self.bias, other.bias, abs_n)

@@ -155,6 +155,8 @@ DEFINITIONS: tuple[ParamDef, ...] = (
     _p("FS_REPLAN_S", 120.0, 1.0, 3600.0, "Failsafe: FAULT_HOLD this long (s, vehicle) without a resume"),
     _p("FS_LINK_S", 10.0, 1.0, 600.0, "Link-loss failsafe: no GCS heartbeat for this long (s, link clock)"),
     _p("FS_CTRL_MARGIN", 0.1, 0.0, 50.0, "Controllability: least force (N) left in each direction (sec 2.5)"),
+    _p("PLAN_END_TOL_Z", 0.1, 0.005, 10.0, "Plan end: depth error (m, own estimate) that raises a warning"),
+    _p("PLAN_END_TOL_ANG", 10.0, 0.1, 180.0, "Plan end: roll/pitch/yaw error (deg, own estimate) that warns"),
 )
 
 

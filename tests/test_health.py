@@ -42,6 +42,7 @@ class Run:
     detections: dict[int, tuple[float, FaultKind, str]] = field(default_factory=dict)
     dropped: int = 0
     frames: int = 0
+    monitor: HealthMonitor | None = None  # the monitor at the end of the run (its identifications)
 
 
 def fly(seconds: float, faults: list[tuple[float, int, FaultSpec]] = (), drop: float = 0.0, seed: int = 0,
@@ -56,7 +57,7 @@ def fly(seconds: float, faults: list[tuple[float, int, FaultSpec]] = (), drop: f
         inj.schedule(t, thruster, spec)
     mon = HealthMonitor(params or Parameters(), P)
     rng = np.random.default_rng(seed)
-    run = Run()
+    run = Run(monitor=mon)
     now_rx = 0.0  # the FC stamps frames with its previous tick time, as odin_fc.app does
     for k in range(round(seconds / PERIOD)):
         t = k * PERIOD

@@ -40,12 +40,23 @@ def test_controllable_failure_holds_and_says_so(params):
     assert any("-> FAULT_HOLD" in t and "controllable" in t for t in events)
 
 
-def test_uncontrollable_failure_surfaces_by_buoyancy_at_once(params):
+def test_failure_without_a_pure_direction_still_holds_when_the_survivors_can(params):
+    # 1 and 3: no pure sway is left (§2.5), but the hold wrench is: the decision is hold capability,
+    # the missing direction is the replanner's business.
     ex = in_playback(params)
-    ex.report_faults({1: "silent", 3: "silent"}, 3.0)  # 1 and 3: no pure sway is left (§2.5)
+    ex.report_faults({1: "silent", 3: "silent"}, 3.0)
+    out = ex.step(3.0, est_at(3.0))
+    assert ex.mode == Mode.FAULT_HOLD and out.armed
+    assert ex.controllability is not None and ex.controllability.can_hold
+    assert not ex.controllability.controllable and "no pure" in ex.reason
+
+
+def test_failure_the_survivors_cannot_hold_surfaces_by_buoyancy_at_once(params):
+    ex = in_playback(params)
+    ex.report_faults({2: "dead", 5: "dead", 6: "dead"}, 3.0)  # roll and pitch torque rows of 4, 8 equal
     out = ex.step(3.0, est_at(3.0))
     assert ex.mode == Mode.ABORT and not out.armed
-    assert "FAILSAFE surface" in ex.reason and "not controllable" in ex.failsafe_reason
+    assert "FAILSAFE surface" in ex.reason and "cannot hold" in ex.failsafe_reason
     assert any("FAILSAFE surface" in t for t in texts(ex))
 
 

@@ -12,17 +12,25 @@ bounded least-squares problem, solved in two steps to keep the tick cheap:
 Open-loop playback sends a :class:`ThrustRequest`: the thrusts pass through, clipped to the
 bounds, unusable thrusters at zero. Every :class:`ThrustCommand` reports which thrusters hit a
 bound and the wrench residual |TCM·γ − wrench|.
+
+Identified faults (:class:`ThrusterFault`, delivered = gain·command + bias within its bounds) use
+the same model everywhere: the allocator works in *delivered* thrust. A stuck thruster's thrust is a
+known disturbance (TCM column × its thrust, subtracted from the wrench; it is commanded 0); a weak
+or phantom one has its delivered bounds, and its command is (delivered − bias) / gain. Plan knots
+are delivered thrusts too (a replanned plan holds a stuck thruster at its thrust): they map to
+commands through the same model. ``ThrustCommand.delivered`` is what the model expects the water to
+see (the estimator is driven by it).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import lsq_linear
 
-from odin_fc.messages import ThrustCommand, ThrustRequest, WrenchRequest
+from odin_fc.messages import ThrustCommand, ThrusterFault, ThrusterFaultKind, ThrustRequest, WrenchRequest
 from odin_fc.model.params import N_THRUSTERS, FloatArray, VehicleParams, default_params
 from odin_fc.model.thrusters import check_thruster_numbers
 
@@ -68,10 +76,12 @@ class Allocator:
             self._cache[unusable] = cached
         return cached
 
-    def allocate_wrench(self, request: WrenchRequest, armed: bool, unusable: frozenset[int] = frozenset()
-                        ) -> ThrustCommand:
-        """Thrusts that best produce ``request.wrench`` within bounds."""
+    def allocate_wrench(self, request: WrenchRequest, armed: bool, unusable: frozenset[int] = frozenset(),
+                        faults: Sequence[ThrusterFault] = ()) -> ThrustCommand:
+        """Thrusts that best produce ``request.wrench`` within bounds (with the faults' models)."""
         wrench = np.asarray(request.wrench, dtype=float)
+        if faults:
+            return self._allocate_modelled(request.time, wrench, armed, unusable, faults)
         s = self._setup(unusable)
         gamma = s.pinv @ wrench
         if (gamma < s.lo_eps).any() or (gamma > s.hi_eps).any():
@@ -80,6 +90,46 @@ class Allocator:
         err = s.a @ gamma - wrench
         residual = float(np.sqrt(err @ err))
         return self._command(request.time, gamma, armed, s, residual)
+
+    def _allocate_modelled(self, time: float, wrench: FloatArray, armed: bool, unusable: frozenset[int],
+                           faults: Sequence[ThrusterFault]) -> ThrustCommand:
+        # Delivered-thrust space: stuck thrusters are a known disturbance and a zeroed column; the
+        # others keep their columns with their identified delivered bounds.
+        stuck = {f.thruster: f.disturbance for f in faults if f.kind == ThrusterFaultKind.STUCK}
+        zeroed = frozenset(unusable | set(stuck))
+        s = self._setup(zeroed)
+        disturbance = np.zeros(N_THRUSTERS)
+        for i, d in stuck.items():
+            disturbance[i - 1] = d
+        target = wrench - self.tcm @ disturbance
+        lo, hi = s.lo.copy(), s.hi.copy()
+        for f in faults:
+            if f.commanded and f.thruster not in zeroed:
+                lo[f.thruster - 1], hi[f.thruster - 1] = f.thrust_min, f.thrust_max
+        gamma = s.pinv @ target
+        if (gamma < lo - BOUND_EPS).any() or (gamma > hi + BOUND_EPS).any():
+            gamma = np.minimum(np.maximum(self._bounded(s.a, target, lo, hi, zeroed), lo), hi)
+        err = s.a @ gamma - target
+        delivered = gamma + disturbance
+        return self._modelled_command(time, delivered, armed, s, float(np.sqrt(err @ err)), lo, hi, faults,
+                                      zeroed)
+
+    def _modelled_command(self, time: float, delivered: FloatArray, armed: bool, s: _Setup, residual: float,
+                          lo: FloatArray, hi: FloatArray, faults: Sequence[ThrusterFault],
+                          zeroed: frozenset[int]) -> ThrustCommand:
+        """Commands for ``delivered`` thrusts through the fault models (stuck and unusable at 0)."""
+        command = delivered.copy()
+        for i in zeroed:
+            command[i - 1] = 0.0
+        for f in faults:
+            if f.thruster in zeroed:
+                continue
+            if f.commanded:
+                command[f.thruster - 1] = f.command_for(float(delivered[f.thruster - 1]))
+        command = np.minimum(np.maximum(command, self.params.thrust_min), self.params.thrust_max)
+        usable = np.array([i + 1 not in zeroed for i in range(N_THRUSTERS)])
+        at_bound = usable & ((delivered <= lo + BOUND_EPS) | (delivered >= hi - BOUND_EPS))
+        return ThrustCommand(time, command, armed, tuple(at_bound.tolist()), residual, delivered)
 
     def _bounded(self, a: FloatArray, wrench: FloatArray, lo: FloatArray, hi: FloatArray,
                  unusable: frozenset[int]) -> FloatArray:
@@ -95,12 +145,32 @@ class Allocator:
         gamma[usable] = res.x
         return gamma
 
-    def pass_through(self, request: ThrustRequest, armed: bool, unusable: frozenset[int] = frozenset()
-                     ) -> ThrustCommand:
-        """Plan thrusts clipped to the bounds, unusable thrusters at zero (open-loop playback)."""
+    def pass_through(self, request: ThrustRequest, armed: bool, unusable: frozenset[int] = frozenset(),
+                     faults: Sequence[ThrusterFault] = ()) -> ThrustCommand:
+        """Plan thrusts clipped to the bounds, unusable thrusters at zero (open-loop playback).
+
+        With identified faults the plan's thrusts are delivered thrusts: clipped to each model's
+        bounds and turned into commands through it (a stuck thruster delivers its thrust, commanded 0).
+        """
         thrust = np.asarray(request.thrust, dtype=float)
         if thrust.shape != (N_THRUSTERS,):
             raise ValueError(f"ThrustRequest.thrust: expected {N_THRUSTERS} values, got shape {thrust.shape}")
+        if faults:
+            stuck = {f.thruster: f.disturbance for f in faults if f.kind == ThrusterFaultKind.STUCK}
+            zeroed = frozenset(unusable | set(stuck))
+            s = self._setup(zeroed)
+            lo, hi = s.lo.copy(), s.hi.copy()
+            for f in faults:
+                if f.commanded and f.thruster not in zeroed:
+                    lo[f.thruster - 1], hi[f.thruster - 1] = f.thrust_min, f.thrust_max
+            delivered = np.minimum(np.maximum(thrust, lo), hi)
+            for i, d in stuck.items():
+                delivered[i - 1] = d
+            cmd = self._modelled_command(request.time, delivered, armed, s, 0.0, lo, hi, faults, zeroed)
+            clipped = np.abs(delivered - thrust) > BOUND_EPS
+            clipped[[i - 1 for i in stuck]] = False
+            sat = tuple(bool(a or c) for a, c in zip(cmd.saturated, clipped, strict=True))
+            return ThrustCommand(cmd.time, cmd.thrust, cmd.armed, sat, 0.0, cmd.delivered)
         s = self._setup(unusable)
         gamma = np.minimum(np.maximum(thrust, s.lo), s.hi)
         clipped = np.abs(gamma - thrust) > BOUND_EPS
@@ -111,13 +181,21 @@ class Allocator:
         return cmd
 
     def allocate(self, request: WrenchRequest | ThrustRequest | None, time: float, armed: bool,
-                 unusable: frozenset[int] = frozenset()) -> ThrustCommand:
-        """Dispatch on the request type; None (or disarmed) commands zero thrust."""
+                 unusable: frozenset[int] = frozenset(), faults: Sequence[ThrusterFault] = ()
+                 ) -> ThrustCommand:
+        """Dispatch on the request type; None (or disarmed) commands zero thrust.
+
+        ``delivered`` of the result includes the thrust of stuck thrusters even then (they push
+        whatever they are told).
+        """
         if request is None or not armed:
-            return ThrustCommand(time, np.zeros(N_THRUSTERS), armed)
+            stuck = np.zeros(N_THRUSTERS)
+            for f in faults:
+                stuck[f.thruster - 1] = f.disturbance
+            return ThrustCommand(time, np.zeros(N_THRUSTERS), armed, delivered=stuck if faults else None)
         if isinstance(request, ThrustRequest):
-            return self.pass_through(request, armed, unusable)
-        return self.allocate_wrench(request, armed, unusable)
+            return self.pass_through(request, armed, unusable, faults)
+        return self.allocate_wrench(request, armed, unusable, faults)
 
     @staticmethod
     def _command(time: float, gamma: FloatArray, armed: bool, s: _Setup, residual: float) -> ThrustCommand:

@@ -25,20 +25,25 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from odin_fc.executor.control import PoseController, Setpoint, wrap
-from odin_fc.executor.playback import PlaybackRecord, start_record
+from odin_fc.executor.faults import best_ascent, fault_bounds, passive_vertical_force, plan_conflict
+from odin_fc.executor.playback import PlaybackRecord, predicted_final_state, start_record
 from odin_fc.ground_link import PlanSource
 from odin_fc.messages import (
     CommandKind,
     CommandResult,
     ExecutorStatus,
+    FaultEvidence,
     Mode,
     OperatorCommand,
     StateEstimate,
+    ThrusterFault,
+    ThrusterFaultKind,
     ThrustRequest,
     VehicleEvent,
     WrenchRequest,
@@ -72,6 +77,8 @@ class ExecutorOutput:
     armed: bool
     unusable: frozenset[int]
     status: ExecutorStatus
+    # Identified faults the allocator models (stuck: a known thrust; weak, phantom: scaled command).
+    faults: tuple[ThrusterFault, ...] = ()
 
 
 @dataclass
@@ -96,6 +103,8 @@ class Executor:
         self.setpoint: Setpoint | None = None
         self.mission: _Mission | None = None
         self.faulted: set[int] = set()  # thrusters found faulty in flight (1..8)
+        self.fault_models: dict[int, ThrusterFault] = {}  # their identification (latest)
+        self._ascent: FloatArray | None = None  # delivered thrusts of the best-ascent failsafe
         self.last_record: PlaybackRecord | None = None
         self._settle_since: float | None = None
         self._estimate: StateEstimate | None = None
@@ -115,11 +124,30 @@ class Executor:
         return self.mode in ARMED_MODES
 
     def unusable(self) -> frozenset[int]:
-        """Thrusters the allocator must leave at zero: THR_UNUSABLE, in-flight faults, the plan's failed."""
-        s = set(self.tunables.unusable_mask()) | self.faulted
+        """Thrusters commanded 0: THR_UNUSABLE, in-flight faults not usable through a model (dead,
+        stuck, silent, unknown), the plan's failed."""
+        s = set(self.tunables.unusable_mask()) | {i for i in self.faulted if not self._commanded(i)}
         if self.mission is not None:
             s |= set(self.mission.plan.failed)
         return frozenset(s)
+
+    def pinned(self) -> frozenset[int]:
+        """Thrusters that deliver nothing known: THR_UNUSABLE and faults other than stuck/weak/phantom."""
+        s = set(self.tunables.unusable_mask())
+        for i in self.faulted:
+            f = self.fault_models.get(i)
+            if f is None or not (f.commanded or f.kind == ThrusterFaultKind.STUCK):
+                s.add(i)
+        return frozenset(s)
+
+    def modelled(self) -> tuple[ThrusterFault, ...]:
+        """Identified faults with a known delivery (stuck, weak, phantom), for the allocator."""
+        return tuple(f for i, f in sorted(self.fault_models.items())
+                     if i in self.faulted and (f.commanded or f.kind == ThrusterFaultKind.STUCK))
+
+    def _commanded(self, i: int) -> bool:
+        f = self.fault_models.get(i)
+        return f is not None and f.commanded
 
     def plan_origin(self) -> FloatArray | None:
         """Earth-frame estimate at the mission's first playback start: the origin of the frame the
@@ -154,42 +182,132 @@ class Executor:
         return result
 
     def report_faults(self, faults: dict[int, str], now: float) -> None:
-        """Thrusters (1..8) found faulty, with a reason; new ones become unusable.
+        """Thrusters (1..8) found faulty, with a reason, not identified: treated as unusable (UNKNOWN)."""
+        nan = math.nan
+        self.report_identified([
+            self.fault_models.get(i) or ThrusterFault(now, i, ThrusterFaultKind.UNKNOWN, FaultEvidence.NONE,
+                                                      nan, nan, nan, nan, 0.0, 0.0, now, now, r)
+            for i, r in faults.items()], now)
 
-        Then the §2.5 test on what is left: still controllable, the vehicle leaves open-loop
-        playback and holds depth and attitude (FAULT_HOLD) until a plan without the failed
-        thrusters arrives (RESUME_PLAYBACK); not controllable, it surfaces by buoyancy at once.
-        A second failure during the recovery goes through the same steps.
+    def report_identified(self, faults: Iterable[ThrusterFault], now: float) -> None:
+        """The identification of every faulty thruster; new ones and changed ones are acted on.
+
+        Then the §2.5 hold test (``hold_capability`` with the identified bounds: a stuck thrust is a
+        disturbance the survivors must cancel, a weak thruster has its bounds scaled): if the
+        survivors can hold, the vehicle leaves open-loop playback and holds depth and attitude
+        (FAULT_HOLD) until a plan for the identified thrusters arrives (RESUME_PLAYBACK); during the
+        dive or the settle it goes on with the survivors. If they cannot hold, the failsafe: off and
+        rise by buoyancy when that rises, else the survivors' best ascent (:meth:`_cannot_hold`).
         """
         if not self.armed or self.tunables.get("FAULT_DETECT") < 0.5:
             return
-        new = {i: r for i, r in faults.items() if i not in self.faulted}
-        if not new:
+        by_thruster = {f.thruster: f for f in faults}
+        new = {i: f for i, f in by_thruster.items() if i not in self.faulted}
+        changed = {i: f for i, f in by_thruster.items() if i in self.faulted and self._changed(i, f)}
+        for i, f in by_thruster.items():
+            self.fault_models[i] = f
+        if not new and not changed:
             return
         plan_failed = set(self.mission.plan.failed) if self.mission else set()
         self.faulted |= set(new)
-        for i, r in sorted(new.items()):
+        for i, f in sorted(new.items()):
             # The vehicle time in the text: the ground measures detection latency with it.
-            self._event(now, SEV_CRITICAL, f"thruster {i} unusable: {r} (detected t={now:.3f} s)")
-        ctrl = controllability(self.vehicle, sorted(self.unusable()),
-                               threshold=self.tunables.get("FS_CTRL_MARGIN"))
+            verb = "degraded" if f.commanded else "unusable"
+            self._event(now, SEV_CRITICAL, f"thruster {i} {verb}: {f.reason} (detected t={now:.3f} s)")
+        ctrl = self.hold_test()
         self.controllability = ctrl
-        if not ctrl.controllable and self.mode not in (Mode.ARMED, Mode.ABORT):
-            self._failsafe_passive(now, ctrl.reason())
+        if self.mode in (Mode.ARMED, Mode.ABORT):
             return
-        # A thruster the running plan relies on: the open-loop plan is now wrong, hold instead.
-        relevant = set(new) - plan_failed
-        if relevant and self.mode in (Mode.PLAYBACK, Mode.SETTLE, Mode.DIVE):
+        if not ctrl.can_hold:
+            self._cannot_hold(now, ctrl)
+            return
+        what = self._fault_summary()
+        relevant = (set(new) | set(changed)) - (plan_failed - {i for i in by_thruster if self._stuck(i)})
+        if relevant and self.mode == Mode.PLAYBACK:
+            # A thruster the running plan relies on: the open-loop plan is now wrong, hold instead.
             self._finish_playback(now, completed=False)
             self._failsafe_done = False
-            self._enter_hold(Mode.FAULT_HOLD, now, f"thruster(s) {sorted(relevant)} failed; "
-                             f"{ctrl.reason()}; upload a plan without them and RESUME_PLAYBACK, or ABORT")
+            self._enter_hold(Mode.FAULT_HOLD, now, f"thruster(s) {sorted(relevant)} failed ({what}); "
+                             f"{ctrl.reason()}; the survivors can hold ({self._margins(ctrl)}); upload a "
+                             "plan for them and RESUME_PLAYBACK, or ABORT")
+        elif relevant and self.mode in (Mode.DIVE, Mode.SETTLE):
+            # No plan frame yet: dive and settle on the survivors; playback then needs a replan
+            # (FAULT_HOLD at the end of the settle, with the plan frame anchored there).
+            self._event(now, SEV_WARNING, f"{self.mode.name}: thruster(s) {sorted(relevant)} failed "
+                        f"({what}); the survivors can hold: going on with the {self.mode.name.lower()}")
         elif relevant and self.mode == Mode.FAULT_HOLD:
-            # A second failure while waiting for the replan: the plan being made is for the old set.
+            # A second failure (or a new identification) while waiting: the replan being made is stale.
             self.mode_since = now
             self._failsafe_done = False
-            self._event(now, SEV_WARNING, f"FAULT_HOLD: thruster(s) {sorted(relevant)} failed too; "
-                        f"{ctrl.reason()}; the replan must leave out {sorted(self.unusable())}")
+            self._event(now, SEV_WARNING, f"FAULT_HOLD: thruster(s) {sorted(relevant)} failed too or "
+                        f"re-identified ({what}); {ctrl.reason()}; the replan must leave out "
+                        f"{sorted(self.pinned())} and use the identified thrusters")
+
+    def hold_test(self) -> Controllability:
+        """§2.5 test with the identified bounds (stuck thrusts as disturbances)."""
+        lo, hi = self.fault_bounds()
+        return controllability(self.vehicle, sorted(self.pinned()),
+                               threshold=self.tunables.get("FS_CTRL_MARGIN"), bounds=(lo, hi))
+
+    def fault_bounds(self) -> tuple[FloatArray, FloatArray]:
+        """Delivered-thrust bounds of the eight thrusters with the identified faults."""
+        models = {i: f for i, f in self.fault_models.items() if i in self.faulted}
+        return fault_bounds(self.vehicle, models, self.pinned())
+
+    def _stuck(self, i: int) -> bool:
+        f = self.fault_models.get(i)
+        return f is not None and f.kind == ThrusterFaultKind.STUCK
+
+    def _changed(self, i: int, f: ThrusterFault) -> bool:
+        old = self.fault_models.get(i)
+        if old is None or old.kind != f.kind:
+            return True
+        # A refined estimate is not news for the hold decision unless the bounds moved noticeably.
+        return abs(old.thrust_min - f.thrust_min) > 0.2 or abs(old.thrust_max - f.thrust_max) > 0.2
+
+    def _fault_summary(self) -> str:
+        parts = []
+        for i in sorted(self.faulted):
+            f = self.fault_models.get(i)
+            if f is None or f.kind == ThrusterFaultKind.UNKNOWN:
+                parts.append(f"{i} unknown")
+            elif f.kind == ThrusterFaultKind.STUCK:
+                parts.append(f"{i} stuck at {f.bias:.2f} N")
+            elif f.commanded:
+                parts.append(f"{i} {f.kind.name.lower()} gain {f.gain:.2f}")
+            else:
+                parts.append(f"{i} {f.kind.name.lower()}")
+        return ", ".join(parts)
+
+    @staticmethod
+    def _margins(ctrl: Controllability) -> str:
+        missing = ctrl.missing_directions()
+        if not missing:
+            return "every pure direction left"
+        return f"no pure {', '.join(missing)}: the replan decides"
+
+    def _cannot_hold(self, now: float, ctrl: Controllability) -> None:
+        """The survivors cannot hold depth and attitude: surface by buoyancy if that rises, else the
+        survivors' best ascent (a thruster stuck pushing down more than the buoyancy)."""
+        what = self._fault_summary()
+        why = (f"cannot hold with thrusters {what} (hold capability {ctrl.hold:.2f} of the hold wrench)")
+        lo, hi = self.fault_bounds()
+        passive = passive_vertical_force(self.vehicle, lo, hi)
+        if passive < 0.0:
+            self._failsafe_passive(now, f"{why}; thrusters off, the vehicle rises by buoyancy "
+                                        f"(net {-passive:.2f} N up)")
+            return
+        gamma, net = best_ascent(self.vehicle, lo, hi)
+        self._finish_playback(now, completed=False)
+        self._ascent = gamma
+        self.failsafe_reason = why
+        self._failsafe_done = True
+        outlook = (f"rising with net {-net:.2f} N up" if net < 0.0
+                   else f"CANNOT SURFACE: still sinking with net {net:.2f} N down at the best ascent")
+        self.setpoint = None
+        self._set_mode(Mode.SURFACE, now, f"FAILSAFE ascent: {why}; off, the stuck thrust would sink the "
+                       f"vehicle (net {passive:.2f} N down); survivors at their best ascent, {outlook}",
+                       SEV_CRITICAL)
 
     def note_link(self, silence: float | None, now: float) -> None:
         """Seconds since a ground station's last heartbeat (None: no link at all); once a tick.
@@ -252,10 +370,14 @@ class Executor:
         if self.mode == Mode.FAULT_HOLD and now - self.mode_since > self.tunables.get("FS_REPLAN_S"):
             self._failsafe(now, f"no new plan within FS_REPLAN_S = {self.tunables.get('FS_REPLAN_S'):g} s")
         surfaced = est is not None and est.state[2] <= self.tunables.get("SURFACE_DEPTH")
-        if self.mode == Mode.SURFACE and surfaced:
+        if self.mode == Mode.SURFACE and surfaced and self._ascent is None:
             assert est is not None
             self._set_mode(Mode.DISARMED, now, f"surfaced (depth {est.state[2]:.2f} m)")
-        if self.mode in CLOSED_LOOP and est is not None and self.setpoint is not None:
+        if self.mode == Mode.SURFACE and self._ascent is not None:
+            # Best ascent: kept at the surface too (off, the stuck thruster would pull it down again).
+            request = ThrustRequest(now, self._ascent.copy())
+            self.controller.freeze()
+        elif self.mode in CLOSED_LOOP and est is not None and self.setpoint is not None:
             request = self.controller.update(est, self.setpoint)
         else:
             self.controller.freeze()  # open loop or idle: integrators wait, no dt jump on return
@@ -266,7 +388,7 @@ class Executor:
             plan_progress=self._progress(now),
             reason=self.reason,
         )
-        return ExecutorOutput(request, self.armed, self.unusable(), status)
+        return ExecutorOutput(request, self.armed, self.unusable(), status, self.modelled())
 
     # --- commands -----------------------------------------------------------------------------
 
@@ -274,10 +396,11 @@ class Executor:
         plan = self.plans.current()
         if plan is None:
             return None, "no valid plan stored (upload one first)"
-        needed = (set(self.tunables.unusable_mask()) | self.faulted) - set(plan.failed)
-        if needed:
-            return None, (f"the plan uses thruster(s) {sorted(needed)} which are unusable "
-                          f"(plan assumes failed: {list(plan.failed) or 'none'})")
+        models = {i: f for i, f in self.fault_models.items()
+                  if i in self.faulted and (f.commanded or f.kind == ThrusterFaultKind.STUCK)}
+        why = plan_conflict(plan, models, self.pinned())
+        if why:
+            return None, why
         return plan, ""
 
     def _cmd_arm(self, now: float) -> CommandResult:
@@ -382,7 +505,12 @@ class Executor:
         if now - self._settle_since >= self.tunables.get("SETTLE_HOLD_S"):
             _, why = self._plan_problem()
             if why:
-                self._enter_hold(Mode.FAULT_HOLD, now, f"cannot start playback: {why}")
+                # A failure during the dive: the plan frame starts here (a record of no playback), so
+                # the ground station can replan from this pose to the mission's target.
+                self.mission.records.append(replace(start_record(self.mission.plan, est), end_time=now,
+                                                    end_state=np.array(est.state)))
+                self._enter_hold(Mode.FAULT_HOLD, now, f"cannot start playback: {why}; the plan frame starts "
+                                 "here: upload a plan for the identified thrusters and RESUME_PLAYBACK")
                 return
             self._start_playback(now, est)
 
@@ -433,6 +561,23 @@ class Executor:
             text += (f"; plan predicted x {pred[0]:.2f} y {pred[1]:.2f} z {pred[2]:.3f} "
                      f"yaw {math.degrees(pred[5]):.1f}; depth error {rel[2] - pred[2]:+.3f} m")
         self._event(now, SEV_INFO, text)
+        if completed and rel is not None:
+            self._check_plan_end(now, rel, predicted_final_state(self.mission.plan))
+
+    def _check_plan_end(self, now: float, rel: FloatArray, target: FloatArray) -> None:
+        """WARNING when the playback ended outside PLAN_END_TOL_Z / _ANG of the plan's end, by the
+        vehicle's own estimate (depth and attitude are measured; x, y are dead-reckoned and also told)."""
+        g = self.tunables.get
+        tol_z, tol_ang = g("PLAN_END_TOL_Z"), g("PLAN_END_TOL_ANG")
+        dz = float(rel[2] - target[2])
+        dang = [math.degrees(wrap(float(rel[k] - target[k]))) for k in (3, 4, 5)]
+        dxy = math.hypot(float(rel[0] - target[0]), float(rel[1] - target[1]))
+        if abs(dz) <= tol_z and max(abs(a) for a in dang) <= tol_ang:
+            return
+        self._event(now, SEV_WARNING, (
+            f"playback ended outside tolerance by the vehicle's estimate: depth {dz:+.3f} m "
+            f"(PLAN_END_TOL_Z {tol_z:g}), roll/pitch/yaw {dang[0]:+.1f}/{dang[1]:+.1f}/{dang[2]:+.1f} deg "
+            f"(PLAN_END_TOL_ANG {tol_ang:g}); horizontal {dxy:.2f} m (dead-reckoned)"))
 
     def _enter_hold(self, mode: Mode, now: float, reason: str, severity: int | None = None) -> None:
         est = self._estimate
@@ -475,8 +620,10 @@ class Executor:
         self.mode_since = now
         if mode in (Mode.DISARMED, Mode.ABORT):
             self.setpoint = None
+            self._ascent = None
             if mode == Mode.DISARMED:
                 self.mission = None
+                self.fault_models.clear()
                 if self.faulted:
                     # Disarmed at the surface the operator can inspect; a persisting fault is found again.
                     self._event(now, SEV_WARNING, f"thruster fault marks cleared: {sorted(self.faulted)}")

@@ -39,7 +39,8 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 from odin_fc.ground_link import ParameterSource
-from odin_fc.messages import ThrustCommand, ThrusterStatus
+from odin_fc.health.identify import ThrusterIdentifier
+from odin_fc.messages import ThrustCommand, ThrusterFault, ThrusterStatus
 from odin_fc.model.params import N_THRUSTERS, VehicleParams
 from odin_fc.protocol.can.codec import EscFault
 
@@ -101,9 +102,15 @@ class HealthMonitor:
         self._k_neg = float(vehicle.current_per_newton_negative)
         self._k_pos = float(vehicle.current_per_newton_positive)
         self._tracks = [_Track() for _ in range(N_THRUSTERS)]
+        self.identifier = ThrusterIdentifier(vehicle)
         self._pending: list[ThrusterStatus] = []
         self._expected = [0.0] * N_THRUSTERS  # modelled ESC output at the time of the last update
+        # The same output if the latest command frame was lost (the ESC kept the previous setpoint
+        # for that tick): a frame between the two is consistent. Without it a lost command during a
+        # jumpy closed-loop hold (FAULT_HOLD, 5 % loss) made a healthy thruster look mismatched.
+        self._expected_late = [0.0] * N_THRUSTERS
         self._command = [0.0] * N_THRUSTERS  # setpoint in force since the last command (0 disarmed)
+        self._command_prev = [0.0] * N_THRUSTERS  # the setpoint before it
         self._command_time: float | None = None
         self._armed_since: float | None = None
         self._now = 0.0
@@ -124,6 +131,7 @@ class HealthMonitor:
         """The command sent this tick: the ESC output now moves towards it (first-order lag)."""
         for i in range(N_THRUSTERS):
             sp = float(cmd.thrust[i]) if cmd.armed else 0.0
+            self._command_prev[i] = self._command[i]
             self._command[i] = min(max(sp, self._lo[i]), self._hi[i])  # the ESC clamps too
         self._command_time = cmd.time
 
@@ -132,6 +140,7 @@ class HealthMonitor:
         for k, tr in enumerate(self._tracks):
             self._tracks[k] = _Track(last_frame=tr.last_frame)
         self.health = tuple(ThrusterHealth(self._now, i + 1, True) for i in range(N_THRUSTERS))
+        self.identifier.reset()
 
     # --- the tick -----------------------------------------------------------------------------
 
@@ -152,6 +161,7 @@ class HealthMonitor:
             tr = self._tracks[st.thruster - 1]
             tr.last_frame = max(tr.last_frame, st.time)
             tr.stale = 0
+            self.identifier.observe(st.thruster, st.time, self._expected[st.thruster - 1], st.thrust)
             if watching and tr.fault is None:
                 self._check_frame(tr, st, now)
         if watching:
@@ -185,6 +195,16 @@ class HealthMonitor:
         """Thrusters (1..8) declared failed, with a sentence saying why."""
         return {h.thruster: h.reason for h in self.health if not h.healthy}
 
+    def identified(self) -> tuple[ThrusterFault, ...]:
+        """The identification of every thruster declared failed, as of the last :meth:`update`."""
+        out = []
+        for h in self.health:
+            if not h.healthy:
+                fault = self.identifier.identify(h.thruster, self._now)
+                if fault is not None:
+                    out.append(fault)
+        return tuple(out)
+
     # --- detectors ----------------------------------------------------------------------------
 
     def _propagate(self, now: float) -> None:
@@ -195,8 +215,10 @@ class HealthMonitor:
             return
         decay = math.exp(-dt / self.tunables.get("HLTH_TAU"))
         for i in range(N_THRUSTERS):
-            c = self._command[i]
-            self._expected[i] = c + (self._expected[i] - c) * decay
+            c, prev, e = self._command[i], self._command_prev[i], self._expected[i]
+            self._expected[i] = c + (e - c) * decay
+            self._expected_late[i] = prev + (e - prev) * decay
+            self._command_prev[i] = c  # a second interval on the same command: no alternative left
         self._command_time = now
 
     def _amps(self, thrust: float) -> float:
@@ -206,6 +228,7 @@ class HealthMonitor:
         g = self.tunables.get
         i = st.thruster
         expected = self._expected[i - 1]
+        late = self._expected_late[i - 1]
         bad_frame = False
         # 1. The ESC's own hardware fault bits.
         if st.fault_flags & HARD_FAULTS:
@@ -215,14 +238,14 @@ class HealthMonitor:
             tr.flag_streak = 0
         # 2. Reported thrust against the lag model of the command.
         tol = g("HLTH_THR_ABS") + g("HLTH_THR_REL") * abs(expected)
-        if abs(st.thrust - expected) > tol:
+        if _outside(st.thrust, expected, late) > tol:
             tr.thrust_streak += 1
             bad_frame = True
         else:
             tr.thrust_streak = 0
         # 3. Current against the current law of the expected thrust.
         amps = self._amps(expected)
-        if abs(st.current - amps) > g("HLTH_CUR_ABS") + g("HLTH_CUR_REL") * amps:
+        if (_outside(st.current, amps, self._amps(late)) > g("HLTH_CUR_ABS") + g("HLTH_CUR_REL") * amps):
             tr.current_streak += 1
             bad_frame = True
         else:
@@ -261,3 +284,10 @@ class HealthMonitor:
     def _declare(self, tr: _Track, thruster: int, now: float, kind: FaultKind, since: float,
                  reason: str) -> None:
         tr.fault = ThrusterHealth(now, thruster, False, kind, f"{kind.value}: {reason}", now, since)
+        self.identifier.start(tr.fault)
+
+
+def _outside(value: float, a: float, b: float) -> float:
+    """How far ``value`` lies outside the interval between ``a`` and ``b`` (0 inside)."""
+    lo, hi = (a, b) if a <= b else (b, a)
+    return lo - value if value < lo else value - hi if value > hi else 0.0

@@ -23,7 +23,7 @@ import numpy as np
 
 from odin_fc.executor.playback import relative_state
 from odin_fc.ground_link import VehicleTelemetry
-from odin_fc.messages import Mode
+from odin_fc.messages import Mode, ThrusterFault
 from odin_fc.model.frames import rotation
 from odin_fc.model.params import N_THRUSTERS
 from odin_fc.plan import Plan
@@ -43,6 +43,7 @@ DEFAULT_RATES: dict[str, float] = {
     "MISSION_CURRENT": 2.0,
     "ODIN_PLAN_STATUS": 1.0,
     "ODOMETRY": 5.0,
+    "ODIN_THRUSTER_FAULT": 1.0,  # each latched fault, while armed (news is sent at once as well)
 }
 
 #: Tolerance on a stream's due time (s): tick times are sums of floats, so 0.1 may come as 0.09999.
@@ -185,6 +186,8 @@ class TelemetryStreamer:
         self._latest = telemetry
         for event in telemetry.events:
             self.statustext(event.severity, stamped(event.time, event.text))
+        for fault in telemetry.fault_reports:
+            self.send_thruster_fault(fault)
         if telemetry.status.mode != self._last_mode:
             self._last_mode = telemetry.status.mode
             self.send_heartbeat(now)  # a mode change is shown at once, not up to 1 s later
@@ -234,7 +237,23 @@ class TelemetryStreamer:
             result, state,
         )
 
+    def send_thruster_fault(self, f: ThrusterFault) -> None:
+        """ODIN_THRUSTER_FAULT: one thruster's identification (delivered = gain·command + bias)."""
+        def usec(t: float) -> int:
+            return int(max(t, 0.0) * 1e6) if math.isfinite(t) else 0
+
+        self._mav.odin_thruster_fault_send(
+            usec(f.time), usec(f.detected_at), usec(f.evidence_since), f.thruster, int(f.kind),
+            int(f.evidence), float(f.gain), float(f.gain_sigma), float(f.bias), float(f.bias_sigma),
+            float(f.thrust_min), float(f.thrust_max))
+
     # --- streams ---------------------------------------------------------------------------------
+
+    def _send_odin_thruster_fault(self, t: VehicleTelemetry) -> None:
+        if t.status.mode == Mode.DISARMED:
+            return
+        for fault in t.thruster_faults:
+            self.send_thruster_fault(fault)
 
     def _boot_ms(self, t: VehicleTelemetry) -> int:
         return int(max(t.time, 0.0) * 1000) & 0xFFFFFFFF

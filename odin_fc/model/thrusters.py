@@ -55,17 +55,29 @@ def hold_wrench(params: VehicleParams) -> FloatArray:
     return np.array([0.0, 0.0, -params.net_weight, b * ry, -b * rx, 0.0])
 
 
-def _box(params: VehicleParams, failed: Iterable[int]) -> list[tuple[float, float]]:
+#: Per-thruster (lower, upper) bounds of the *delivered* thrust (8 each), e.g. from a fault
+#: identification: dead [0, 0], stuck [s, s] (a thrust the others must cancel), weak gain x Table II.
+Bounds = tuple[FloatArray, FloatArray]
+
+
+def _box(params: VehicleParams, failed: Iterable[int], bounds: Bounds | None = None
+         ) -> list[tuple[float, float]]:
     lo, hi = thrust_bounds(params, failed)
+    if bounds is not None:  # identified bounds, with the failed ones still pinned at 0
+        pinned = lo == hi
+        lo = np.where(pinned, lo, np.asarray(bounds[0], dtype=float))
+        hi = np.where(pinned, hi, np.asarray(bounds[1], dtype=float))
     return [(float(lo[i]), float(hi[i])) for i in range(N_THRUSTERS)]
 
 
-def hold_capability(params: VehicleParams, failed: Iterable[int] = ()) -> float:
+def hold_capability(params: VehicleParams, failed: Iterable[int] = (), bounds: Bounds | None = None
+                    ) -> float:
     """Largest fraction s ≤ 1 of the hold wrench the survivors can give exactly (an LP).
 
     1.0: they can hold depth and attitude level and still (the vehicle may hold in place);
     below 1: they cannot, whatever they do (LP optimum). ``-inf`` if not even s = 0 is possible
-    (never: γ = 0 gives s = 0).
+    (never with the Table II bounds: γ = 0 gives s = 0; with ``bounds`` that fix a stuck thruster
+    at a thrust the others cannot cancel, it is).
     """
     tcm = np.asarray(params.tcm)
     hold = hold_wrench(params)
@@ -73,12 +85,13 @@ def hold_capability(params: VehicleParams, failed: Iterable[int] = ()) -> float:
     a_eq = np.hstack([tcm, -hold.reshape(6, 1)])
     cost = np.zeros(N_THRUSTERS + 1)
     cost[-1] = -1.0
-    res = linprog(cost, A_eq=a_eq, b_eq=np.zeros(6), bounds=[*_box(params, failed), (0.0, 1.0)],
+    res = linprog(cost, A_eq=a_eq, b_eq=np.zeros(6), bounds=[*_box(params, failed, bounds), (0.0, 1.0)],
                   method="highs")
     return max(0.0, float(-res.fun)) if res.status == 0 else float("-inf")
 
 
-def pure_directions(params: VehicleParams, failed: Iterable[int] = ()) -> dict[str, float]:
+def pure_directions(params: VehicleParams, failed: Iterable[int] = (), bounds: Bounds | None = None
+                    ) -> dict[str, float]:
     """The §2.5 margins: newtons of pure ±surge/±sway/±heave on top of the hold wrench (≤ 0: none).
 
     For each direction d, the largest α such that an admissible γ gives TCM·γ = hold_wrench + α·d
@@ -86,7 +99,7 @@ def pure_directions(params: VehicleParams, failed: Iterable[int] = ()) -> dict[s
     """
     tcm = np.asarray(params.tcm)
     hold = hold_wrench(params)
-    box = _box(params, failed)
+    box = _box(params, failed, bounds)
     margins: dict[str, float] = {}
     for name, axis, sign in TRANSLATION_TESTS:
         direction = np.zeros(6)
@@ -151,14 +164,16 @@ class Controllability:
 
 
 def controllability(
-    params: VehicleParams, failed: Iterable[int] = (), threshold: float = 1e-3
+    params: VehicleParams, failed: Iterable[int] = (), threshold: float = 1e-3,
+    bounds: Bounds | None = None,
 ) -> Controllability:
     """The paper's §2.5 argument as linear programs: the flight controller's hold-or-surface test.
 
     ``controllable`` needs every pure direction of :func:`pure_directions` (a sufficient condition
     for holding any pose and moving from it, not a necessary one for reaching a target: the
-    planner does not use it to refuse); ``can_hold`` is :func:`hold_capability` alone.
+    planner does not use it to refuse); ``can_hold`` is :func:`hold_capability` alone. ``bounds``:
+    identified delivered-thrust bounds (a stuck thruster fixed at its thrust: a disturbance).
     """
     failed_t = check_thruster_numbers(failed)
-    return Controllability(failed=failed_t, margins=pure_directions(params, failed_t), threshold=threshold,
-                           hold=hold_capability(params, failed_t))
+    return Controllability(failed=failed_t, margins=pure_directions(params, failed_t, bounds),
+                           threshold=threshold, hold=hold_capability(params, failed_t, bounds))
