@@ -44,16 +44,20 @@ from odin_fc.estimator import StateEstimator
 from odin_fc.executor import Executor, ExecutorOutput
 from odin_fc.ground_link import GroundLink, PlanSource, VehicleTelemetry
 from odin_fc.health import HealthMonitor
+from odin_fc.health.lag import ThrustLag
+from odin_fc.health.phantom import PhantomDetector
 from odin_fc.health.reports import FaultReporter
 from odin_fc.messages import (
     SENSOR_NAMES,
     CommandResult,
     ExecutorStatus,
+    Mode,
     OperatorCommand,
     SensorStatus,
     StateEstimate,
     ThrustCommand,
     ThrusterFault,
+    ThrusterFaultKind,
     VehicleEvent,
 )
 from odin_fc.model import VehicleModel, VehicleParams, default_params
@@ -72,6 +76,9 @@ SYNC_PERIOD_US = (1_000, 1_000_000)
 #: Frames on the FC's own ids: another node sending them is a conflict worth reporting.
 _OWN_FRAMES = frozenset({f"THRUSTER_CMD_{i}" for i in range(1, N_THRUSTERS + 1)} | {"FC_SYNC", "FC_STATUS"})
 MAV_SEVERITY_WARNING = 4
+#: Modes in which the phantom detector watches: thrust of its own plan or hold, under water (the dive
+#: is mostly near the surface, whose floor the model does not have).
+_PHANTOM_MODES = frozenset({Mode.SETTLE, Mode.PLAYBACK, Mode.FAULT_HOLD, Mode.PLAN_END_HOLD, Mode.LINK_HOLD})
 
 
 @dataclass
@@ -166,6 +173,10 @@ class FlightController:
         self.driver = ThrusterDriver(self.params, self.vehicle)
         self.node_status = NodeStatusPublisher()
         self.health = HealthMonitor(self.params, self.vehicle)
+        self.phantom = PhantomDetector(self.params, self.vehicle)
+        self.thrust_lag = ThrustLag()
+        self._est_thrust = np.zeros(N_THRUSTERS)  # what the estimator's last prediction was driven by
+        self._fault_key: tuple[tuple[int, int], ...] = ()
         self.reporter = FaultReporter()
         self._fault_reports: list[ThrusterFault] = []
         self.can_log = CandumpLogger(cfg.log_dir / "can.log") if cfg.log_dir else None
@@ -332,11 +343,13 @@ class FlightController:
         cpu0 = time.thread_time()
         clock = time.perf_counter
         t0 = clock()
+        dt = now - self.now if now > self.now else 0.0  # this tick's period: the next one's too
         self.now = now
         sample = self.sensors.sample(now)
         est = self.estimator.step(sample)
         if est is not None:
             self.estimate = est
+        self._watch_phantom(est)
         t1 = clock()
         if self.link is not None:
             self._poll_link(now)
@@ -344,6 +357,13 @@ class FlightController:
         # Health: what the ESCs were told last tick decides whether the checks run.
         self.health.update(now, self.command is not None and self.command.armed)
         faults = self.health.identified()
+        found = {f.thruster for f in faults}
+        key = tuple(sorted((f.thruster, int(f.kind)) for f in faults))
+        if key != self._fault_key:  # a new ESC-side fault: the phantom window saw it unexplained
+            self._fault_key = key
+            self.phantom.restart()
+        if self.phantom.fault is not None and self.phantom.fault.thruster not in found:
+            faults = (*faults, self.phantom.fault)
         self._fault_reports, fault_events = self.reporter.update(now, faults)
         self._events.extend(fault_events)
         self.executor.report_identified(faults, now)
@@ -351,8 +371,14 @@ class FlightController:
         out = self.executor.step(now, est)
         t3 = clock()
         cmd = self.allocator.allocate(out.request, now, out.armed, out.unusable, out.faults)
-        # The model is driven by what the thrusters are expected to deliver (identified faults).
-        self.estimator.set_thrust(cmd.thrust if cmd.delivered is None else cmd.delivered)
+        # The model is driven by what the thrusters are expected to deliver (identified faults),
+        # through the ESC lag over the next period (the same period as this one, in lockstep).
+        target = cmd.thrust if cmd.delivered is None else cmd.delivered
+        for f in out.faults:  # a stuck thruster's thrust does not follow the ESC lag
+            if f.kind == ThrusterFaultKind.STUCK:
+                self.thrust_lag.output[f.thruster - 1] = f.disturbance
+        self._est_thrust = self.thrust_lag.step(target, dt, self.params.get("HLTH_TAU"))
+        self.estimator.set_thrust(self._est_thrust)
         self.health.observe_command(cmd)
         t4 = clock()
         for frame in self.driver.frames(cmd):
@@ -378,6 +404,18 @@ class FlightController:
         self.cost.add(time.thread_time() - cpu0 + self._rx_time)
         self.latency.add(t6 - t0)
         self._rx_time = 0.0
+
+    def _watch_phantom(self, est: StateEstimate | None) -> None:
+        """Model-based detection (odin_fc.health.phantom) while armed, deep enough, not at the surface."""
+        ex = self.executor
+        g = self.params.get
+        if not ex.armed:
+            if self.phantom.fault is not None or self.phantom.statistic:
+                self.phantom.reset()
+            return
+        active = (g("PHAN_DETECT") >= 0.5 and g("FAULT_DETECT") >= 0.5 and est is not None
+                  and float(est.state[2]) > g("PHAN_MIN_DEPTH") and ex.mode in _PHANTOM_MODES)
+        self.phantom.update(est, self._est_thrust, active, frozenset(ex.faulted))
 
     def _poll_link(self, now: float) -> None:
         assert self.link is not None

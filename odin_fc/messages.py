@@ -87,6 +87,22 @@ class StateEstimate:
     # SensorStatus with fault INNOVATION; healthy channels are not listed.
     gated: tuple[SensorStatus, ...] = ()
     resets: int = 0  # filter resets since start (non-finite/absurd state, or a long gate lock-out)
+    innovation: EstimatorInnovation | None = None  # what this step's measurements changed (or None)
+
+
+@dataclass(frozen=True)
+class EstimatorInnovation:
+    """What one estimator step's measurements said against the model driven by the thrust it was given.
+
+    Summed over a window, ``correction`` of the velocity and rate states is the change the model did
+    not predict (an unexplained wrench × time / inertia), and ``accel`` is the unexplained specific
+    force directly: odin_fc.health's model-based fault detection reads them.
+    """
+
+    time: float
+    dt: float  # s, the prediction step before the update
+    correction: FloatArray  # 12, posterior − prior state
+    accel: FloatArray | None = None  # 3, m/s², measured − predicted specific force (None: not fused)
 
 
 @dataclass(frozen=True)

@@ -155,6 +155,12 @@ DEFINITIONS: tuple[ParamDef, ...] = (
     _p("FS_REPLAN_S", 120.0, 1.0, 3600.0, "Failsafe: FAULT_HOLD this long (s, vehicle) without a resume"),
     _p("FS_LINK_S", 10.0, 1.0, 600.0, "Link-loss failsafe: no GCS heartbeat for this long (s, link clock)"),
     _p("FS_CTRL_MARGIN", 0.1, 0.0, 50.0, "Controllability: least force (N) left in each direction (sec 2.5)"),
+    _p("PHAN_DETECT", 1, 0, 1, "Model-based (phantom thrust) detection: 1 on, 0 off", integer=True),
+    _p("PHAN_WINDOW_S", 1.0, 0.2, 10.0, "Phantom detection: sliding window of the wrench fit (s)"),
+    _p("PHAN_GLR", 15.0, 1.0, 1e6, "Phantom detection: likelihood ratio of the best thruster to raise it"),
+    _p("PHAN_CONFIRM_S", 0.3, 0.0, 10.0, "Phantom detection: time (s) the same thruster stays over PHAN_GLR"),
+    _p("PHAN_MIN_N", 0.3, 0.0, 10.0, "Phantom detection: least fitted thrust error (N) to raise it"),
+    _p("PHAN_MIN_DEPTH", 0.3, 0.0, 100.0, "Phantom detection: only deeper than this (m; the surface floors)"),
     _p("PLAN_END_TOL_Z", 0.1, 0.005, 10.0, "Plan end: depth error (m, own estimate) that raises a warning"),
     _p("PLAN_END_TOL_ANG", 10.0, 0.1, 180.0, "Plan end: roll/pitch/yaw error (deg, own estimate) that warns"),
 )

@@ -29,6 +29,7 @@ from sim_bridge.can_server import CanServerError, RemoteCanServer
 from sim_bridge.esc import EscConfig
 from sim_bridge.faults import FaultError, FaultEvent, parse_fault
 from sim_bridge.launcher import CLOCK_MODES, FC_MODES, LaunchConfig, SitlVehicle
+from sim_bridge.mismatch import ModelMismatch, parse_mismatch
 from sim_bridge.sensors import SensorConfig
 from sim_bridge.simulator import SimConfig, SimError
 
@@ -51,6 +52,13 @@ def _probability(text: str) -> float:
     if not 0.0 <= value < 1.0:
         raise argparse.ArgumentTypeError(f"must be a probability in [0, 1), got {text}")
     return value
+
+
+def _mismatch(text: str) -> ModelMismatch:
+    try:
+        return parse_mismatch(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _fault(text: str) -> FaultEvent:
@@ -94,6 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--depth-rate", type=_positive, default=SensorConfig.depth_rate, help="Hz (default 25)")
     v.add_argument("--frame-drop", type=_probability, default=0.0, metavar="P",
                    help="lose each CAN frame with probability P (seeded; never the lockstep clock frames)")
+    v.add_argument("--model-mismatch", type=_mismatch, default=ModelMismatch(), metavar="SPEC",
+                   help="simulated vehicle differs from the FC's model: scale its drag and added mass, "
+                        "e.g. drag=1.1,added_mass=0.9 (default: none)")
     v.add_argument("--mavlink", default=None, help="the FC's ground link, e.g. udpin:127.0.0.1:14550")
     v.add_argument("--plan", type=Path, default=None, help="plan file the FC loads at start")
     v.add_argument("--state-dir", type=Path, default=None,
@@ -136,6 +147,7 @@ def _vehicle(args: argparse.Namespace) -> int:
             esc=EscConfig(timeout=args.esc_timeout),
             sensors=SensorConfig(imu_rate=args.imu_rate, depth_rate=args.depth_rate),
             frame_drop=args.frame_drop,
+            model_mismatch=args.model_mismatch,
         )
         config = LaunchConfig(sim=sim, can=args.can, fc=args.fc, out=out, faults=args.fault,
                               mavlink=args.mavlink, plan=args.plan, state_dir=args.state_dir,

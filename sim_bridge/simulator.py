@@ -35,6 +35,7 @@ from odin_fc.protocol.can.logger import CandumpLogger
 from sim_bridge.clock import ClockGate, GateTimeoutError, Pacer, SimClock
 from sim_bridge.esc import EscBank, EscConfig
 from sim_bridge.faults import FaultInjector
+from sim_bridge.mismatch import ModelMismatch
 from sim_bridge.physics import Physics
 from sim_bridge.sensors import SensorConfig, SensorSuite
 from sim_bridge.truth import TruthRecorder
@@ -72,6 +73,8 @@ class SimConfig:
     # never the SITL_SYNC/FC_SYNC clock frames). Seeded from ``seed`` but on its own generator, so
     # turning it on does not change the sensor noise.
     frame_drop: float = 0.0
+    # The simulated vehicle's drag and added mass scaled against the FC's model (default: none).
+    model_mismatch: ModelMismatch = field(default_factory=ModelMismatch)
 
     def __post_init__(self) -> None:
         if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
@@ -109,7 +112,8 @@ class Simulator:
     ) -> None:
         self.config = config
         self.bus = bus
-        self.params = params or default_params()
+        # The simulated vehicle: the model's parameters, scaled by the configured mismatch (if any).
+        self.params = config.model_mismatch.apply(params or default_params())
         self.faults = faults or FaultInjector()
         self.log = log
         self.fc_alive = fc_alive

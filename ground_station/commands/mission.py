@@ -25,7 +25,16 @@ from ground_station.mission.runner import EXIT_BAD_INPUT, MissionOptions, Missio
 from odin_fc.plan import PlanError, load_plan
 from odin_fc.protocol.mavlink.signing import key_from_passphrase
 from sim_bridge.faults import Anchor, FaultError, FaultEvent, parse_fault
+from sim_bridge.mismatch import parse_mismatch
 
+
+def _mismatch(text: str) -> str:
+    """A --model-mismatch spec, checked here and passed to the simulator as text ("" for none)."""
+    try:
+        m = parse_mismatch(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return m.describe() if m.active else ""
 
 def _fault(text: str) -> FaultEvent:
     try:
@@ -74,6 +83,9 @@ def register(sub: Any) -> None:
                           "multiple shooting, 1-4 s) or the guidance rollout (not optimal)")
     run.add_argument("--frame-drop", type=probability, default=0.0, metavar="P",
                      help="simulated CAN frame loss probability (default 0)")
+    run.add_argument("--model-mismatch", type=_mismatch, default="", metavar="SPEC",
+                     help="simulated vehicle differs from the FC's model: scale its drag and added mass, "
+                          "e.g. drag=1.1,added_mass=0.9 (default: none)")
     run.add_argument("--tolerance", type=positive_number, default=0.5, metavar="M",
                      help="final position error (m, truth) that counts as reaching the target (default 0.5)")
     run.add_argument("--replan-timeout", type=positive_number, default=None, metavar="S",
@@ -112,7 +124,7 @@ def _run(args: argparse.Namespace) -> int:
         lockstep=not args.realtime, replan_latency=args.replan_latency,
         signing_key=key_from_passphrase(args.signing_key) if args.signing_key else None,
         can=args.can, fc=args.fc, end_hold=args.end_hold, replanner=args.replanner,
-        frame_drop=args.frame_drop, target_tolerance=args.tolerance,
+        frame_drop=args.frame_drop, model_mismatch=args.model_mismatch, target_tolerance=args.tolerance,
         vehicle_params={} if args.replan_timeout is None else {"FS_REPLAN_S": args.replan_timeout},
     )
     with Live(_table(TelemetryMonitor(), "starting"), console=console, refresh_per_second=4,

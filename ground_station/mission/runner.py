@@ -78,6 +78,7 @@ class MissionOptions:
     heartbeat_timeout: float = 60.0  # wall s for the vehicle to come up
     replanner: str = DEFAULT_REPLANNER  # after a thruster failure: "stpp" (the planner) or "rollout"
     frame_drop: float = 0.0  # CAN frame loss probability in the simulator
+    model_mismatch: str = ""  # simulator's drag/added-mass scaling, e.g. "drag=1.1,added_mass=0.9"
     target_tolerance: float = 0.5  # m: final position error (truth) within this = target reached
     # Vehicle parameters set over MAVLink before arming (e.g. FS_REPLAN_S for a slow replanner).
     vehicle_params: dict[str, float] = field(default_factory=dict)
@@ -118,7 +119,9 @@ class MissionRunner:
         """Fly the mission and write the run folder; never raises for a mission that went wrong."""
         opts = self.options
         opts.out.mkdir(parents=True, exist_ok=True)
-        extra = ("--frame-drop", repr(opts.frame_drop)) if opts.frame_drop > 0 else ()
+        extra: tuple[str, ...] = ("--frame-drop", repr(opts.frame_drop)) if opts.frame_drop > 0 else ()
+        if opts.model_mismatch:
+            extra += ("--model-mismatch", opts.model_mismatch)
         vcfg = VehicleProcessConfig(out=opts.out / "vehicle", speedup=opts.speedup, seed=opts.seed,
                                     can=opts.can, fc=opts.fc, gated=opts.lockstep,
                                     faults=tuple(e.describe() for e in opts.faults), extra_args=extra,

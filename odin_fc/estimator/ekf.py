@@ -39,7 +39,14 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from odin_fc.estimator.model_functions import EstimatorModel
 from odin_fc.ground_link import ParameterSource
-from odin_fc.messages import SensorFault, SensorSample, SensorStatus, StateEstimate, VehicleEvent
+from odin_fc.messages import (
+    EstimatorInnovation,
+    SensorFault,
+    SensorSample,
+    SensorStatus,
+    StateEstimate,
+    VehicleEvent,
+)
 from odin_fc.model import VehicleModel
 from odin_fc.model.params import N_STATES, N_THRUSTERS, FloatArray
 
@@ -91,6 +98,8 @@ class StateEstimator:
         self._layouts: dict[tuple[bool, bool, bool, bool], _Layout] = {}
         self._q_key: tuple[float, ...] = ()
         self._q = np.zeros((N_STATES, N_STATES))
+        self._accel_innovation: FloatArray | None = None
+        self._innovation: EstimatorInnovation | None = None  # of the last step (None after a reset)
 
     # --- inputs -------------------------------------------------------------------------------
 
@@ -122,8 +131,12 @@ class StateEstimator:
             if dt > 0:
                 self._predict(dt)
             self.time = max(self.time, sample.time)
+            prior = self.ekf.x.copy()
+            self._accel_innovation = None
             self._update(sample)
             problem = self._sanity()
+            self._innovation = (EstimatorInnovation(sample.time, max(dt, 0.0), self.ekf.x - prior,
+                                                    self._accel_innovation) if problem is None else None)
         except Exception as exc:  # a filter must never stop the control loop
             problem = f"filter error {exc!r}"
         if problem is None:
@@ -147,9 +160,11 @@ class StateEstimator:
         if not self.initialized or self.time is None:
             return None
         sigma = np.sqrt(np.maximum(np.diag(self.ekf.P), 0.0))
+        inn = self._innovation
+        inn = inn if inn is not None and inn.time == self.time else None
         return StateEstimate(self.time, np.array(self.ekf.x, dtype=float), sigma,
                              horizontal_dead_reckoned=True, gated=self.gated_status(self.time),
-                             resets=self.resets)
+                             resets=self.resets, innovation=inn)
 
     def reset_horizontal(self, x: float = 0.0, y: float = 0.0) -> None:
         """Put the dead-reckoned horizontal position back to (x, y) (e.g. at a known start point)."""
@@ -305,6 +320,8 @@ class StateEstimator:
             # Fuse only what passed: the same update without the refused channels.
             self._update(replace(s, **dict.fromkeys(refused)))  # type: ignore[arg-type]
             return
+        if use_accel:  # measured − predicted specific force, before the update (fault detection)
+            self._accel_innovation = z[n_lin:] - hx[n_lin:]
         self.ekf.update(z, lambda _x: h_mat, lambda _x: hx, R=r_mat, residual=residual)
         self.ekf.x[5] = _wrap(self.ekf.x[5])
         self.updates += 1

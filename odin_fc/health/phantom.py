@@ -1,0 +1,212 @@
+"""Model-based detection of thrust nobody commanded ("phantom" thrust: the ESC status agrees with the
+command, the vehicle's motion does not), and its isolation to one thruster.
+
+Input, once a tick: the estimator's :class:`~odin_fc.messages.EstimatorInnovation` (what the
+measurements said against the model driven by the thrust the FC believes is delivered) and that
+thrust. Per tick it forms an *unexplained wrench* sample (body frame, 6)::
+
+    q = [ M ⊙ accel innovation ;  J ⊙ (rate correction / dt) ]
+
+(M, J: the model's mass and inertia diagonals; the accelerometer sees unexplained force directly,
+the gyro-driven rate corrections sum to the unexplained torque × time). A thruster i delivering
+``gain·γᵢ + bias`` instead of γᵢ adds ``TCMᵢ · ((gain − 1)·γᵢ + bias)`` to every sample.
+
+Over a sliding window of ``PHAN_WINDOW_S`` it fits, by weighted least squares, each hypothesis
+"thruster i" (the regressor TCMᵢ, i.e. a constant extra thrust on it) together with the nuisance a
+real vehicle always has, which must not raise an alarm: the model's drag and added mass are wrong by
+some fraction (regressors: the model's drag wrench, linear and angular, and its net force M ν̇). The
+generalized likelihood ratio of the best thruster, T = (RSS without it − RSS with it), is compared
+with ``PHAN_GLR``; it must stay above for ``PHAN_CONFIRM_S`` and its fitted thrust must exceed
+``PHAN_MIN_N``. The identification (PHANTOM, gain 1, bias ± σ, evidence MODEL) is then latched; its
+bias keeps refining from the window while armed.
+
+What cannot be seen: a wrench with no sensor. Horizontal *position* has none; horizontal force is
+seen only through the accelerometer (0.8 N on 197 kg is 0.004 m/s², against 0.02 m/s² of noise per
+sample), and a horizontal force along the commanded force or the velocity is, by construction,
+indistinguishable from the allowed added-mass and drag error. Thrusters 1 and 5 (and 3 and 7) give
+the same yaw torque with opposite forces: between the two of a pair only that weak horizontal
+evidence decides. docs/fault-recovery.md has the numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import replace
+
+import numpy as np
+
+from odin_fc.ground_link import ParameterSource
+from odin_fc.messages import (
+    EstimatorInnovation,
+    FaultEvidence,
+    StateEstimate,
+    ThrusterFault,
+    ThrusterFaultKind,
+)
+from odin_fc.model import VehicleModel
+from odin_fc.model.params import N_THRUSTERS, FloatArray, VehicleParams
+
+#: Per-axis 1-σ of one unexplained-wrench sample (N, N, N, N·m, N·m, N·m), measured on clean SITL runs
+#: with the simulator's sensor noise (tests/test_phantom.py re-measures it); the weights of the fit.
+SAMPLE_SIGMA = np.array([8.0, 8.0, 8.0, 0.25, 0.25, 0.3])
+#: Prior 1-σ of the model's relative error in added mass, linear drag and angular drag. Without a
+#: prior a turning vehicle's yaw-torque error is fully explained by a (large) drag error; with it,
+#: the nuisance may take what a real vehicle's parameters plausibly miss (±10 % tested) and no more.
+NUISANCE_PRIOR = np.array([0.15, 0.15, 0.15])
+
+
+class PhantomDetector:
+    """Sliding-window GLR over single-thruster thrust errors, with drag and added-mass nuisance."""
+
+    def __init__(self, tunables: ParameterSource, vehicle: VehicleParams) -> None:
+        self.tunables = tunables
+        self.vehicle = vehicle
+        self._model = VehicleModel(vehicle)
+        # The same model with the drag doubled: the difference of the two is the drag wrench.
+        double = replace(vehicle, linear_drag_linear=vehicle.linear_drag_linear * 2,
+                         linear_drag_cubic=vehicle.linear_drag_cubic * 2,
+                         angular_drag_linear=vehicle.angular_drag_linear * 2,
+                         angular_drag_cubic=vehicle.angular_drag_cubic * 2)
+        self._double_drag = VehicleModel(double)
+        self._inertia = np.concatenate([vehicle.mass_matrix_diag, vehicle.inertia_diag])
+        self._tcm = np.asarray(vehicle.tcm, dtype=float)
+        self._w = 1.0 / SAMPLE_SIGMA**2
+        self._window: deque[tuple[FloatArray, FloatArray]] = deque()  # (q 6, nuisance 6x3)
+        self._since: float | None = None  # time the current best hypothesis went over the limit
+        self._best: int | None = None
+        self.fault: ThrusterFault | None = None
+        self.statistic = 0.0  # last GLR of the best thruster (for logs and tests)
+        self.best_thruster: int | None = None
+        self.best_bias = 0.0
+
+    def restart(self) -> None:
+        """Start the window again (keeping a latched detection): the fault models changed, so what
+        the samples so far show is explained by the new ones, or is about to be."""
+        self._window.clear()
+        self._since = None
+
+    def reset(self) -> None:
+        """Forget the window and any detection (disarm)."""
+        self._window.clear()
+        self._since = self._best = None
+        self.fault = None
+        self.statistic = 0.0
+        self.best_thruster = None
+
+    def update(self, est: StateEstimate | None, thrust: FloatArray, active: bool,
+               exclude: frozenset[int] = frozenset()) -> ThrusterFault | None:
+        """One tick: the estimate (with its innovation), the thrust the estimator was driven with over
+        the step, whether to watch (armed, away from the surface), thrusters not to consider (already
+        faulty). Returns the latched phantom identification, if any."""
+        inn = est.innovation if est is not None else None
+        if not active or est is None or inn is None or inn.accel is None or inn.dt <= 0.0:
+            if not active:
+                self._window.clear()
+                self._since = None
+            return self.fault
+        self._add(est, inn, thrust)
+        self._test(est.time, exclude)
+        return self.fault
+
+    # --- internals ----------------------------------------------------------------------------
+
+    def _add(self, est: StateEstimate, inn: EstimatorInnovation, thrust: FloatArray) -> None:
+        assert inn.accel is not None
+        q = np.concatenate([self._inertia[:3] * inn.accel, self._inertia[3:] * inn.correction[9:12] / inn.dt])
+        x = est.state
+        xdot = self._model.derivative(x, thrust)
+        drag = self._inertia * (self._double_drag.derivative(x, thrust)[6:12] - xdot[6:12])
+        nuisance = np.zeros((6, 3))
+        nuisance[:3, 0] = self._inertia[:3] * xdot[6:9]  # net force: an added-mass error scales it
+        nuisance[:3, 1] = drag[:3]  # linear drag wrench: a drag error scales it
+        nuisance[3:, 2] = drag[3:]  # angular drag
+        self._window.append((q, nuisance))
+        n = max(2, round(self.tunables.get("PHAN_WINDOW_S") / inn.dt))
+        while len(self._window) > n:
+            self._window.popleft()
+
+    def _test(self, now: float, exclude: frozenset[int]) -> None:
+        n = len(self._window)
+        g = self.tunables.get
+        if self.fault is not None:
+            self._refine(now)
+            return
+        if n < max(2, round(0.5 * g("PHAN_WINDOW_S") / 0.02)):
+            return
+        q = np.stack([s[0] for s in self._window])  # n x 6
+        nu = np.stack([s[1] for s in self._window])  # n x 6 x 3
+        sw = np.sqrt(self._w)
+        y = (q * sw).reshape(-1)
+        a_nu = (nu * sw[None, :, None]).reshape(-1, 3)
+        # The prior on the nuisance coefficients: three extra rows (coefficient / σ ≈ 0).
+        a_nu = np.vstack([a_nu, np.diag(1.0 / NUISANCE_PRIOR)])
+        y = np.concatenate([y, np.zeros(3)])
+        rss0 = _rss(a_nu, y)
+        best, best_t, best_b, best_sig = None, 0.0, 0.0, math.inf
+        for i in range(N_THRUSTERS):
+            if i + 1 in exclude:
+                continue
+            col = np.concatenate([np.tile(self._tcm[:, i] * sw, n), np.zeros(3)])
+            a = np.column_stack([col, a_nu])
+            coef, rss = _lstsq(a, y)
+            t = rss0 - rss
+            if t > best_t:
+                # σ of the thrust from the information of its column (after the nuisance).
+                info = float(col @ col) - float(col @ a_nu @ np.linalg.pinv(a_nu.T @ a_nu) @ a_nu.T @ col)
+                best, best_t, best_b = i + 1, t, float(coef[0])
+                best_sig = 1.0 / math.sqrt(info) if info > 0 else math.inf
+        self.statistic, self.best_thruster, self.best_bias = best_t, best, best_b
+        over = best is not None and best_t > g("PHAN_GLR") and abs(best_b) >= g("PHAN_MIN_N")
+        # Detection: something unexplained for PHAN_CONFIRM_S; isolation: the best thruster then
+        # (thrusters with the same torque signature may take turns being best meanwhile).
+        if not over:
+            self._since = None
+            return
+        if self._since is None:
+            self._since = now
+        assert best is not None
+        if now - self._since < g("PHAN_CONFIRM_S"):
+            return
+        i = best
+        self.fault = ThrusterFault(
+            now, i, ThrusterFaultKind.PHANTOM, FaultEvidence.MODEL, 1.0, math.nan, best_b, best_sig,
+            self._bound(i, "lo", best_b), self._bound(i, "hi", best_b), now, self._since,
+            f"model: the motion shows {best_b:+.2f} +/- {best_sig:.2f} N on thruster {i} that nobody "
+            f"commanded (GLR {best_t:.0f} > PHAN_GLR {g('PHAN_GLR'):g} for {now - self._since:.2f} s; "
+            "its ESC status agrees with the command)")
+        self._window.clear()  # from now on the window measures what the identified bias leaves
+
+    def _refine(self, now: float) -> None:
+        """After the latch the estimator is driven with the identified bias: what is left in a fresh
+        window is the estimate's error. Each full window adds its fit to the bias and starts anew."""
+        assert self.fault is not None
+        n_full = max(2, round(self.tunables.get("PHAN_WINDOW_S") / 0.02))
+        if len(self._window) < n_full:
+            return
+        i = self.fault.thruster
+        q = np.stack([s[0] for s in self._window])
+        nu = np.stack([s[1] for s in self._window])
+        sw = np.sqrt(self._w)
+        y = np.concatenate([(q * sw).reshape(-1), np.zeros(3)])
+        a_nu = np.vstack([(nu * sw[None, :, None]).reshape(-1, 3), np.diag(1.0 / NUISANCE_PRIOR)])
+        col = np.concatenate([np.tile(self._tcm[:, i - 1] * sw, len(q)), np.zeros(3)])
+        coef, _ = _lstsq(np.column_stack([col, a_nu]), y)
+        bias = self.fault.bias + float(coef[0])
+        self.fault = replace(self.fault, time=now, bias=bias, thrust_min=self._bound(i, "lo", bias),
+                             thrust_max=self._bound(i, "hi", bias))
+        self._window.clear()
+
+    def _bound(self, i: int, which: str, bias: float) -> float:
+        v = self.vehicle.thrust_min[i - 1] if which == "lo" else self.vehicle.thrust_max[i - 1]
+        return float(v) + bias
+
+
+def _lstsq(a: FloatArray, y: FloatArray) -> tuple[FloatArray, float]:
+    coef = np.asarray(np.linalg.lstsq(a, y, rcond=None)[0], dtype=float)
+    r = y - a @ coef
+    return coef, float(r @ r)
+
+
+def _rss(a: FloatArray, y: FloatArray) -> float:
+    return _lstsq(a, y)[1]
