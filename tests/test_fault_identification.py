@@ -59,8 +59,11 @@ class MavlinkCaptureLink(ScriptLink):
         self.faults.extend(self.sink.messages("ODIN_THRUSTER_FAULT"))
 
 
+NO_MISMATCH = ModelMismatch()
+
+
 def fly(duration: float, faults: list[FaultEvent], seed: int = 3, script=None, params=None,
-        mismatch: ModelMismatch = ModelMismatch()):
+        mismatch: ModelMismatch = NO_MISMATCH):
     store = PlanStore()
     store.replace(manual_plan())
     link = MavlinkCaptureLink(script or [(0.5, CommandKind.ARM), (1.0, CommandKind.START_MISSION)])
@@ -111,7 +114,7 @@ def test_stuck_thruster_is_identified_with_its_thrust_and_held_on_the_survivors(
     assert last.gain == 0.0 and abs(last.bias - stuck) <= 0.05
     assert last.evidence & (D.ODIN_FAULT_EVIDENCE_THRUST | D.ODIN_FAULT_EVIDENCE_ESC_FLAGS
                             | D.ODIN_FAULT_EVIDENCE_STUCK)
-    assert last.detected_usec == round(f.detected_at * 1e6) or abs(last.detected_usec - f.detected_at * 1e6) < 2
+    assert abs(last.detected_usec - f.detected_at * 1e6) < 2
     assert len(sent) >= 3  # detection (+ refinements) + the 1 Hz repeats over the ~5 s of hold
 
 
@@ -155,14 +158,14 @@ def test_dead_thruster_during_the_dive_continues_on_the_survivors_and_holds_for_
 
 def test_plan_end_outside_tolerance_by_its_own_estimate_warns():
     # A phantom yaw torque (detection off) turns the vehicle ~15 deg off the plan's heading.
-    fc, link, _, _ = fly(30.0, [FaultEvent(0.0, 7, FaultSpec.phantom(1.0, 0.8), Anchor.PLAYBACK)],
+    _fc, link, _, _ = fly(30.0, [FaultEvent(0.0, 7, FaultSpec.phantom(1.0, 0.8), Anchor.PLAYBACK)],
                          params={"PHAN_DETECT": 0})
     assert Mode.PLAN_END_HOLD in [m for _, m in link.modes]
     assert any("playback ended outside tolerance by the vehicle's estimate" in e for e in link.events)
 
 
 def test_healthy_playback_ends_without_the_tolerance_warning():
-    fc, link, _, _ = fly(30.0, [])
+    _fc, link, _, _ = fly(30.0, [])
     assert Mode.PLAN_END_HOLD in [m for _, m in link.modes]
     assert not any("outside tolerance" in e for e in link.events)
 

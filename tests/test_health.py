@@ -199,3 +199,35 @@ def test_no_check_while_disarmed_and_reset_at_disarm():
         assert run.detections == {}
     finally:
         ARM_AT = old
+
+
+def jumpy_hold_command(t: float) -> np.ndarray:
+    """A closed-loop hold's commands at their worst: the allocator switching between solutions, a
+    different set of thrusts every tick (steps up to ~3 N), around the buoyancy hold."""
+    k = round(t / PERIOD)
+    rng = np.random.default_rng(k)
+    cmd = np.array([0.0, -0.75, 0.0, -0.75, 0.0, -0.75, 0.0, -0.75]) + rng.uniform(-1.5, 1.5, 8)
+    return np.clip(cmd, P.thrust_min, P.thrust_max)
+
+
+def test_a_lost_command_during_a_jumpy_hold_is_not_a_thrust_mismatch():
+    # A lost THRUSTER_CMD leaves the ESC on the previous setpoint for a tick: the monitor accepts a
+    # frame between the lag model of the command and of the previous one (FAULT_HOLD false alarm).
+    for seed in range(8):
+        run = fly(30.0, drop=0.05, seed=seed, command=jumpy_hold_command)
+        assert run.detections == {}, (seed, run.detections)
+
+
+def test_the_lost_command_tolerance_is_what_prevents_those_alarms(monkeypatch):
+    # Without the envelope (collapsed onto the nominal lag output), the same runs raise alarms.
+    original = HealthMonitor._propagate
+
+    def without_envelope(self, now):
+        original(self, now)
+        self._env_lo[:] = self._expected
+        self._env_hi[:] = self._expected
+
+    monkeypatch.setattr(HealthMonitor, "_propagate", without_envelope)
+    alarms = sum(bool(fly(30.0, drop=0.05, seed=seed, command=jumpy_hold_command).detections)
+                 for seed in range(8))
+    assert alarms > 0

@@ -44,6 +44,9 @@ from odin_fc.messages import ThrustCommand, ThrusterFault, ThrusterStatus
 from odin_fc.model.params import N_THRUSTERS, VehicleParams
 from odin_fc.protocol.can.codec import EscFault
 
+#: Command frames in a row that may be lost without a thrust/current mismatch (at 5 % independent loss,
+#: three in a row happen once in 8000 ticks per thruster, and must then last 3 status frames).
+LOST_COMMANDS = 2
 #: ESC fault bits that mean the thruster cannot be trusted (the others are states, not failures).
 HARD_FAULTS = int(EscFault.OVERCURRENT | EscFault.OVERTEMP | EscFault.MISMATCH | EscFault.INTERNAL)
 
@@ -105,12 +108,14 @@ class HealthMonitor:
         self.identifier = ThrusterIdentifier(vehicle)
         self._pending: list[ThrusterStatus] = []
         self._expected = [0.0] * N_THRUSTERS  # modelled ESC output at the time of the last update
-        # The same output if the latest command frame was lost (the ESC kept the previous setpoint
-        # for that tick): a frame between the two is consistent. Without it a lost command during a
-        # jumpy closed-loop hold (FAULT_HOLD, 5 % loss) made a healthy thruster look mismatched.
-        self._expected_late = [0.0] * N_THRUSTERS
+        # The envelope of that output if up to LOST_COMMANDS command frames in a row were lost (the
+        # ESC kept an older setpoint meanwhile): a frame inside it is consistent. Without it a lost
+        # command in a jumpy closed-loop hold (FAULT_HOLD, 5 % loss) made a healthy thruster look
+        # mismatched.
+        self._env_lo = [0.0] * N_THRUSTERS
+        self._env_hi = [0.0] * N_THRUSTERS
         self._command = [0.0] * N_THRUSTERS  # setpoint in force since the last command (0 disarmed)
-        self._command_prev = [0.0] * N_THRUSTERS  # the setpoint before it
+        self._recent = [[0.0] for _ in range(N_THRUSTERS)]  # the last LOST_COMMANDS + 1 setpoints
         self._command_time: float | None = None
         self._armed_since: float | None = None
         self._now = 0.0
@@ -131,8 +136,11 @@ class HealthMonitor:
         """The command sent this tick: the ESC output now moves towards it (first-order lag)."""
         for i in range(N_THRUSTERS):
             sp = float(cmd.thrust[i]) if cmd.armed else 0.0
-            self._command_prev[i] = self._command[i]
             self._command[i] = min(max(sp, self._lo[i]), self._hi[i])  # the ESC clamps too
+            recent = self._recent[i]
+            recent.append(self._command[i])
+            if len(recent) > LOST_COMMANDS + 1:
+                del recent[0]
         self._command_time = cmd.time
 
     def reset(self) -> None:
@@ -215,20 +223,27 @@ class HealthMonitor:
             return
         decay = math.exp(-dt / self.tunables.get("HLTH_TAU"))
         for i in range(N_THRUSTERS):
-            c, prev, e = self._command[i], self._command_prev[i], self._expected[i]
+            c, e = self._command[i], self._expected[i]
             self._expected[i] = c + (e - c) * decay
-            self._expected_late[i] = prev + (e - prev) * decay
-            self._command_prev[i] = c  # a second interval on the same command: no alternative left
+            # The lag is monotone in its start: the envelope's ends follow the extreme setpoints.
+            lo, hi = self._env_lo[i], self._env_hi[i]
+            self._env_lo[i] = min(r + (lo - r) * decay for r in self._recent[i])
+            self._env_hi[i] = max(r + (hi - r) * decay for r in self._recent[i])
         self._command_time = now
 
     def _amps(self, thrust: float) -> float:
         return -self._k_neg * thrust if thrust <= 0.0 else self._k_pos * thrust
 
+    def _amp_range(self, lo: float, hi: float) -> tuple[float, float]:
+        """Range of the current law over thrusts in [lo, hi] (its minimum, 0 A, is at 0 N)."""
+        a, b = self._amps(lo), self._amps(hi)
+        return (0.0 if lo <= 0.0 <= hi else min(a, b)), max(a, b)
+
     def _check_frame(self, tr: _Track, st: ThrusterStatus, now: float) -> None:
         g = self.tunables.get
         i = st.thruster
         expected = self._expected[i - 1]
-        late = self._expected_late[i - 1]
+        env_lo, env_hi = self._env_lo[i - 1], self._env_hi[i - 1]
         bad_frame = False
         # 1. The ESC's own hardware fault bits.
         if st.fault_flags & HARD_FAULTS:
@@ -238,14 +253,15 @@ class HealthMonitor:
             tr.flag_streak = 0
         # 2. Reported thrust against the lag model of the command.
         tol = g("HLTH_THR_ABS") + g("HLTH_THR_REL") * abs(expected)
-        if _outside(st.thrust, expected, late) > tol:
+        if _outside(st.thrust, env_lo, env_hi) > tol:
             tr.thrust_streak += 1
             bad_frame = True
         else:
             tr.thrust_streak = 0
         # 3. Current against the current law of the expected thrust.
         amps = self._amps(expected)
-        if (_outside(st.current, amps, self._amps(late)) > g("HLTH_CUR_ABS") + g("HLTH_CUR_REL") * amps):
+        amp_lo, amp_hi = self._amp_range(env_lo, env_hi)
+        if _outside(st.current, amp_lo, amp_hi) > g("HLTH_CUR_ABS") + g("HLTH_CUR_REL") * amps:
             tr.current_streak += 1
             bad_frame = True
         else:

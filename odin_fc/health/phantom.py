@@ -77,6 +77,7 @@ class PhantomDetector:
         self._best: int | None = None
         self.fault: ThrusterFault | None = None
         self.statistic = 0.0  # last GLR of the best thruster (for logs and tests)
+        self.peak = 0.0  # the largest statistic since the last reset (the margin to PHAN_GLR)
         self.best_thruster: int | None = None
         self.best_bias = 0.0
 
@@ -91,7 +92,7 @@ class PhantomDetector:
         self._window.clear()
         self._since = self._best = None
         self.fault = None
-        self.statistic = 0.0
+        self.statistic = self.peak = 0.0
         self.best_thruster = None
 
     def update(self, est: StateEstimate | None, thrust: FloatArray, active: bool,
@@ -157,6 +158,7 @@ class PhantomDetector:
                 best, best_t, best_b = i + 1, t, float(coef[0])
                 best_sig = 1.0 / math.sqrt(info) if info > 0 else math.inf
         self.statistic, self.best_thruster, self.best_bias = best_t, best, best_b
+        self.peak = max(self.peak, best_t)
         over = best is not None and best_t > g("PHAN_GLR") and abs(best_b) >= g("PHAN_MIN_N")
         # Detection: something unexplained for PHAN_CONFIRM_S; isolation: the best thruster then
         # (thrusters with the same torque signature may take turns being best meanwhile).
