@@ -177,6 +177,7 @@ class FlightController:
         self.thrust_lag = ThrustLag()
         self._est_thrust = np.zeros(N_THRUSTERS)  # what the estimator's last prediction was driven by
         self._fault_key: tuple[tuple[int, int], ...] = ()
+        self._current_faults: tuple[ThrusterFault, ...] = ()  # this tick's identifications
         self.reporter = FaultReporter()
         self._fault_reports: list[ThrusterFault] = []
         self.can_log = CandumpLogger(cfg.log_dir / "can.log") if cfg.log_dir else None
@@ -364,6 +365,7 @@ class FlightController:
             self.phantom.restart()
         if self.phantom.fault is not None and self.phantom.fault.thruster not in found:
             faults = (*faults, self.phantom.fault)
+        self._current_faults = faults
         self._fault_reports, fault_events = self.reporter.update(now, faults)
         self._events.extend(fault_events)
         self.executor.report_identified(faults, now)
@@ -475,7 +477,7 @@ class FlightController:
             sensor_seen=dict(self.sensors.health.last_seen),
             sensor_timeout=self.params.get("SENSOR_TIMEOUT_S"),
             water_temperature=self.water_temperature,
-            thruster_faults=tuple(self.reporter.published.values()),
+            thruster_faults=self._current_faults,
             fault_reports=tuple(self._take_fault_reports()),
         )
 

@@ -223,7 +223,9 @@ class MissionRunner:
             if mon.mode_is(Mode.DISARMED) and clock.now() - started > 2.0:
                 return "the vehicle disarmed during the mission", EXIT_FAILED
             play_start = mon.first_time_in(Mode.PLAYBACK)
-            if play_start is None:
+            # A failure during the dive: the vehicle holds at the end of the settle, its plan frame
+            # anchored there, and waits for a replan like any FAULT_HOLD.
+            if play_start is None and not mon.mode_is(Mode.FAULT_HOLD):
                 if mon.vehicle_time > opts.dive_timeout:
                     abort(gc)
                     return (f"no playback after {opts.dive_timeout:g} s: dive/settle did not converge",
