@@ -34,8 +34,10 @@ import math
 from collections import deque
 from dataclasses import replace
 
+import casadi as ca
 import numpy as np
 
+from odin_fc.estimator.model_functions import BufferedFunction
 from odin_fc.ground_link import ParameterSource
 from odin_fc.messages import (
     EstimatorInnovation,
@@ -44,8 +46,8 @@ from odin_fc.messages import (
     ThrusterFault,
     ThrusterFaultKind,
 )
-from odin_fc.model import VehicleModel
-from odin_fc.model.params import N_THRUSTERS, FloatArray, VehicleParams
+from odin_fc.model import dynamics_function
+from odin_fc.model.params import N_STATES, N_THRUSTERS, FloatArray, VehicleParams
 
 #: Per-axis 1-σ of one unexplained-wrench sample (N, N, N, N·m, N·m, N·m), measured on clean SITL runs
 #: with the simulator's sensor noise (tests/test_phantom.py re-measures it); the weights of the fit.
@@ -62,14 +64,8 @@ class PhantomDetector:
     def __init__(self, tunables: ParameterSource, vehicle: VehicleParams) -> None:
         self.tunables = tunables
         self.vehicle = vehicle
-        self._model = VehicleModel(vehicle)
-        # The same model with the drag doubled: the difference of the two is the drag wrench.
-        double = replace(vehicle, linear_drag_linear=vehicle.linear_drag_linear * 2,
-                         linear_drag_cubic=vehicle.linear_drag_cubic * 2,
-                         angular_drag_linear=vehicle.angular_drag_linear * 2,
-                         angular_drag_cubic=vehicle.angular_drag_cubic * 2)
-        self._double_drag = VehicleModel(double)
         self._inertia = np.concatenate([vehicle.mass_matrix_diag, vehicle.inertia_diag])
+        self._nuisance_fn = _nuisance_function(vehicle, self._inertia)
         self._tcm = np.asarray(vehicle.tcm, dtype=float)
         self._w = 1.0 / SAMPLE_SIGMA**2
         self._window: deque[tuple[FloatArray, FloatArray]] = deque()  # (q 6, nuisance 6x3)
@@ -115,13 +111,11 @@ class PhantomDetector:
     def _add(self, est: StateEstimate, inn: EstimatorInnovation, thrust: FloatArray) -> None:
         assert inn.accel is not None
         q = np.concatenate([self._inertia[:3] * inn.accel, self._inertia[3:] * inn.correction[9:12] / inn.dt])
-        x = est.state
-        xdot = self._model.derivative(x, thrust)
-        drag = self._inertia * (self._double_drag.derivative(x, thrust)[6:12] - xdot[6:12])
+        net_force, drag = self._nuisance_fn(est.state, thrust)
         nuisance = np.zeros((6, 3))
-        nuisance[:3, 0] = self._inertia[:3] * xdot[6:9]  # net force: an added-mass error scales it
-        nuisance[:3, 1] = drag[:3]  # linear drag wrench: a drag error scales it
-        nuisance[3:, 2] = drag[3:]  # angular drag
+        nuisance[:3, 0] = net_force[:, 0]  # net force M·ν̇: an added-mass error scales it
+        nuisance[:3, 1] = drag[:3, 0]  # linear drag wrench: a drag error scales it
+        nuisance[3:, 2] = drag[3:, 0]  # angular drag
         self._window.append((q, nuisance))
         n = max(2, round(self.tunables.get("PHAN_WINDOW_S") / inn.dt))
         while len(self._window) > n:
@@ -135,28 +129,13 @@ class PhantomDetector:
             return
         if n < max(2, round(0.5 * g("PHAN_WINDOW_S") / 0.02)):
             return
-        q = np.stack([s[0] for s in self._window])  # n x 6
-        nu = np.stack([s[1] for s in self._window])  # n x 6 x 3
-        sw = np.sqrt(self._w)
-        y = (q * sw).reshape(-1)
-        a_nu = (nu * sw[None, :, None]).reshape(-1, 3)
-        # The prior on the nuisance coefficients: three extra rows (coefficient / σ ≈ 0).
-        a_nu = np.vstack([a_nu, np.diag(1.0 / NUISANCE_PRIOR)])
-        y = np.concatenate([y, np.zeros(3)])
-        rss0 = _rss(a_nu, y)
+        sums = self._sums()
+        allowed = [i for i in range(N_THRUSTERS) if i + 1 not in exclude]
+        t_all, b_all, sig_all = _glr(sums, self._tcm * np.sqrt(self._w)[:, None], n)
         best, best_t, best_b, best_sig = None, 0.0, 0.0, math.inf
-        for i in range(N_THRUSTERS):
-            if i + 1 in exclude:
-                continue
-            col = np.concatenate([np.tile(self._tcm[:, i] * sw, n), np.zeros(3)])
-            a = np.column_stack([col, a_nu])
-            coef, rss = _lstsq(a, y)
-            t = rss0 - rss
-            if t > best_t:
-                # σ of the thrust from the information of its column (after the nuisance).
-                info = float(col @ col) - float(col @ a_nu @ np.linalg.pinv(a_nu.T @ a_nu) @ a_nu.T @ col)
-                best, best_t, best_b = i + 1, t, float(coef[0])
-                best_sig = 1.0 / math.sqrt(info) if info > 0 else math.inf
+        for i in allowed:
+            if t_all[i] > best_t:
+                best, best_t, best_b, best_sig = i + 1, float(t_all[i]), float(b_all[i]), float(sig_all[i])
         self.statistic, self.best_thruster, self.best_bias = best_t, best, best_b
         self.peak = max(self.peak, best_t)
         over = best is not None and best_t > g("PHAN_GLR") and abs(best_b) >= g("PHAN_MIN_N")
@@ -187,28 +166,72 @@ class PhantomDetector:
         if len(self._window) < n_full:
             return
         i = self.fault.thruster
-        q = np.stack([s[0] for s in self._window])
-        nu = np.stack([s[1] for s in self._window])
-        sw = np.sqrt(self._w)
-        y = np.concatenate([(q * sw).reshape(-1), np.zeros(3)])
-        a_nu = np.vstack([(nu * sw[None, :, None]).reshape(-1, 3), np.diag(1.0 / NUISANCE_PRIOR)])
-        col = np.concatenate([np.tile(self._tcm[:, i - 1] * sw, len(q)), np.zeros(3)])
-        coef, _ = _lstsq(np.column_stack([col, a_nu]), y)
+        _, b_all, _ = _glr(self._sums(), self._tcm * np.sqrt(self._w)[:, None], len(self._window))
+        coef = b_all[i - 1 : i]
         bias = self.fault.bias + float(coef[0])
         self.fault = replace(self.fault, time=now, bias=bias, thrust_min=self._bound(i, "lo", bias),
                              thrust_max=self._bound(i, "hi", bias))
         self._window.clear()
+
+    def _sums(self) -> _Sums:
+        sw = np.sqrt(self._w)
+        q = np.stack([s[0] for s in self._window]) * sw  # n x 6
+        nu = np.stack([s[1] for s in self._window]) * sw[None, :, None]  # n x 6 x 3
+        return _Sums(nu.sum(axis=0), q.sum(axis=0), np.einsum("kai,kaj->ij", nu, nu),
+                     np.einsum("kai,ka->i", nu, q), float(np.einsum("ka,ka->", q, q)))
 
     def _bound(self, i: int, which: str, bias: float) -> float:
         v = self.vehicle.thrust_min[i - 1] if which == "lo" else self.vehicle.thrust_max[i - 1]
         return float(v) + bias
 
 
-def _lstsq(a: FloatArray, y: FloatArray) -> tuple[FloatArray, float]:
-    coef = np.asarray(np.linalg.lstsq(a, y, rcond=None)[0], dtype=float)
-    r = y - a @ coef
-    return coef, float(r @ r)
+def _nuisance_function(vehicle: VehicleParams, inertia: FloatArray) -> BufferedFunction:
+    """(x, γ) -> (M ⊙ ν̇ (3), drag wrench (6)), from the model itself (one CasADi call a tick).
+
+    The drag wrench is the difference between the model with its drag doubled and the model: the
+    dynamics are never restated here.
+    """
+    double = replace(vehicle, linear_drag_linear=vehicle.linear_drag_linear * 2,
+                     linear_drag_cubic=vehicle.linear_drag_cubic * 2,
+                     angular_drag_linear=vehicle.angular_drag_linear * 2,
+                     angular_drag_cubic=vehicle.angular_drag_cubic * 2)
+    f, f2 = dynamics_function(vehicle), dynamics_function(double)
+    x = ca.SX.sym("x", N_STATES)
+    g = ca.SX.sym("gamma", N_THRUSTERS)
+    xdot, xdot2 = f(x, g), f2(x, g)
+    m = ca.DM(inertia)
+    net = m[0:3] * xdot[6:9]
+    drag = m * (xdot2[6:12] - xdot[6:12])
+    return BufferedFunction(ca.Function("odin_phantom_nuisance", [x, g], [net, drag]))
 
 
-def _rss(a: FloatArray, y: FloatArray) -> float:
-    return _lstsq(a, y)[1]
+class _Sums:
+    """Normal-equation sums of a window of whitened samples (q: 6, N: 6 x 3)."""
+
+    __slots__ = ("n_sum", "nn", "nq", "q_sum", "qq")
+
+    def __init__(self, n_sum: FloatArray, q_sum: FloatArray, nn: FloatArray, nq: FloatArray, qq: float):
+        self.n_sum, self.q_sum, self.nn, self.nq, self.qq = n_sum, q_sum, nn, nq, qq
+
+
+def _glr(s: _Sums, cols: FloatArray, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Per thruster (8): the likelihood ratio of "thrust error on i" against nuisance only, the fitted
+    error (N) and its σ; ``cols`` the whitened TCM (6 x 8), ``n`` samples in the window.
+
+    Adding one regressor to a least-squares fit lowers its residual sum of squares by rhs² / info,
+    with info its Schur complement after the nuisance: that drop is the likelihood ratio T.
+    """
+    prior = np.diag(1.0 / NUISANCE_PRIOR**2)
+    a_nn = s.nn + prior
+    inv_nn = np.linalg.inv(a_nn)
+    a_cn = cols.T @ s.n_sum  # 8 x 3
+    a_cc = n * np.einsum("ji,ji->i", cols, cols)  # 8
+    b_c = cols.T @ s.q_sum  # 8
+    # Schur complement on the thruster coefficient: its information after the nuisance.
+    info = a_cc - np.einsum("ij,jk,ik->i", a_cn, inv_nn, a_cn)
+    rhs = b_c - a_cn @ inv_nn @ s.nq
+    with np.errstate(divide="ignore", invalid="ignore"):
+        coef = np.where(info > 0, rhs / info, 0.0)
+        t = np.where(info > 0, rhs * rhs / info, 0.0)
+        sigma = np.where(info > 0, 1.0 / np.sqrt(np.maximum(info, 1e-300)), np.inf)
+    return t, coef, sigma
