@@ -234,3 +234,32 @@ def test_stuck_thruster_the_survivors_cannot_hold_but_buoyancy_beats_surfaces_pa
     out = ex.step(3.0, estimate(3.0))
     assert ex.mode == Mode.ABORT and not out.armed
     assert "rises by buoyancy" in ex.reason and "cannot hold" in ex.failsafe_reason
+
+
+def test_hold_capability_counts_a_stuck_thrust_as_a_disturbance():
+    from odin_fc.model.thrusters import hold_capability, thrust_bounds
+
+    lo, hi = thrust_bounds(P)
+    assert hold_capability(P) == pytest.approx(1.0)
+    lo[1] = hi[1] = -3.0  # 2 stuck pushing 3 N down: the other verticals cancel it
+    assert hold_capability(P, bounds=(lo, hi)) == pytest.approx(1.0)
+    lo[3] = hi[3] = lo[5] = hi[5] = 0.0  # and 4, 6 dead: 8 alone cannot
+    assert hold_capability(P, bounds=(lo, hi)) < 1.0
+
+
+def test_stuck_down_thruster_the_survivors_cannot_hold_in_sitl_takes_the_best_ascent():
+    # In the loop: 4 and 6 die and 2 sticks at -10 N (10 N down) 2 s into the playback.
+    faults = [FaultEvent(2.0, 4, FaultSpec.dead(), Anchor.PLAYBACK),
+              FaultEvent(2.0, 6, FaultSpec.dead(), Anchor.PLAYBACK),
+              FaultEvent(2.0, 2, FaultSpec.stuck(-10.0), Anchor.PLAYBACK)]
+    fc, link, truth, _ = fly(24.0, faults, seed=5)
+    assert fc.executor.mode == Mode.SURFACE and fc.executor.failsafe_reason
+    assert any("FAILSAFE ascent" in e for e in link.events)
+    assert fc.command is not None and fc.command.thrust[7] == pytest.approx(P.thrust_max[7], abs=0.01)
+    # Still sinking (net 1.2 N down at the best ascent; measured 0.023 m/s), far slower than the
+    # ~0.15 m/s of the 7 N net with every thruster off (drag balance 27 v + 898 v^3 = 7).
+    x = truth.state[: truth.rows]
+    t = truth.time[: truth.rows]
+    late = t > t[-1] - 3.0
+    rate = np.polyfit(t[late], x[late, 2], 1)[0]
+    assert 0.0 < rate < 0.05, rate
