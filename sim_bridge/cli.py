@@ -32,6 +32,7 @@ from pathlib import Path
 from types import FrameType
 
 from odin_fc.link.signing import add_key_options, key_from_options
+from odin_fc.model.mismatch import ModelMismatch, parse_mismatch
 from odin_fc.protocol.can.bus import BusSpecError
 from odin_fc.util.argtypes import positive as _positive
 from odin_fc.util.argtypes import probability as _probability
@@ -42,6 +43,13 @@ from sim_bridge.faults import FaultError, FaultEvent, parse_fault
 from sim_bridge.launcher import CLOCK_MODES, FC_MODES, LaunchConfig, SitlVehicle
 from sim_bridge.sensors import SensorConfig
 from sim_bridge.simulator import SimConfig, SimError
+
+
+def _mismatch(text: str) -> ModelMismatch:
+    try:
+        return parse_mismatch(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _fault(text: str) -> FaultEvent:
@@ -114,6 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="depth sensor rate, Hz")
     v.add_argument("--frame-drop", type=_probability, default=0.0, metavar="P",
                    help="lose each CAN frame with probability P (seeded; never the lockstep clock frames)")
+    v.add_argument("--model-mismatch", type=_mismatch, default=ModelMismatch(), metavar="SPEC",
+                   help="simulated vehicle differs from the FC's model: scale its drag and added mass, "
+                        "e.g. drag=1.1,added_mass=0.9 (default: none)")
     v.add_argument("--mavlink", default=None, metavar="ENDPOINTS",
                    help=f"the FC's ground link, comma-separated udpout:/udpin:/tcpin:/tcp:/serial: "
                         f"endpoints, "
@@ -238,6 +249,7 @@ def _vehicle(args: argparse.Namespace) -> int:
             esc=EscConfig(timeout=args.esc_timeout),
             sensors=SensorConfig(imu_rate=args.imu_rate, depth_rate=args.depth_rate),
             frame_drop=args.frame_drop,
+            model_mismatch=args.model_mismatch,
         )
         config = LaunchConfig(sim=sim, can=args.can, fc=args.fc, out=out, faults=args.fault,
                               mavlink=_mavlink(args), plan=args.plan, state_dir=args.state_dir,

@@ -22,6 +22,7 @@ from typing import Any
 import can
 import numpy as np
 
+from odin_fc.model.mismatch import ModelMismatch
 from odin_fc.model.params import N_STATES, N_THRUSTERS, VehicleParams, default_params
 from odin_fc.protocol.can.codec import (
     FC_STATUS_ID,
@@ -72,6 +73,8 @@ class SimConfig:
     # never the SITL_SYNC/FC_SYNC clock frames). Seeded from ``seed`` but on its own generator, so
     # turning it on does not change the sensor noise.
     frame_drop: float = 0.0
+    # The simulated vehicle's drag and added mass scaled against the FC's model (default: none).
+    model_mismatch: ModelMismatch = field(default_factory=ModelMismatch)
 
     def __post_init__(self) -> None:
         if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
@@ -109,7 +112,8 @@ class Simulator:
     ) -> None:
         self.config = config
         self.bus = bus
-        self.params = params or default_params()
+        # The simulated vehicle: the model's parameters, scaled by the configured mismatch (if any).
+        self.params = config.model_mismatch.apply(params or default_params())
         self.faults = faults or FaultInjector()
         self.log = log
         self.fc_alive = fc_alive

@@ -28,6 +28,7 @@ _._send_battery_status
 _._send_actuator_output_status
 _._send_esc_status
 _._send_esc_info
+_._send_odin_thruster_fault
 _._send_odometry
 _._send_mission_current
 _._send_odin_plan_status

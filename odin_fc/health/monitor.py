@@ -39,10 +39,14 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 from odin_fc.ground_link import ParameterSource
-from odin_fc.messages import ThrustCommand, ThrusterStatus
+from odin_fc.health.identify import ThrusterIdentifier
+from odin_fc.messages import ThrustCommand, ThrusterFault, ThrusterStatus
 from odin_fc.model.params import N_THRUSTERS, VehicleParams
 from odin_fc.protocol.can.codec import EscFault
 
+#: Command frames in a row that may be lost without a thrust/current mismatch (at 5 % independent loss,
+#: three in a row happen once in 8000 ticks per thruster, and must then last 3 status frames).
+LOST_COMMANDS = 2
 #: ESC fault bits that mean the thruster cannot be trusted (the others are states, not failures).
 HARD_FAULTS = int(EscFault.OVERCURRENT | EscFault.OVERTEMP | EscFault.MISMATCH | EscFault.INTERNAL)
 
@@ -101,9 +105,17 @@ class HealthMonitor:
         self._k_neg = float(vehicle.current_per_newton_negative)
         self._k_pos = float(vehicle.current_per_newton_positive)
         self._tracks = [_Track() for _ in range(N_THRUSTERS)]
+        self.identifier = ThrusterIdentifier(vehicle)
         self._pending: list[ThrusterStatus] = []
         self._expected = [0.0] * N_THRUSTERS  # modelled ESC output at the time of the last update
+        # The envelope of that output if up to LOST_COMMANDS command frames in a row were lost (the
+        # ESC kept an older setpoint meanwhile): a frame inside it is consistent. Without it a lost
+        # command in a jumpy closed-loop hold (FAULT_HOLD, 5 % loss) made a healthy thruster look
+        # mismatched.
+        self._env_lo = [0.0] * N_THRUSTERS
+        self._env_hi = [0.0] * N_THRUSTERS
         self._command = [0.0] * N_THRUSTERS  # setpoint in force since the last command (0 disarmed)
+        self._recent = [[0.0] for _ in range(N_THRUSTERS)]  # the last LOST_COMMANDS + 1 setpoints
         self._command_time: float | None = None
         self._armed_since: float | None = None
         self._now = 0.0
@@ -125,6 +137,10 @@ class HealthMonitor:
         for i in range(N_THRUSTERS):
             sp = float(cmd.thrust[i]) if cmd.armed else 0.0
             self._command[i] = min(max(sp, self._lo[i]), self._hi[i])  # the ESC clamps too
+            recent = self._recent[i]
+            recent.append(self._command[i])
+            if len(recent) > LOST_COMMANDS + 1:
+                del recent[0]
         self._command_time = cmd.time
 
     def reset(self) -> None:
@@ -132,6 +148,7 @@ class HealthMonitor:
         for k, tr in enumerate(self._tracks):
             self._tracks[k] = _Track(last_frame=tr.last_frame)
         self.health = tuple(ThrusterHealth(self._now, i + 1, True) for i in range(N_THRUSTERS))
+        self.identifier.reset()
 
     # --- the tick -----------------------------------------------------------------------------
 
@@ -152,6 +169,7 @@ class HealthMonitor:
             tr = self._tracks[st.thruster - 1]
             tr.last_frame = max(tr.last_frame, st.time)
             tr.stale = 0
+            self.identifier.observe(st.thruster, st.time, self._expected[st.thruster - 1], st.thrust)
             if watching and tr.fault is None:
                 self._check_frame(tr, st, now)
         if watching:
@@ -185,6 +203,16 @@ class HealthMonitor:
         """Thrusters (1..8) declared failed, with a sentence saying why."""
         return {h.thruster: h.reason for h in self.health if not h.healthy}
 
+    def identified(self) -> tuple[ThrusterFault, ...]:
+        """The identification of every thruster declared failed, as of the last :meth:`update`."""
+        out = []
+        for h in self.health:
+            if not h.healthy:
+                fault = self.identifier.identify(h.thruster, self._now)
+                if fault is not None:
+                    out.append(fault)
+        return tuple(out)
+
     # --- detectors ----------------------------------------------------------------------------
 
     def _propagate(self, now: float) -> None:
@@ -195,17 +223,27 @@ class HealthMonitor:
             return
         decay = math.exp(-dt / self.tunables.get("HLTH_TAU"))
         for i in range(N_THRUSTERS):
-            c = self._command[i]
-            self._expected[i] = c + (self._expected[i] - c) * decay
+            c, e = self._command[i], self._expected[i]
+            self._expected[i] = c + (e - c) * decay
+            # The lag is monotone in its start: the envelope's ends follow the extreme setpoints.
+            lo, hi = self._env_lo[i], self._env_hi[i]
+            self._env_lo[i] = min(r + (lo - r) * decay for r in self._recent[i])
+            self._env_hi[i] = max(r + (hi - r) * decay for r in self._recent[i])
         self._command_time = now
 
     def _amps(self, thrust: float) -> float:
         return -self._k_neg * thrust if thrust <= 0.0 else self._k_pos * thrust
 
+    def _amp_range(self, lo: float, hi: float) -> tuple[float, float]:
+        """Range of the current law over thrusts in [lo, hi] (its minimum, 0 A, is at 0 N)."""
+        a, b = self._amps(lo), self._amps(hi)
+        return (0.0 if lo <= 0.0 <= hi else min(a, b)), max(a, b)
+
     def _check_frame(self, tr: _Track, st: ThrusterStatus, now: float) -> None:
         g = self.tunables.get
         i = st.thruster
         expected = self._expected[i - 1]
+        env_lo, env_hi = self._env_lo[i - 1], self._env_hi[i - 1]
         bad_frame = False
         # 1. The ESC's own hardware fault bits.
         if st.fault_flags & HARD_FAULTS:
@@ -215,14 +253,15 @@ class HealthMonitor:
             tr.flag_streak = 0
         # 2. Reported thrust against the lag model of the command.
         tol = g("HLTH_THR_ABS") + g("HLTH_THR_REL") * abs(expected)
-        if abs(st.thrust - expected) > tol:
+        if _outside(st.thrust, env_lo, env_hi) > tol:
             tr.thrust_streak += 1
             bad_frame = True
         else:
             tr.thrust_streak = 0
         # 3. Current against the current law of the expected thrust.
         amps = self._amps(expected)
-        if abs(st.current - amps) > g("HLTH_CUR_ABS") + g("HLTH_CUR_REL") * amps:
+        amp_lo, amp_hi = self._amp_range(env_lo, env_hi)
+        if _outside(st.current, amp_lo, amp_hi) > g("HLTH_CUR_ABS") + g("HLTH_CUR_REL") * amps:
             tr.current_streak += 1
             bad_frame = True
         else:
@@ -261,3 +300,10 @@ class HealthMonitor:
     def _declare(self, tr: _Track, thruster: int, now: float, kind: FaultKind, since: float,
                  reason: str) -> None:
         tr.fault = ThrusterHealth(now, thruster, False, kind, f"{kind.value}: {reason}", now, since)
+        self.identifier.start(tr.fault)
+
+
+def _outside(value: float, a: float, b: float) -> float:
+    """How far ``value`` lies outside the interval between ``a`` and ``b`` (0 inside)."""
+    lo, hi = (a, b) if a <= b else (b, a)
+    return lo - value if value < lo else value - hi if value > hi else 0.0
