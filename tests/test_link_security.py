@@ -231,3 +231,15 @@ def test_signed_ground_station_keeps_the_link_alive(tmp_path):
 def test_bad_window_is_refused(window):
     with pytest.raises(ValueError):
         LinkConfig(new_stream_window=window)
+
+
+def test_a_junk_datagram_cannot_swallow_the_next_one(tmp_path):
+    """A datagram that starts a packet and ends early is dropped with its datagram: the same peer's
+    next datagram (a valid GCS heartbeat) is read on its own (once, 1 in 3 runs lost it to random junk)."""
+    with running_vehicle(tmp_path) as vehicle:
+        addr = ("127.0.0.1", vehicle.link.address[1])
+        gcs = signed_sender(key=None)
+        with udp() as s:
+            s.sendto(bytes([0xFD, 250]) + bytes(20), addr)  # a v2 header promising 250 payload bytes
+            s.sendto(gcs_heartbeat(gcs), addr)
+            assert wait_for(lambda: vehicle.link.ground_silence() < 1.0)

@@ -34,6 +34,26 @@ def parse_endpoint(spec: str) -> tuple[str, int]:
     return host or "127.0.0.1", int(port_text)
 
 
+class DatagramParser:
+    """A pymavlink parser for one UDP peer: a datagram holds whole packets, so a partial packet left
+    at its end is junk and is dropped. Otherwise one datagram of junk that starts a "packet" would
+    swallow the peer's next datagrams (a valid heartbeat or command) as its payload."""
+
+    def __init__(self, parser: Any) -> None:
+        self.parser = parser
+        self._initial_length = parser.expected_length  # a fresh parser's: waiting for a header
+
+    def parse_buffer(self, data: bytes) -> list[Any] | None:
+        """The packets of one datagram (pymavlink's ``parse_buffer``), then a clean framing state."""
+        try:
+            return self.parser.parse_buffer(data)
+        finally:
+            p = self.parser
+            p.buf, p.buf_index = bytearray(), 0
+            p.expected_length = self._initial_length
+            p.have_prefix_error = False
+
+
 class UdpEndpoint:
     """``udpin``: a non-blocking UDP socket bound to ``bind``; ``write`` sends to all live peers.
 
@@ -105,7 +125,7 @@ class UdpEndpoint:
             if len(self._peers) >= MAX_PEERS:
                 oldest = min(self._peers, key=lambda a: self._peers[a][0])
                 del self._peers[oldest]
-            parser = self._make_parser()
+            parser = DatagramParser(self._make_parser())
             self.new_peer = True
         self._peers[addr] = (now, parser)
         return parser
