@@ -187,6 +187,7 @@ class FlightController:
         self._health_src: tuple[object, object] | None = None
         self._sensor_health: tuple[SensorStatus, ...] = ()
         self._rx_time = 0.0  # s spent decoding frames since the last tick (part of the tick's cost)
+        self._rx_start = 0.0  # thread time when frame reception for the next tick began
         self.stage_time = dict.fromkeys(("rx", "estimator", "executor", "allocator", "driver", "link"), 0.0)
 
     def _open_link(self) -> GroundLink | None:
@@ -463,7 +464,7 @@ class FlightController:
         served = 0
         last = time.monotonic()
         # CPU time between two ticks is all frame reception (a blocked recv uses none): the rx cost.
-        rx_start = time.thread_time()
+        self._rx_start = time.thread_time()
         while not stop.is_set():
             msg = self.bus.recv(timeout=0.05)
             if msg is None:
@@ -471,25 +472,44 @@ class FlightController:
                     log.warning("lockstep: no SITL_SYNC for %.1f s, stopping", timeout_s)
                     break
                 continue
-            with self._lock:
-                self.handle_frame(msg)
-                if self._pending_sync is None:
-                    continue
-                tick, period_us, repeat = self._pending_sync
-                self._pending_sync = None
+            outcome = self._serve_frame(msg)
+            if outcome is not None:
                 last = time.monotonic()
-                if repeat:  # this tick's commands are on the bus already: answer again, no second step
-                    self.sync_repeats += 1
-                    self._send(encode("FC_SYNC", timestamp=self.now, Tick=tick))
-                    continue
-                self.tick = tick
-                self._period_us = period_us
-                self._rx_time = time.thread_time() - rx_start
-                self._run(tick * period_us * 1e-6)
-                self._send(encode("FC_SYNC", timestamp=self.now, Tick=tick))
-                served += 1
-                rx_start = time.thread_time()
+                served += outcome
         return served
+
+    def poll_lockstep(self) -> int:
+        """Serve every frame waiting on the bus without blocking; returns the ticks stepped (0 or 1).
+
+        The cooperative twin of :meth:`run_lockstep` for a flight controller that shares a thread
+        with the simulator (``odin-sim vehicle --fc inline``): the same frames, the same protocol and
+        the same steps, only scheduled by the caller instead of a blocking ``recv``.
+        """
+        served = 0
+        self._rx_start = time.thread_time()
+        while (msg := self.bus.recv(timeout=0.0)) is not None:
+            served += self._serve_frame(msg) or 0
+        return served
+
+    def _serve_frame(self, msg: can.Message) -> int | None:
+        """Handle one lockstep frame: None (not a sync), 0 (a repeated sync answered), 1 (a tick run)."""
+        with self._lock:
+            self.handle_frame(msg)
+            if self._pending_sync is None:
+                return None
+            tick, period_us, repeat = self._pending_sync
+            self._pending_sync = None
+            if repeat:  # this tick's commands are on the bus already: answer again, no second step
+                self.sync_repeats += 1
+                self._send(encode("FC_SYNC", timestamp=self.now, Tick=tick))
+                return 0
+            self.tick = tick
+            self._period_us = period_us
+            self._rx_time = time.thread_time() - self._rx_start
+            self._run(tick * period_us * 1e-6)
+            self._send(encode("FC_SYNC", timestamp=self.now, Tick=tick))
+            self._rx_start = time.thread_time()
+            return 1
 
     def run_free(self, stop: threading.Event) -> int:
         """Run at ``rate_hz`` on the monotonic clock until ``stop`` is set; returns ticks run."""

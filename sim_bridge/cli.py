@@ -69,8 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--can", default="virtual:odin",
                    help="bus: virtual:<ch> (default virtual:odin), local:<ch>, socketcan:<iface>, "
                         "remote:ws://127.0.0.1:PORT/")
-    v.add_argument("--fc", choices=FC_MODES, default="thread",
-                   help="flight controller: in a thread (default), as a separate process, or none (external)")
+    v.add_argument("--fc", choices=FC_MODES, default="inline",
+                   help="flight controller: inline (default: in the simulator's thread; in a thread of "
+                        "its own on socketcan:/remote:), in a thread, as a separate process, or none")
     pace = v.add_mutually_exclusive_group()
     pace.add_argument("--speedup", type=_positive, default=None, metavar="X",
                       help="run at X times real time (default: as fast as possible)")

@@ -76,8 +76,7 @@ class EscBank:
         self.config = config
         self.lo = [float(v) for v in params.thrust_min]
         self.hi = [float(v) for v in params.thrust_max]
-        self._k_neg = float(params.current_per_newton_negative)
-        self._k_pos = float(params.current_per_newton_positive)
+        self._amps = params.current_of  # the current law (odin_fc.model)
         self.period = period
         self.substeps = substeps
         self.water_temperature = water_temperature
@@ -131,10 +130,6 @@ class EscBank:
         self.last_command_time[index] = time
         self.clamped[index] = not self.lo[index] <= setpoint <= self.hi[index]
 
-    def _amps(self, thrust: float) -> float:
-        # Scalar twin of VehicleParams.current (same coefficients; tests/test_esc.py checks them equal).
-        return -self._k_neg * thrust if thrust <= 0.0 else self._k_pos * thrust
-
     def advance(self, time: float, faults: FaultArrays) -> FloatArray:
         """Thrust (substeps x 8, N) delivered over the period starting at vehicle ``time``.
 
@@ -146,7 +141,7 @@ class EscBank:
         cfg = self.config
         mid, end = self._mid, self._end
         mid_first, mid_last, mid_mean = mid[0], mid[-1], self._mid_mean
-        k_pos, nk_neg = self._k_pos, -self._k_neg  # the current law, inlined (see _amps)
+        amps = self._amps
         timeout = cfg.timeout + 1e-9
         water, rise_per_amp, temp_decay = self.water_temperature, cfg.temp_rise_per_amp, self._temp_decay
         # Plain-list locals: this loop runs 8 times a tick and attribute look-ups were a third of it.
@@ -180,17 +175,15 @@ class EscBank:
             c0, c1 = (target, gap) if phantom else (a0, a1)
             first, last = c0 + c1 * mid_first, c0 + c1 * mid_last
             if first * last >= 0.0:  # one side of zero all period: the current law is linear there
-                c = c0 + c1 * mid_mean
-                mean_amps = nk_neg * c if c <= 0.0 else k_pos * c
+                mean_amps = amps(c0 + c1 * mid_mean)
             else:
-                mean_amps = sum(self._amps(c0 + c1 * m) for m in mid) / len(mid)
+                mean_amps = sum(amps(c0 + c1 * m) for m in mid) / len(mid)
             mean_current[i] = mean_amps
             out = target + gap * end
             output[i] = out
             true = a0 + a1 * end
             true_l[i] = true
-            c = c0 + c1 * end
-            current_l[i] = nk_neg * c if c <= 0.0 else k_pos * c
+            current_l[i] = amps(c0 + c1 * end)
             # Phantom: the ESC believes it delivers what was asked.
             reported_l[i] = out if phantom else true
             rise = water + rise_per_amp * mean_amps

@@ -3,6 +3,12 @@
 The simulator runs in the calling thread (or a background thread with :meth:`SitlVehicle.start`).
 The flight controller runs
 
+- ``fc="inline"`` (default): in-process and in the simulator's thread, on an in-process bus: after
+  each send the simulator lets the FC serve the frames waiting on its bus end
+  (``FlightController.poll_lockstep``), so a tick costs no thread switches (two threads handing
+  the GIL over several times a tick); the FC still sees only CAN frames. A flight controller
+  without ``poll_lockstep`` (a test stub), or a bus that is not in-process (``socketcan:``,
+  ``remote:``, whose frames arrive asynchronously), gets a thread instead;
 - ``fc="thread"``: in-process, in a thread, both on an in-process bus (``virtual:`` / ``local:``);
 - ``fc="process"``: as a separate OS process, ``python -m odin_fc.cli run --can SPEC``. With an
   in-process bus spec a python-can-remote server is started on loopback and both sides use it;
@@ -38,7 +44,7 @@ from sim_bridge.fault_endpoint import FaultEndpoint
 from sim_bridge.faults import FaultEvent, FaultInjector
 from sim_bridge.simulator import SimConfig, SimError, SimResult, Simulator
 
-FC_MODES = ("thread", "process", "none")
+FC_MODES = ("inline", "thread", "process", "none")
 #: ``free``: vehicle time runs on its own; ``gated``: only as far as the ground station grants
 #: (ODIN_SIM_STEP on the fault endpoint; sim_bridge.clock.ClockGate).
 CLOCK_MODES = ("free", "gated")
@@ -51,6 +57,13 @@ class LockstepFC(Protocol):
         """Serve SITL ticks until ``stop`` is set (a ``timeout_s`` keyword, if taken, gets inf)."""
 
 
+class InlineFC(Protocol):
+    """A flight controller that can share the simulator's thread (``fc="inline"``)."""
+
+    def poll_lockstep(self) -> Any:
+        """Serve the frames waiting on its bus, without blocking."""
+
+
 FcFactory = Callable[[can.BusABC], LockstepFC]
 
 
@@ -60,7 +73,7 @@ class LaunchConfig:
 
     sim: SimConfig = field(default_factory=SimConfig)
     can: str = "virtual:odin"
-    fc: str = "thread"
+    fc: str = "inline"
     out: Path | None = None
     faults: Sequence[FaultEvent] = ()
     mavlink: str | None = None  # the FC's ground link URL (passed to the FC), e.g. udpin:127.0.0.1:14550
@@ -80,7 +93,10 @@ class LaunchConfig:
         if self.clock == "gated" and not self.fault_endpoint:
             raise ValueError("clock 'gated' needs the fault endpoint (the grants arrive there): "
                              "give fault_endpoint / --fault-endpoint HOST:PORT")
-        parse_spec(self.can)  # fail early, with the reason, on a bad bus spec
+        kind, _ = parse_spec(self.can)  # fail early, with the reason, on a bad bus spec
+        if self.fc == "inline" and kind not in ("virtual", "local"):
+            # Sharing the thread needs a bus that delivers a frame within send(): an in-process one.
+            self.fc = "thread"
         if self.out is not None and not isinstance(self.out, Path):
             self.out = Path(self.out)
 
@@ -176,13 +192,26 @@ class SitlVehicle:
                 # A fresh process imports numpy/casadi first: allow for it (tick 0 waits for the FC).
                 sim_cfg = replace(sim_cfg, sync_timeout=max(sim_cfg.sync_timeout, cfg.fc_start_timeout))
             # Built before the FC starts, so a bad configuration fails before anything runs.
-            sim = Simulator(sim_cfg, bus, faults=self.faults, log=log, announce=cfg.fc != "thread", gate=gate)
-            if cfg.fc == "thread":
+            in_process = cfg.fc in ("thread", "inline")
+            sim = Simulator(sim_cfg, bus, faults=self.faults, log=log, announce=not in_process, gate=gate)
+            if cfg.fc in ("inline", "thread"):
                 fc_bus = open_bus(spec)
                 factory = self.fc_factory or _default_fc_factory(spec, cfg.mavlink, cfg.plan, cfg.state_dir)
                 self.fc = factory(fc_bus)
                 fc = self.fc
+                poll = getattr(fc, "poll_lockstep", None)
+            if cfg.fc == "inline" and callable(poll):
+                inline_poll = poll
 
+                def serve_inline() -> None:
+                    try:
+                        inline_poll()
+                    except Exception as exc:
+                        fc_error.append(exc)
+                        raise SimError(f"the flight controller failed: {exc!r}") from exc
+
+                sim.fc_poll = serve_inline
+            elif cfg.fc in ("inline", "thread"):  # (inline with an FC that only has run_lockstep: a thread)
                 # No wall-clock give-up of its own: this launcher stops it (a gated clock may stand
                 # still for as long as the ground station solves a replan). Simple stubs take no timeout.
                 takes_timeout = "timeout_s" in inspect.signature(fc.run_lockstep).parameters

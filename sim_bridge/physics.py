@@ -3,7 +3,7 @@
 The dynamics are ``odin_fc.model.dynamics`` (the same CasADi function the planner and the
 estimator use); this module only chains ``n`` of the model's own ``rk4_step`` into one CasADi
 function, because one call costs about the same as one step (the cost is call overhead), and adds
-the surface:
+the surface (``odin_fc.model.frames.surface_boundary``, which the estimator uses too):
 
 **Water surface.** The model has no surface. ODIN is positively buoyant (m g − ρgV = −3 N), so with
 no thrust it rises, and at rest it floats at z = 0. After every substep the simulator clamps
@@ -20,19 +20,8 @@ import casadi as ca
 import numpy as np
 
 from odin_fc.model.dynamics import dynamics_function, rk4_step
+from odin_fc.model.frames import surface_boundary
 from odin_fc.model.params import N_STATES, N_THRUSTERS, FloatArray, VehicleParams, default_params
-
-
-def _surface_boundary(x: ca.SX) -> ca.SX:
-    """Clamp z at the surface and cancel upward velocity there (see the module docstring)."""
-    phi, theta = x[3], x[4]
-    nu = x[6:9]
-    down_body = ca.vertcat(-ca.sin(theta), ca.sin(phi) * ca.cos(theta), ca.cos(phi) * ca.cos(theta))
-    z_rate = ca.dot(down_body, nu)  # earth ż = k·(R ν) = (Rᵀk)·ν
-    at_surface = x[2] <= 0
-    upward = ca.if_else(ca.logic_and(at_surface, z_rate < 0), z_rate, 0)
-    nu_new = nu - upward * down_body
-    return ca.vertcat(x[0:2], ca.fmax(x[2], 0), x[3:6], nu_new, x[9:12])
 
 
 @lru_cache(maxsize=8)
@@ -44,7 +33,7 @@ def _chain(params: VehicleParams, n: int) -> ca.Function:
     x = x0
     cols = []
     for j in range(n):
-        x = _surface_boundary(rk4_step(f, x, gammas[:, j], h))
+        x = surface_boundary(rk4_step(f, x, gammas[:, j], h))
         cols.append(x)
     return ca.Function(f"odin_rk4_chain{n}", [x0, gammas, h], [ca.horzcat(*cols)])
 

@@ -18,11 +18,9 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from odin_fc.model.frames import down_in_body, wrap_angle
 from odin_fc.model.params import FloatArray, VehicleParams
 from odin_fc.protocol.can.codec import MessageCodec, message_codec
-
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
 
 
 def _vec3(value: tuple[float, float, float] | list[float] | FloatArray, name: str) -> FloatArray:
@@ -71,11 +69,6 @@ def _decimation(rate: float, physics_rate: float, name: str) -> int:
             f"sensor config: {name}={rate:g} Hz must divide the physics rate {physics_rate:g} Hz"
         )
     return m
-
-
-def wrap_angle(angle: FloatArray | float) -> FloatArray:
-    """Wrap to [-π, π)."""
-    return np.mod(np.asarray(angle) + math.pi, _TWO_PI) - math.pi
 
 
 class SensorSuite:
@@ -175,14 +168,13 @@ class SensorSuite:
                                             timestamp=t))
             u, v, w = xs[6], xs[7], xs[8]
             up, vp, wp = xp[6], xp[7], xp[8]
-            phi, theta = xs[3], xs[4]
-            ct = math.cos(theta)
+            dx, dy, dz = down_in_body(xs[3], xs[4])
             g = self._g
             inv_h = 1.0 / self.h
             # f = ν̇ + Ω × ν − g·Rᵀk
-            ax = (u - up) * inv_h + (q * w - r * v) + g * math.sin(theta)
-            ay = (v - vp) * inv_h + (r * u - p * w) - g * math.sin(phi) * ct
-            az = (w - wp) * inv_h + (p * v - q * u) - g * math.cos(phi) * ct
+            ax = (u - up) * inv_h + (q * w - r * v) - g * dx
+            ay = (v - vp) * inv_h + (r * u - p * w) - g * dy
+            az = (w - wp) * inv_h + (p * v - q * u) - g * dz
             b = self.accel_bias
             sa = cfg.accel_noise
             n0, n1, n2 = self._noise3()
@@ -193,9 +185,9 @@ class SensorSuite:
         if att:
             b, s = self.att_bias, self.att_noise
             n0, n1, n2 = self._noise3()
-            roll = (xs[3] + b[0] + s[0] * n0 + _PI) % _TWO_PI - _PI  # wrapped to [-π, π)
-            pitch = (xs[4] + b[1] + s[1] * n1 + _PI) % _TWO_PI - _PI
-            yaw = (xs[5] + b[2] + s[2] * n2 + _PI) % _TWO_PI - _PI
+            roll = wrap_angle(xs[3] + b[0] + s[0] * n0)  # an AHRS reports [-π, π)
+            pitch = wrap_angle(xs[4] + b[1] + s[1] * n1)
+            yaw = wrap_angle(xs[5] + b[2] + s[2] * n2)
             c = self._n_att
             self._n_att = (c + 1) & 0xFF
             frames.append(self._attitude.encode(roll, pitch, yaw, c, timestamp=t))

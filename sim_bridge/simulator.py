@@ -113,6 +113,9 @@ class Simulator:
         self.faults = faults or FaultInjector()
         self.log = log
         self.fc_alive = fc_alive
+        # A flight controller sharing this thread (launcher fc="inline"): called after each send so it
+        # serves the frames waiting on its own bus end, and its answers are on the bus before we read.
+        self.fc_poll: Callable[[], object] | None = None
         # A flight controller in another process may join the bus after tick 0 went out (frames sent
         # before a python-can-remote client connects are lost): repeat tick 0 until it answers.
         self.announce = announce
@@ -202,7 +205,10 @@ class Simulator:
     def _await_fc(self, tick: int, t: float, resend: list[can.Message] | None = None) -> None:
         """Read the bus until FC_SYNC(tick) (lockstep) or until it is empty (free-running FC)."""
         bus = self.bus
+        poll = self.fc_poll
         if not self.config.lockstep:
+            if poll is not None:
+                poll()
             while (msg := bus.recv(0.0)) is not None:
                 self._handle(msg, t)
             return
@@ -211,6 +217,8 @@ class Simulator:
         deadline = start + self.config.sync_timeout
         resent = start
         while True:
+            if poll is not None:
+                poll()
             msg = bus.recv(0.5)
             if msg is not None and self._handle(msg, t) == want:
                 now = time.perf_counter()

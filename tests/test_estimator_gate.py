@@ -87,7 +87,7 @@ def test_an_exception_inside_the_filter_is_a_reset_not_a_crash(monkeypatch):
     def broken(*_a, **_k):
         raise ValueError("array must not contain infs or NaNs")
 
-    monkeypatch.setattr(est.ekf, "update", broken)
+    monkeypatch.setattr(est.ekf, "update", broken)  # the Kalman update (KalmanState)
     e = est.step(SensorSample(t, depth=1.1, attitude=ATT, gyro=np.zeros(3)))
     assert est.resets == 1 and "infs or NaNs" in est.last_reset_reason
     assert e is not None and e.state[2] == pytest.approx(1.1)

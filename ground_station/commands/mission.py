@@ -64,8 +64,9 @@ def register(sub: Any) -> None:
                      help="MAVLink 2 signing passphrase (key = SHA-256 of it, as MAVProxy)")
     run.add_argument("--out", type=Path, default=None, help="run folder (default runs/<time>-<plan>)")
     run.add_argument("--seed", type=non_negative_int, default=0, help="sensor noise seed (default 0)")
-    run.add_argument("--fc", choices=("thread", "process"), default="thread",
-                     help="flight controller in the simulator's process or in its own (default thread)")
+    run.add_argument("--fc", choices=("inline", "thread", "process"), default="inline",
+                     help="flight controller in the simulator's process (inline: in its thread, the "
+                          "default; thread: a thread of its own) or in its own process")
     run.add_argument("--can", default="virtual:odin", help="CAN bus spec (default virtual:odin)")
     run.add_argument("--end-hold", type=non_negative_seconds, default=5.0,
                      help="seconds recorded after plan end (default 5)")

@@ -28,8 +28,8 @@ from typing import Protocol
 
 import numpy as np
 
-from odin_fc.executor.playback import relative_state
 from odin_fc.model import VehicleParams, controllability, default_params
+from odin_fc.model.frames import relative_state
 from odin_fc.model.params import N_STATES, FloatArray
 from odin_fc.plan import Plan
 
@@ -44,7 +44,7 @@ class ReplanError(RuntimeError):
 def relative_to(anchor: FloatArray, state: FloatArray) -> FloatArray:
     """``state`` expressed in the frame anchored at ``anchor``'s position and heading (12-state).
 
-    The same rule as the vehicle's ``odin_fc.executor.playback.relative_state``: position shifted
+    The same rule as the vehicle's ``odin_fc.model.frames.relative_state``: position shifted
     and turned by −ψ_anchor, yaw relative, everything else unchanged.
     """
     return relative_state(anchor, state)

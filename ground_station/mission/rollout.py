@@ -22,7 +22,7 @@ import numpy as np
 from scipy.optimize import lsq_linear
 
 from odin_fc.model import VehicleModel, VehicleParams, default_params, thrust_bounds
-from odin_fc.model.frames import rotation
+from odin_fc.model.frames import rotation, wrap_angle
 from odin_fc.model.params import N_STATES, N_THRUSTERS, FloatArray
 from odin_fc.plan import Plan, validate_plan
 
@@ -50,10 +50,6 @@ class RolloutConfig:
 
 #: Cached per failure set: surviving columns, their TCM, its pseudo-inverse, lower and upper bounds.
 _Allocation = tuple[list[int], FloatArray, FloatArray, FloatArray, FloatArray]
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 class RolloutPlanner:
@@ -100,7 +96,7 @@ class RolloutPlanner:
         b = p.buoyancy_force
         rx, ry, _ = p.center_of_buoyancy
         hold_torque = np.array([b * ry, -b * rx, 0.0])
-        att_err = np.array([-phi, -theta, _wrap(target[5] - psi)])
+        att_err = np.array([-phi, -theta, wrap_angle(target[5] - psi)])
         torque = hold_torque + c.attitude_kp * att_err - c.attitude_kd * x[9:12]
         return np.concatenate([force_body, torque])
 
@@ -122,7 +118,7 @@ class RolloutPlanner:
                 raise RolloutError("the guidance rollout diverged")
             close = (np.linalg.norm(x[0:3] - target[0:3]) < c.position_tol
                      and np.linalg.norm(x[6:12]) < c.speed_tol
-                     and abs(_wrap(x[5] - target[5])) < math.radians(1.0))
+                     and abs(wrap_angle(x[5] - target[5])) < math.radians(1.0))
             if close and arrived_at is None:
                 arrived_at = (k + 1) * c.dt
             if arrived_at is not None and (k + 1) * c.dt >= arrived_at + c.hold_after:

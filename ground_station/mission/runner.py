@@ -72,7 +72,7 @@ class MissionOptions:
     seed: int = 0
     signing_key: bytes | None = None
     can: str = "virtual:odin"
-    fc: str = "thread"
+    fc: str = "inline"
     end_hold: float = 5.0  # vehicle s to keep recording after plan end
     dive_timeout: float = 120.0  # vehicle s from start to playback at most
     heartbeat_timeout: float = 60.0  # wall s for the vehicle to come up

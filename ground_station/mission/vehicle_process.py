@@ -56,7 +56,7 @@ class VehicleProcessConfig:
     speedup: float | None = None  # None: as fast as the CPU allows
     seed: int = 0
     can: str = "virtual:odin"
-    fc: str = "thread"  # "thread" (in the simulator's process) or "process" (its own OS process)
+    fc: str = "inline"  # "inline"/"thread" (in the simulator's process) or "process" (its own OS process)
     mavlink_port: int = field(default_factory=free_udp_port)
     fault_port: int = field(default_factory=free_udp_port)
     gated: bool = False  # lockstep with the ground station (--clock gated; mission run sets it)

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from odin_fc.executor.playback import relative_state
+from odin_fc.model.frames import relative_state
 from odin_fc.model.params import N_THRUSTERS, FloatArray, VehicleParams, default_params
 from odin_fc.plan import Plan
 

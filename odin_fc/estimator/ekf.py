@@ -1,13 +1,16 @@
-"""Stage 2: the state estimator, an extended Kalman filter (filterpy) around the one vehicle model.
+"""Stage 2: the state estimator, an extended Kalman filter around the one vehicle model.
 
 - **Predict**: the process model is the vehicle model (odin_fc.model) integrated with RK4 over one
-  tick, driven by the thrust the flight controller commanded for that tick. filterpy's
-  ``ExtendedKalmanFilter.predict()`` is linear (x = F·x), so the filter's ``x`` and ``P`` are set
-  here instead: x⁺ = RK4(x, γ, h), P⁺ = F P Fᵀ + Q with F the step's Jacobian.
-- **Update**: one ``ExtendedKalmanFilter.update`` per tick with whatever arrived: depth
+  tick, driven by the thrust the flight controller commanded for that tick: x⁺ = RK4(x, γ, h),
+  P⁺ = F P Fᵀ + Q with F the step's Jacobian. One CasADi call per step
+  (:meth:`EstimatorModel.step`) gives x⁺ (with the water surface and the yaw wrapped), F, and the
+  accelerometer model with its Jacobian at x⁺ for the update.
+- **Update**: one Kalman update per tick with whatever arrived: depth
   (pressure sensor) → z, attitude reference → (φ, θ, ψ), gyro → (p, q, r), accelerometer → the
   model's specific force (which ties the filter to u, v, w and to the commanded thrust). Angle
-  residuals are wrapped to [−π, π), and so is the yaw state.
+  residuals are wrapped to [−π, π), and so is the yaw state. The update is filterpy's
+  ``ExtendedKalmanFilter.update`` (K = P Hᵀ S⁻¹, Joseph-form covariance) written out in numpy
+  (:class:`KalmanState`): filterpy's generic version cost more than the rest of the tick.
 - **Innovation gate**: before the update, each sensor block's innovation y is tested by its
   Mahalanobis distance d² = yᵀ S⁻¹ y, S = H P Hᵀ + R the block's innovation covariance, against a
   chi-square limit (``EKF_GATE_CHI1`` for depth, ``EKF_GATE_CHI3`` for the 3-axis sensors). A block
@@ -18,7 +21,8 @@
   ``EKF_MAX_VEL``, rates beyond 2·``SNS_GYRO_MAX``, depth outside the SNS_DEPTH limits, a negative or
   huge variance), or any exception in the filter, resets it from the latest readings that passed the
   sensor checks, with an event (``drain_events``); :meth:`StateEstimator.step` never raises.
-- **The water surface** is a floor at z = 0 (the model alone would let a buoyant vehicle rise on).
+- **The water surface** is a floor at z = 0 (the model alone would let a buoyant vehicle rise on):
+  ``odin_fc.model.frames.surface_boundary``, the simulator's own rule, after every prediction step.
 - **Horizontal position** (x, y) has no onboard sensor: it is dead-reckoned from the model and
   velocity, its uncertainty grows without bound, and every estimate says so
   (``StateEstimate.horizontal_dead_reckoned``). The origin is where the filter started.
@@ -35,12 +39,12 @@ import math
 from dataclasses import replace
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 
 from odin_fc.estimator.model_functions import EstimatorModel
 from odin_fc.ground_link import ParameterSource
 from odin_fc.messages import SensorFault, SensorSample, SensorStatus, StateEstimate, VehicleEvent
 from odin_fc.model import VehicleModel
+from odin_fc.model.frames import wrap_angle as _wrap_model
 from odin_fc.model.params import N_STATES, N_THRUSTERS, FloatArray
 
 log = logging.getLogger(__name__)
@@ -60,8 +64,33 @@ MAV_SEVERITY_WARNING = 4
 
 
 def wrap_angle(a: FloatArray | float) -> FloatArray:
-    """Angle(s) wrapped to [−π, π)."""
-    return np.asarray((np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi)
+    """Angle(s) wrapped to [−π, π), as an array (``odin_fc.model.frames.wrap_angle``)."""
+    return np.asarray(_wrap_model(np.asarray(a, dtype=float)))
+
+
+class KalmanState:
+    """The filter's state x and covariance P, and the Kalman update (filterpy's, without its
+    generality: one dense update, numpy only)."""
+
+    def __init__(self) -> None:
+        self.x = np.zeros(N_STATES)
+        self.P = np.diag(INITIAL_SIGMA**2)
+        self._eye = np.eye(N_STATES)
+
+    def update(self, y: FloatArray, h_mat: FloatArray, r_mat: FloatArray,
+               s_mat: FloatArray | None = None, pht: FloatArray | None = None) -> None:
+        """Fuse the residual ``y`` = z − h(x) with Jacobian ``h_mat`` and noise ``r_mat``:
+        x += K y, P = (I − KH) P (I − KH)ᵀ + K R Kᵀ with K = P Hᵀ S⁻¹, S = H P Hᵀ + R
+        (``s_mat`` and ``pht`` when the caller has them already)."""
+        p = self.P
+        if pht is None:
+            pht = p @ h_mat.T
+        if s_mat is None:
+            s_mat = h_mat @ pht + r_mat
+        k = pht @ np.linalg.inv(s_mat)
+        self.x = self.x + k @ y
+        i_kh = self._eye - k @ h_mat
+        self.P = i_kh @ p @ i_kh.T + k @ r_mat @ k.T
 
 
 class StateEstimator:
@@ -70,9 +99,8 @@ class StateEstimator:
     def __init__(self, params: ParameterSource, model: VehicleModel | None = None) -> None:
         self.tunables = params
         self.model = EstimatorModel(model)
-        self.ekf = ExtendedKalmanFilter(dim_x=N_STATES, dim_z=1)
-        self.ekf.x = np.zeros(N_STATES)
-        self.ekf.P = np.diag(INITIAL_SIGMA**2)
+        self.ekf = KalmanState()
+        self._accel_at: tuple[FloatArray, FloatArray] | None = None  # model accel at the current x
         self.initialized = False
         self.time: float | None = None
         self._gamma = np.zeros(N_THRUSTERS)
@@ -97,6 +125,7 @@ class StateEstimator:
     def set_thrust(self, gamma: FloatArray) -> None:
         """The thrust (8, N) commanded from now until the next tick: drives the next prediction."""
         self._gamma = np.array(gamma, dtype=float)
+        self._accel_at = None
 
     def step(self, sample: SensorSample) -> StateEstimate | None:
         """Predict to ``sample.time`` and fuse the sample (the readings the innovation gate passes).
@@ -175,6 +204,7 @@ class StateEstimator:
             x[9:12] = gyro
         self.ekf.x = x
         self.ekf.P = np.diag(INITIAL_SIGMA**2)
+        self._accel_at = None
         self.time = t
         self.initialized = True
         self._gate_ok = dict.fromkeys(GATED, t)
@@ -258,13 +288,10 @@ class StateEstimator:
         q = self._process_noise(h)
         x, p = ekf.x, ekf.P
         for _ in range(n):
-            x, f = self.model.predict(x, self._gamma, h)
+            x, f, acc, jac = self.model.step(x, self._gamma, h)
             p = f @ p @ f.T + q
-            if x[2] < 0.0:
-                _surface(x)
-        x[5] = _wrap(x[5])
         ekf.x, ekf.P = x, p
-        ekf.x_prior, ekf.P_prior = x, p  # filterpy bookkeeping; update() builds new arrays
+        self._accel_at = (acc, jac)
 
     def _update(self, s: SensorSample) -> None:
         use_accel = s.accel is not None and self.tunables.get("EKF_USE_ACCEL") >= 0.5
@@ -275,7 +302,8 @@ class StateEstimator:
         if layout is None:
             layout = self._layouts[key] = _Layout(key)
         r_mat = layout.noise(self.tunables)
-        x = self.ekf.x
+        ekf = self.ekf
+        x = ekf.x
         z = layout.z
         i = 0
         if key[0]:
@@ -290,33 +318,32 @@ class StateEstimator:
         hx[:n_lin] = x[layout.state_idx]
         h_mat = layout.h
         if use_accel:
-            f_pred, jac = self.model.accel(x, self._gamma)
+            if self._accel_at is None:  # no prediction since x last changed
+                self._accel_at = self.model.accel(x, self._gamma)
+            f_pred, jac = self._accel_at
             hx[n_lin:] = f_pred
             h_mat[n_lin:] = jac
+        y = z - hx
         mask = layout.angle_mask
-
-        def residual(a: FloatArray, b: FloatArray) -> FloatArray:
-            y = a - b
-            y[mask] = wrap_angle(y[mask])
-            return y
-
-        refused = self._gate(s.time, layout, residual(z, hx), h_mat, r_mat)
+        y[mask] = _wrap_model(y[mask])
+        pht = ekf.P @ h_mat.T
+        s_mat = h_mat @ pht + r_mat
+        refused = self._gate(s.time, layout, y, s_mat)
         if refused:
             # Fuse only what passed: the same update without the refused channels.
             self._update(replace(s, **dict.fromkeys(refused)))  # type: ignore[arg-type]
             return
-        self.ekf.update(z, lambda _x: h_mat, lambda _x: hx, R=r_mat, residual=residual)
-        self.ekf.x[5] = _wrap(self.ekf.x[5])
+        ekf.update(y, h_mat, r_mat, s_mat, pht)
+        ekf.x[5] = _wrap(ekf.x[5])
+        self._accel_at = None
         self.updates += 1
 
-    def _gate(self, now: float, layout: _Layout, y: FloatArray, h_mat: FloatArray,
-              r_mat: FloatArray) -> list[str]:
+    def _gate(self, now: float, layout: _Layout, y: FloatArray, s_mat: FloatArray) -> list[str]:
         """Channels whose innovation block fails the chi-square gate (Mahalanobis distance).
 
-        Per block b: d² = y_bᵀ S_bb⁻¹ y_b with S = H P Hᵀ + R; the 3-axis blocks in one batched solve.
+        Per block b: d² = y_bᵀ S_bb⁻¹ y_b with S = H P Hᵀ + R the innovation covariance.
         """
         g = self.tunables.get
-        s_mat = h_mat @ self.ekf.P @ h_mat.T + r_mat
         d2: list[float] = []
         if layout.has_depth:
             d2.append(float(y[0] * y[0] / s_mat[0, 0]))
@@ -414,19 +441,5 @@ def _mahalanobis3(s: list[list[float]], y: list[float]) -> float:
     return q / det if det > 0.0 else math.nan
 
 
-def _surface(x: FloatArray) -> None:
-    """The water surface, which the vehicle model does not know: a buoyant ODIN floats at z = 0.
-
-    Clamp z and remove the upward (earth −z) part of the body velocity, as the simulator does;
-    without it the filter, fed z ≈ 0 by the depth sensor, would carry a false climb rate.
-    """
-    phi, theta = float(x[3]), float(x[4])
-    down = np.array([-math.sin(theta), math.sin(phi) * math.cos(theta), math.cos(phi) * math.cos(theta)])
-    z_rate = float(down @ x[6:9])
-    x[2] = 0.0
-    if z_rate < 0.0:
-        x[6:9] -= z_rate * down
-
-
 def _wrap(a: float) -> float:
-    return (float(a) + math.pi) % (2.0 * math.pi) - math.pi
+    return float(_wrap_model(float(a)))

@@ -13,6 +13,7 @@ import casadi as ca
 import numpy as np
 
 from odin_fc.model import VehicleModel, rk4_step
+from odin_fc.model.frames import down_in_body, surface_boundary, wrap_angle
 from odin_fc.model.params import N_STATES, N_THRUSTERS, FloatArray
 
 
@@ -47,8 +48,7 @@ def specific_force_expr(model: VehicleModel, x: ca.SX, gamma: ca.SX) -> ca.SX:
     """
     xdot = model.f(x, gamma)
     nu, omega = x[6:9], x[9:12]
-    phi, theta = x[3], x[4]
-    down_body = ca.vertcat(-ca.sin(theta), ca.sin(phi) * ca.cos(theta), ca.cos(phi) * ca.cos(theta))
+    down_body = ca.vertcat(*down_in_body(x[3], x[4]))
     return xdot[6:9] + ca.cross(omega, nu) - model.params.gravity * down_body
 
 
@@ -66,9 +66,17 @@ class EstimatorModel:
         a = ca.densify(ca.jacobian(self.model.f(x, g), x))
         self.predict_fn = BufferedFunction(ca.Function("odin_ekf_predict", [x, g, h], [x_next, a]))
         acc = specific_force_expr(self.model, x, g)
-        self.accel_fn = BufferedFunction(
-            ca.Function("odin_ekf_accel", [x, g], [acc, ca.densify(ca.jacobian(acc, x))])
-        )
+        acc_jac = ca.densify(ca.jacobian(acc, x))
+        self.accel_fn = BufferedFunction(ca.Function("odin_ekf_accel", [x, g], [acc, acc_jac]))
+        # The tick's one call: the step with the water surface and the yaw wrapped, A at the start,
+        # and the accelerometer model with its Jacobian at the predicted state (the update's rows).
+        x_end = surface_boundary(x_next)
+        x_end = ca.vertcat(x_end[0:5], wrap_angle(x_end[5]), x_end[6:12])
+        acc_fn = ca.Function("acc", [x, g], [acc, acc_jac])
+        acc_end, acc_jac_end = acc_fn(x_end, g)
+        self.step_fn = BufferedFunction(
+            ca.Function("odin_ekf_step", [x, g, h], [x_end, a, acc_end, acc_jac_end]))
+        self._eye = np.eye(N_STATES)
 
     def predict(self, x: FloatArray, gamma: FloatArray, h: float) -> tuple[FloatArray, FloatArray]:
         """(x after ``h`` seconds of constant thrust, state-transition Jacobian F)."""
@@ -80,3 +88,12 @@ class EstimatorModel:
         """(predicted specific force (3,), its Jacobian (3 x 12))."""
         f, jac = self.accel_fn(x, gamma)
         return f.reshape(3).copy(), np.array(jac)
+
+    def step(self, x: FloatArray, gamma: FloatArray, h: float
+             ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """One prediction step in one CasADi call: (x after ``h`` s with the water surface applied
+        and the yaw wrapped, F, the predicted specific force (3,), its Jacobian (3 x 12)); copies."""
+        x_next, a, acc, jac = self.step_fn(x, gamma, h)
+        ah = a * h
+        return x_next.reshape(N_STATES).copy(), self._eye + ah + 0.5 * (ah @ ah), acc.reshape(3).copy(), \
+            jac.copy()

@@ -15,7 +15,6 @@ moment when level), so the integrators only absorb model error. Gains are parame
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,16 +22,14 @@ import numpy as np
 from odin_fc.ground_link import ParameterSource
 from odin_fc.messages import StateEstimate, WrenchRequest
 from odin_fc.model import VehicleParams, hold_wrench
-from odin_fc.model.frames import rotation
+from odin_fc.model.frames import rotation, wrap_angle
 from odin_fc.model.params import FloatArray
 
 #: (KP, KI, KD) parameter names of the roll, pitch and yaw loops.
 _ATTITUDE_GAINS = tuple((f"{a}_KP", f"{a}_KI", f"{a}_KD") for a in ("ROLL", "PITCH", "YAW"))
 
 
-def wrap(a: float) -> float:
-    """Angle wrapped to [−π, π)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+wrap = wrap_angle  # the model's angle wrapping ([−π, π)), under the controller's old name
 
 
 def clamp(v: float, limit: float) -> float:

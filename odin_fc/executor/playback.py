@@ -2,38 +2,20 @@
 
 A plan's coordinates are relative to the pose where playback starts: its origin is the start
 position and its x axis the start heading (the vehicle is level at the start, after settling).
-:func:`relative_state` maps an estimate into that frame so a report can compare the flown
-trajectory with the plan's prediction.
+:func:`odin_fc.model.frames.relative_state` (re-exported here) maps an estimate into that frame so
+a report can compare the flown trajectory with the plan's prediction.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from odin_fc.messages import StateEstimate
+from odin_fc.model.frames import relative_state, wrap_angle
 from odin_fc.model.params import N_STATES, FloatArray
 from odin_fc.plan import Plan
-
-
-def relative_state(start: FloatArray, now: FloatArray) -> FloatArray:
-    """``now`` (12-state, earth frame) expressed in the plan frame anchored at ``start``.
-
-    Position: rotated by −ψ₀ about the vertical and shifted to the start point; yaw: ψ − ψ₀
-    (wrapped); roll, pitch and the body velocities are frame-independent.
-    """
-    start = np.asarray(start, dtype=float)
-    now = np.asarray(now, dtype=float)
-    c, s = math.cos(start[5]), math.sin(start[5])
-    d = now[0:3] - start[0:3]
-    out = now.copy()
-    out[0] = c * d[0] + s * d[1]
-    out[1] = -s * d[0] + c * d[1]
-    out[2] = d[2]
-    out[5] = (now[5] - start[5] + math.pi) % (2 * math.pi) - math.pi
-    return out
 
 
 def predicted_final_state(plan: Plan) -> FloatArray:
@@ -85,7 +67,7 @@ class PlaybackRecord:
         if rel is None or pred is None:
             return None
         err = rel - pred
-        err[5] = (err[5] + math.pi) % (2 * math.pi) - math.pi
+        err[5] = wrap_angle(float(err[5]))
         return err
 
 

@@ -21,10 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from odin_fc.executor.playback import relative_state
 from odin_fc.ground_link import VehicleTelemetry
 from odin_fc.messages import Mode
-from odin_fc.model.frames import rotation
+from odin_fc.model.frames import relative_state, rotation
 from odin_fc.model.params import N_THRUSTERS
 from odin_fc.plan import Plan
 from odin_fc.protocol.can.codec import EscFault

@@ -20,6 +20,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from odin_fc.model.frames import down_in_body
 from odin_fc.model.params import N_STATES, N_THRUSTERS, FloatArray, VehicleParams, default_params
 
 
@@ -44,7 +45,7 @@ def _dynamics_expr(params: VehicleParams, x: ca.SX, gamma: ca.SX) -> ca.SX:
 
     rot = rotation_matrix(phi, theta, psi)
     # Rᵀk: the earth's down axis seen in the body frame.
-    down_body = ca.vertcat(-ca.sin(theta), ca.sin(phi) * ca.cos(theta), ca.cos(phi) * ca.cos(theta))
+    down_body = ca.vertcat(*down_in_body(phi, theta))
 
     wrench = ca.mtimes(ca.DM(params.tcm), gamma)
     force, torque = wrench[0:3], wrench[3:6]

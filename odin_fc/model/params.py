@@ -68,8 +68,16 @@ class VehicleParams:
         """Absolute pressure in pascals at ``depth`` metres below the surface."""
         return self.surface_pressure + self.water_density * self.gravity * depth
 
+    def current_of(self, thrust: float) -> float:
+        """Current in amperes one thruster draws producing ``thrust`` newtons: the paper's law,
+        linear on each side of zero (the one definition; :meth:`current` is its elementwise form)."""
+        if thrust <= 0.0:
+            return -self.current_per_newton_negative * thrust
+        return self.current_per_newton_positive * thrust
+
     def current(self, thrust: FloatArray | float) -> FloatArray:
-        """Current in amperes drawn by thrusters producing ``thrust`` newtons (elementwise)."""
+        """Current in amperes drawn by thrusters producing ``thrust`` newtons (elementwise
+        :meth:`current_of`)."""
         g = np.asarray(thrust, dtype=float)
         return np.where(
             g <= 0.0,

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 from odin_fc.ground_link import ParameterSource
 from odin_fc.messages import SensorFault
+from odin_fc.model.frames import wrap_angle
 
 #: Frames are stamped with the tick time at which they are read (several readings of a tick share
 #: it), so the rate checks allow at least this much time (s) between two readings: one 50 Hz period.
@@ -72,10 +73,6 @@ def _finite(values: tuple[float, ...], what: str) -> Refusal | None:
     return None
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _rate(values: tuple[float, ...], last: tuple[float, ...] | None, dt: float, rate: float,
           allowance: float, what: str, unit: str, angles: tuple[bool, ...] | None = None) -> Refusal | None:
     """Refusal when any component moved more than ``rate·max(dt, floor) + allowance`` since ``last``."""
@@ -95,7 +92,7 @@ def _rate(values: tuple[float, ...], last: tuple[float, ...] | None, dt: float, 
     for i, (v, w) in enumerate(zip(values, last, strict=True)):
         d = v - w
         if angles is not None and angles[i]:
-            d = _wrap(d)
+            d = wrap_angle(d)
         if abs(d) > allowed:
             return Refusal(SensorFault.RATE, f"{what} moved {abs(d):.3g} {unit} in {dt:.3f} s "
                                              f"(allowed {allowed:.3g})")

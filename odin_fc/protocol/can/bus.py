@@ -70,6 +70,21 @@ class LocalBus(can.BusABC):
             if peer is not self or self.receive_own_messages:
                 peer._queue.put(msg)
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The next frame, or None after ``timeout`` s (None: wait for ever; 0: do not wait).
+
+        Without filters this skips ``BusABC.recv``'s generic loop (timer, filter test, debug log):
+        a SITL tick receives ~25 frames, and that wrapper was a third of each one's cost.
+        """
+        if self._filters is not None:
+            return super().recv(timeout)
+        try:
+            if timeout is not None and timeout <= 0:
+                return self._queue.get_nowait()
+            return self._queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         try:
             if timeout is not None and timeout <= 0:
