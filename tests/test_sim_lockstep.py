@@ -275,3 +275,25 @@ def test_external_fc_that_joins_late_gets_tick_zero_again(tmp_path):
     assert summary["ticks"] == 25 and summary["startup_s"] > 1.0
     assert summary["commands_received"] >= 8 * 25
     assert fc.ticks >= 25  # it answered every tick (tick 0 possibly more than once)
+
+
+def test_inline_and_threaded_flight_controller_fly_the_same_run(tmp_path):
+    """fc="inline" only schedules the FC differently (in the simulator's thread): same frames, same run."""
+    runs = {}
+    for mode in ("inline", "thread"):
+        out = tmp_path / mode
+        config = LaunchConfig(sim=SimConfig(duration=2.0, seed=11), can=f"local:mode-{mode}", fc=mode,
+                              out=out, faults=[parse_fault("5:phantom=0.7,0.2@0.5")])
+        summary = run_sitl(config, fc_factory=_diving_real_fc())
+        runs[mode] = (load_truth(out / "truth.npz"), (out / "can.log").read_bytes(), summary)
+    (ta, la, sa), (tb, lb, sb) = runs["inline"], runs["thread"]
+    assert sa["commands_received"] == sb["commands_received"] == 8 * 100
+    assert ta["state"][:, 2].max() > 0.0 and np.abs(ta["setpoint"]).max() > 0.5  # a real, driven run
+    for key in ta:
+        assert np.array_equal(ta[key], tb[key]), key
+    assert la == lb
+
+
+def test_inline_fc_on_a_bus_that_is_not_in_process_gets_a_thread():
+    assert LaunchConfig(can="socketcan:vcan0", fc="inline").fc == "thread"
+    assert LaunchConfig(can="local:x").fc == "inline"  # the default
