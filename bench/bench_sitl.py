@@ -10,7 +10,12 @@ Cases (all on one machine, the numbers go to bench/results/sitl.json):
    synchronously, no thread, no bus): the simulator's own cost per tick.
 2. ``stub-thread/<bus>``: the simulator against a scripted FC in a thread (the test stub).
 3. ``fc-thread/<bus>``: the simulator and the real flight controller (odin_fc.app) in a thread.
-4. ``fc-process``: the real flight controller as a separate process over python-can-remote.
+4. ``fc-inline/<bus>``: the same in the simulator's thread (``--fc inline``, the default).
+5. ``mission/<bus>``: the full stack flying the pool plan (armed at start), FC inline: the headline.
+6. ``fc-process``: the real flight controller as a separate process over python-can-remote.
+
+"x rt (CPU)" is vehicle seconds per CPU second of *all* processes of the run (this one and its
+children: the FC process and the python-can-remote server in case 6).
 5. ``realtime``: real FC in a thread, paced at real time: control-loop jitter at 50 Hz.
 6. ``pacer-only``: the same pacer with no work at all, for as long: the jitter this machine gives
    any 50 Hz sleep loop right now (the floor under case 5).
@@ -26,6 +31,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import statistics
 import sys
 import time
@@ -45,6 +51,25 @@ from test_sim_fcstub import ScriptedFC, hold  # noqa: E402
 from odin_fc.protocol.can.codec import SITL_SYNC_ID, encode, encode_thruster_command  # noqa: E402
 from sim_bridge.launcher import LaunchConfig, run_sitl  # noqa: E402
 from sim_bridge.simulator import SimConfig, Simulator  # noqa: E402
+
+PLAN = ROOT / "plans" / "pool-stpp2-failed23-ct1.75.json"
+
+
+def _cpu_all() -> float:
+    """CPU seconds of this process and of its children that ended (the FC process, the CAN server)."""
+    child = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + child.ru_utime + child.ru_stime
+
+
+def _with_cpu(run: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+    """Run a case; its row gets the CPU-time multiple over all processes (realtime_multiple_cpu)."""
+    c0 = _cpu_all()
+    row = run()
+    cpu = _cpu_all() - c0
+    row["cpu_all_s"] = cpu
+    row["realtime_multiple_cpu_sim_process"] = row.get("realtime_multiple_cpu")
+    row["realtime_multiple_cpu"] = row["vehicle_s"] / cpu if cpu > 0 else None
+    return row
 
 THRUST = np.array([0.5, -3.0, -0.5, -3.0, 0.5, -3.0, -0.5, -3.0])
 
@@ -166,10 +191,21 @@ def stub_thread(duration: float, bus: str) -> dict[str, Any]:
 
 
 def fc_thread(duration: float, bus: str, speedup: float | None = None,
-              case: str | None = None) -> dict[str, Any]:
+              case: str | None = None, mode: str = "thread") -> dict[str, Any]:
     config = LaunchConfig(sim=SimConfig(duration=duration, seed=1, speedup=speedup), can=f"{bus}:bench-fc",
-                          fc="thread")
-    return _summarise(case or f"fc-thread/{bus}", run_sitl(config))
+                          fc=mode)
+    return _summarise(case or f"fc-{mode}/{bus}", run_sitl(config))
+
+
+def mission(duration: float, bus: str) -> dict[str, Any]:
+    """The full stack flying the pool plan (the real FC inline, armed and started at its first estimate)."""
+    from profile_sitl import mission as fly  # bench/profile_sitl.py
+
+    summary = fly(duration, bus, "inline", PLAN)
+    row = _summarise(f"mission/{bus}", summary)
+    row["fc_pipeline_us_mean"] = summary["fc_cost"].get("mean_us")
+    row["fc_stage_us"] = summary["fc_stage_us"]
+    return row
 
 
 def pacer_only(duration: float) -> dict[str, Any]:
@@ -219,14 +255,16 @@ def main() -> int:
     parts = breakdown()
     print("per-call costs, µs: " + ", ".join(f"{k} {v:.1f}" for k, v in parts.items()))
     cases: list[Callable[[], dict[str, Any]]] = [
-        lambda: sim_only(d), lambda: stub_thread(d, "local"), lambda: stub_thread(d, "virtual"),
-        lambda: fc_thread(d, "local"), lambda: fc_thread(d, "virtual"), lambda: fc_process(d / 2)]
+        lambda: sim_only(d), lambda: stub_thread(d, "local"),
+        lambda: fc_thread(d, "virtual"), lambda: fc_thread(d, "virtual", mode="inline"),
+        lambda: fc_thread(d, "local", mode="inline"), lambda: mission(d, "virtual"),
+        lambda: mission(d, "local"), lambda: fc_process(d / 2)]
     samples: list[list[dict[str, Any]]] = [[] for _ in cases]
     for _ in range(repeat):  # round-robin: load changes hit every case alike
         for runs, case in zip(samples, cases, strict=True):
-            runs.append(case())
+            runs.append(_with_cpu(case))
     rows = [_median_row(runs) for runs in samples]
-    rows.append(fc_thread(rt, "virtual", speedup=1.0, case="realtime"))
+    rows.append(fc_thread(rt, "virtual", speedup=1.0, case="realtime", mode="inline"))
     rows.append(pacer_only(rt))
     load_after = os.getloadavg()
     print(f"{repeat} run(s) per case, median shown; load average {load_before[0]:.2f} before, "
@@ -243,6 +281,13 @@ def main() -> int:
         sim_text = f"{sim_us:.0f}" if sim_us is not None else "-"
         print(f"{r['case']:22s} {r['realtime_multiple']:10.1f} {cpu_text:>10s} "
               f"{sim_text:>11s} {fc_text:>10s} {jit_text:>13s}")
+    by_case = {r["case"]: r for r in rows}
+    head, alone = by_case.get("mission/virtual"), by_case.get("sim-only")
+    if head and alone:
+        print(f"full stack (pool mission, default bus virtual:, FC inline): "
+              f"{head['realtime_multiple_cpu']:.1f}x real time in CPU terms (all processes), "
+              f"{head['realtime_multiple']:.1f}x wall; simulator alone "
+              f"{alone['realtime_multiple_cpu']:.1f}x CPU, {alone['realtime_multiple']:.1f}x wall")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     meta = {"machine": platform.platform(), "python": platform.python_version(), "cpu_count": os.cpu_count(),
             "load_average": load_after, "load_average_before": load_before, "repeat": repeat,

@@ -216,10 +216,14 @@ class Simulator:
         start = time.perf_counter()
         deadline = start + self.config.sync_timeout
         resent = start
+        if poll is not None:
+            poll()  # the FC serves what we sent: its answer is on the bus when this returns
         while True:
-            if poll is not None:
-                poll()
-            msg = bus.recv(0.5)
+            if poll is None:
+                msg = bus.recv(0.5)
+            elif (msg := bus.recv(0.0)) is None:
+                poll()  # nothing (more) from the FC yet: let it serve again, then wait as usual
+                msg = bus.recv(0.5)
             if msg is not None and self._handle(msg, t) == want:
                 now = time.perf_counter()
                 if tick == 0:

@@ -32,6 +32,7 @@ from odin_fc.protocol.can.codec import EscFault, encode_thruster_command, thrust
 
 #: ESC fault bits that mean the thruster cannot be trusted (the others are states, not failures).
 HARD_FAULTS = EscFault.OVERCURRENT | EscFault.OVERTEMP | EscFault.MISMATCH | EscFault.INTERNAL
+_HARD_FAULT_BITS = int(HARD_FAULTS)  # a plain int: IntFlag's & costs ~1 µs a frame
 #: Consecutive status frames with a hard fault before the thruster is reported faulty.
 FAULT_PERSISTENCE = 3
 #: After arming, give the ESCs this long (s) to answer before the status watchdog applies.
@@ -106,7 +107,7 @@ class ThrusterDriver:
             fault_flags=flags, counter=counter,
         )
         self._last_status_time[i - 1] = now
-        self._fault_streak[i - 1] = self._fault_streak[i - 1] + 1 if flags & HARD_FAULTS else 0
+        self._fault_streak[i - 1] = self._fault_streak[i - 1] + 1 if flags & _HARD_FAULT_BITS else 0
         return True
 
     def total_current(self) -> float:
