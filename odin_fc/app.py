@@ -322,11 +322,12 @@ class FlightController:
             self._drain()
             self._run(now)
 
-    def _run(self, now: float) -> None:
+    def _run(self, now: float, cpu0: float | None = None) -> None:
         # The cost is CPU time of this thread: what the FC itself uses, not the GIL waits when the
         # simulator shares the process (in-process SITL). Stage splits use the cheaper wall clock
         # (thread_time is a system call, ~3 µs here); the wall time per tick is kept (self.latency).
-        cpu0 = time.thread_time()
+        if cpu0 is None:  # (the lockstep path passes the thread time it read already)
+            cpu0 = time.thread_time()
         clock = time.perf_counter
         t0 = clock()
         self.now = now
@@ -476,6 +477,7 @@ class FlightController:
             if outcome is not None:
                 last = time.monotonic()
                 served += outcome
+                self._rx_start = time.thread_time()
         return served
 
     def poll_lockstep(self) -> int:
@@ -485,10 +487,14 @@ class FlightController:
         with the simulator (``odin-sim vehicle --fc inline``): the same frames, the same protocol and
         the same steps, only scheduled by the caller instead of a blocking ``recv``.
         """
+        msg = self.bus.recv(timeout=0.0)
+        if msg is None:
+            return 0
         served = 0
         self._rx_start = time.thread_time()
-        while (msg := self.bus.recv(timeout=0.0)) is not None:
+        while msg is not None:
             served += self._serve_frame(msg) or 0
+            msg = self.bus.recv(timeout=0.0)
         return served
 
     def _serve_frame(self, msg: can.Message) -> int | None:
@@ -505,10 +511,10 @@ class FlightController:
                 return 0
             self.tick = tick
             self._period_us = period_us
-            self._rx_time = time.thread_time() - self._rx_start
-            self._run(tick * period_us * 1e-6)
+            cpu0 = time.thread_time()
+            self._rx_time = cpu0 - self._rx_start
+            self._run(tick * period_us * 1e-6, cpu0)
             self._send(encode("FC_SYNC", timestamp=self.now, Tick=tick))
-            self._rx_start = time.thread_time()
             return 1
 
     def run_free(self, stop: threading.Event) -> int:

@@ -39,6 +39,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+from scipy.linalg.lapack import dposv
 
 from odin_fc.estimator.model_functions import EstimatorModel
 from odin_fc.ground_link import ParameterSource
@@ -87,7 +88,13 @@ class KalmanState:
             pht = p @ h_mat.T
         if s_mat is None:
             s_mat = h_mat @ pht + r_mat
-        k = pht @ np.linalg.inv(s_mat)
+        # K = P Hᵀ S⁻¹ = (S⁻¹ H P)ᵀ by Cholesky (S is symmetric positive definite: H P Hᵀ + R with
+        # R > 0); LAPACK directly costs a third of numpy's inv. A non-definite S (a broken P) is
+        # solved generally, and the sanity check that follows resets the filter if it must.
+        _, kt, info = dposv(s_mat, pht.T)
+        if info != 0:
+            kt = np.linalg.solve(s_mat, pht.T)
+        k = kt.T
         self.x = self.x + k @ y
         i_kh = self._eye - k @ h_mat
         self.P = i_kh @ p @ i_kh.T + k @ r_mat @ k.T
