@@ -34,8 +34,8 @@ class _StartingFC(FlightController):
 
     started = False
 
-    def _run(self, now: float) -> None:
-        super()._run(now)
+    def _run(self, now: float, cpu0: float | None = None) -> None:
+        super()._run(now, cpu0)
         if not self.started and self.estimate is not None:
             self.started = True
             for kind in (CommandKind.ARM, CommandKind.START_MISSION):

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from odin_fc.files import atomic_write_text
+from odin_fc.model.params import default_params
 
 MAX_NAME_LENGTH = 16
 
@@ -143,7 +144,8 @@ DEFINITIONS: tuple[ParamDef, ...] = (
     _p("HLTH_THR_REL", 0.15, 0.0, 2.0, "Thrust check: allowed error, fraction of the expected thrust"),
     _p("HLTH_CUR_ABS", 0.3, 0.01, 20.0, "Current check: allowed |current - Amps(expected)| (A), absolute"),
     _p("HLTH_CUR_REL", 0.15, 0.0, 2.0, "Current check: allowed error, fraction of the expected current"),
-    _p("HLTH_TAU", 0.1, 0.001, 5.0, "ESC lag model: time constant (s) from setpoint to thrust"),
+    _p("HLTH_TAU", default_params().esc_time_constant, 0.001, 5.0,
+       "ESC lag model: time constant (s) from setpoint to thrust (default: vehicle.json's)"),
     _p("HLTH_STUCK_N", 8, 1, 100, "Stuck check: status frames in a row with a flat output", integer=True),
     _p("HLTH_STUCK_EPS", 0.01, 0.0, 5.0, "Stuck check: reported thrust moves less than this (N) a frame"),
     _p("HLTH_STUCK_DLT", 0.025, 0.001, 30.0, "Stuck check: ...while the expected moves this (N) a frame"),

@@ -39,7 +39,7 @@ _MISMATCH, _STALE, _CLAMPED = int(EscFault.MISMATCH), int(EscFault.STALE_COUNTER
 class EscConfig:
     """ESC behaviour; defaults as documented in docs/can-protocol.md."""
 
-    time_constant: float = 0.1  # s, first-order lag from setpoint to thrust
+    time_constant: float | None = None  # s, first-order lag; None: the vehicle's (vehicle.json)
     timeout: float = 0.2  # s without a valid command -> zero thrust
     status_rate: float = 50.0  # Hz, status frames per ESC (>= 20 Hz); 50: see docs/fault-recovery.md
     rpm_per_sqrt_newton: float = 700.0  # nominal rpm = k·sign(γ)·sqrt(|γ|)
@@ -53,6 +53,8 @@ class EscConfig:
     def __post_init__(self) -> None:
         for name in ("time_constant", "timeout", "status_rate", "temp_time_constant"):
             value = getattr(self, name)
+            if value is None and name == "time_constant":
+                continue
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"ESC config: {name} must be > 0, got {value}")
 
@@ -81,7 +83,8 @@ class EscBank:
         self.substeps = substeps
         self.water_temperature = water_temperature
         h = period / substeps
-        decay = math.exp(-h / config.time_constant)
+        tau = config.time_constant if config.time_constant is not None else params.esc_time_constant
+        decay = math.exp(-h / tau)
         # Lag factors at each substep midpoint (the thrust held over that RK4 substep) and at the end.
         self._mid = [decay ** (j + 0.5) for j in range(substeps)]
         self._mid_mean = sum(self._mid) / substeps

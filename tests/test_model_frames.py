@@ -78,3 +78,21 @@ def test_current_law_scalar_and_elementwise_forms_are_the_papers():
     np.testing.assert_array_equal(P.current(thrust), expected)
     assert [P.current_of(float(g)) for g in thrust] == list(expected)
     assert P.current_of(-2.0) == pytest.approx(2 * 0.4433) and P.current_of(2.0) == pytest.approx(2 * 0.2561)
+
+
+def test_esc_lag_is_the_vehicles_for_simulator_and_flight_controller():
+    import json
+    from importlib import resources
+
+    from odin_fc.parameters import Parameters
+    from sim_bridge.esc import EscBank, EscConfig
+
+    raw = json.loads(resources.files("odin_fc.model").joinpath("vehicle.json").read_text())
+    tau = raw["thrusters"]["esc_time_constant"]
+    assert P.esc_time_constant == tau > 0
+    assert Parameters().get("HLTH_TAU") == tau  # the FC's lag model starts from the same number
+    period, substeps = 0.02, 4
+    default, explicit = (EscBank(P, cfg, period, substeps)
+                         for cfg in (EscConfig(), EscConfig(time_constant=tau)))
+    assert default._end == explicit._end == pytest.approx(math.exp(-period / tau))
+    assert EscBank(P, EscConfig(time_constant=2 * tau), period, substeps)._end != default._end

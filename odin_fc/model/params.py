@@ -49,6 +49,7 @@ class VehicleParams:
     thrust_max: FloatArray  # 8, newtons (positive)
     current_per_newton_negative: float  # A per N when gamma <= 0
     current_per_newton_positive: float  # A per N when gamma >= 0
+    esc_time_constant: float  # s, the ESC's first-order lag from setpoint to thrust
     tmin_reference: float  # fully actuated minimum time that defines T = cT * Tmin
     junction_duration: float  # default STPP junction length, seconds
     water_density: float  # kg/m³, for the pressure-to-depth conversion
@@ -131,6 +132,13 @@ def _tcm(thr: dict[str, Any]) -> FloatArray:
     return tcm
 
 
+def _positive(raw: dict[str, Any], key: str) -> float:
+    value = _scalar(raw, key)
+    if not value > 0.0:
+        raise ParameterError(f"vehicle parameters: '{key}' must be > 0, got {value}")
+    return value
+
+
 def parse_params(text: str) -> VehicleParams:
     """Build :class:`VehicleParams` from the JSON text of a parameter file."""
     try:
@@ -165,6 +173,7 @@ def parse_params(text: str) -> VehicleParams:
         thrust_max=thrust_max,
         current_per_newton_negative=_scalar(thr, "current_per_newton_negative"),
         current_per_newton_positive=_scalar(thr, "current_per_newton_positive"),
+        esc_time_constant=_positive(thr, "esc_time_constant"),
         tmin_reference=_scalar(ref, "tmin_fully_actuated"),
         junction_duration=_scalar(ref, "junction_duration"),
         water_density=_scalar(env, "water_density"),
