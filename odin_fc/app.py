@@ -188,6 +188,8 @@ class FlightController:
         self._sensor_health: tuple[SensorStatus, ...] = ()
         self._rx_time = 0.0  # s spent decoding frames since the last tick (part of the tick's cost)
         self._rx_start = 0.0  # thread time when frame reception for the next tick began
+        # The clock of ``cost``: this thread's CPU time; perf_counter when polled inline (poll_lockstep).
+        self._cost_clock = time.thread_time
         self.stage_time = dict.fromkeys(("rx", "estimator", "executor", "allocator", "driver", "link"), 0.0)
 
     def _open_link(self) -> GroundLink | None:
@@ -327,7 +329,7 @@ class FlightController:
         # simulator shares the process (in-process SITL). Stage splits use the cheaper wall clock
         # (thread_time is a system call, ~3 µs here); the wall time per tick is kept (self.latency).
         if cpu0 is None:  # (the lockstep path passes the thread time it read already)
-            cpu0 = time.thread_time()
+            cpu0 = self._cost_clock()
         clock = time.perf_counter
         t0 = clock()
         self.now = now
@@ -369,7 +371,7 @@ class FlightController:
         st["executor"] += t3 - t2
         st["allocator"] += t4 - t3
         st["driver"] += t5 - t4
-        self.cost.add(time.thread_time() - cpu0 + self._rx_time)
+        self.cost.add(self._cost_clock() - cpu0 + self._rx_time)
         self.latency.add(t6 - t0)
         self._rx_time = 0.0
 
@@ -491,7 +493,11 @@ class FlightController:
         if msg is None:
             return 0
         served = 0
-        self._rx_start = time.thread_time()
+        # One thread with the simulator: the FC's time inside its own calls is its CPU time, and
+        # perf_counter costs 0.05 µs where thread_time is a system call (~1 µs, much more on a
+        # loaded VM, three times a tick).
+        self._cost_clock = time.perf_counter
+        self._rx_start = time.perf_counter()
         while msg is not None:
             served += self._serve_frame(msg) or 0
             msg = self.bus.recv(timeout=0.0)
@@ -511,7 +517,7 @@ class FlightController:
                 return 0
             self.tick = tick
             self._period_us = period_us
-            cpu0 = time.thread_time()
+            cpu0 = self._cost_clock()
             self._rx_time = cpu0 - self._rx_start
             self._run(tick * period_us * 1e-6, cpu0)
             self._send(encode("FC_SYNC", timestamp=self.now, Tick=tick))
