@@ -11,7 +11,8 @@ Cases (all on one machine, the numbers go to bench/results/sitl.json):
 2. ``stub-thread/<bus>``: the simulator against a scripted FC in a thread (the test stub).
 3. ``fc-thread/<bus>``: the simulator and the real flight controller (odin_fc.app) in a thread.
 4. ``fc-inline/<bus>``: the same in the simulator's thread (``--fc inline``, the default).
-5. ``mission/<bus>``: the full stack flying the pool plan (armed at start), FC inline: the headline.
+5. ``mission/<bus>``: the full stack flying the pool plan (armed at start), FC inline; ``mission/local``
+   (the default bus and FC mode) is the headline.
 6. ``fc-process``: the real flight controller as a separate process over python-can-remote.
 
 "x rt (CPU)" is vehicle seconds per CPU second of *all* processes of the run (this one and its
@@ -282,9 +283,9 @@ def main() -> int:
         print(f"{r['case']:22s} {r['realtime_multiple']:10.1f} {cpu_text:>10s} "
               f"{sim_text:>11s} {fc_text:>10s} {jit_text:>13s}")
     by_case = {r["case"]: r for r in rows}
-    head, alone = by_case.get("mission/virtual"), by_case.get("sim-only")
+    head, alone = by_case.get("mission/local"), by_case.get("sim-only")
     if head and alone:
-        print(f"full stack (pool mission, default bus virtual:, FC inline): "
+        print(f"full stack (pool mission, default bus local:, FC inline): "
               f"{head['realtime_multiple_cpu']:.1f}x real time in CPU terms (all processes), "
               f"{head['realtime_multiple']:.1f}x wall; simulator alone "
               f"{alone['realtime_multiple_cpu']:.1f}x CPU, {alone['realtime_multiple']:.1f}x wall")

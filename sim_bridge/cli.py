@@ -66,8 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     v = sub.add_parser("vehicle", help="run the simulated vehicle with its flight controller")
-    v.add_argument("--can", default="virtual:odin",
-                   help="bus: virtual:<ch> (default virtual:odin), local:<ch>, socketcan:<iface>, "
+    v.add_argument("--can", default="local:odin",
+                   help="bus: local:<ch> (default local:odin), virtual:<ch>, socketcan:<iface>, "
                         "remote:ws://127.0.0.1:PORT/")
     v.add_argument("--fc", choices=FC_MODES, default="inline",
                    help="flight controller: inline (default: in the simulator's thread; in a thread of "

@@ -72,7 +72,7 @@ class LaunchConfig:
     """One SITL run: simulator settings, bus, where the flight controller runs, output folder."""
 
     sim: SimConfig = field(default_factory=SimConfig)
-    can: str = "virtual:odin"
+    can: str = "local:odin"  # the zero-copy in-process bus (odin_fc.protocol.can.bus.LocalBus)
     fc: str = "inline"
     out: Path | None = None
     faults: Sequence[FaultEvent] = ()

@@ -11,13 +11,14 @@ from sim_bridge.cli import main
 from sim_bridge.truth import load_truth
 
 
-def test_vehicle_with_fc_in_a_thread(tmp_path, capsys):
+@pytest.mark.parametrize(("fc", "mode"), [((), "inline"), (("--fc", "thread"), "thread")])
+def test_vehicle_with_fc_inline_by_default_or_in_a_thread(tmp_path, capsys, fc, mode):
     out = tmp_path / "run"
     code = main(["vehicle", "--can", "local:cli-test", "--duration", "2", "--seed", "3", "--out", str(out),
-                 "--fault", "6:dead@1"])
+                 "--fault", "6:dead@1", *fc])
     assert code == 0, capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["ticks"] == 100 and summary["fc_mode"] == "thread"
+    assert summary["ticks"] == 100 and summary["fc_mode"] == mode
     assert summary["commands_received"] == 8 * 100  # the FC sent its 8 commands every tick
     assert summary["faults"] == ["6:dead@1"]
     truth = load_truth(out / "truth.npz")

@@ -67,7 +67,7 @@ def register(sub: Any) -> None:
     run.add_argument("--fc", choices=("inline", "thread", "process"), default="inline",
                      help="flight controller in the simulator's process (inline: in its thread, the "
                           "default; thread: a thread of its own) or in its own process")
-    run.add_argument("--can", default="virtual:odin", help="CAN bus spec (default virtual:odin)")
+    run.add_argument("--can", default="local:odin", help="CAN bus spec (default local:odin)")
     run.add_argument("--end-hold", type=non_negative_seconds, default=5.0,
                      help="seconds recorded after plan end (default 5)")
     run.add_argument("--replanner", choices=REPLANNERS, default=DEFAULT_REPLANNER,

@@ -71,7 +71,7 @@ class MissionOptions:
     replan_latency: float | str = 3.0
     seed: int = 0
     signing_key: bytes | None = None
-    can: str = "virtual:odin"
+    can: str = "local:odin"
     fc: str = "inline"
     end_hold: float = 5.0  # vehicle s to keep recording after plan end
     dive_timeout: float = 120.0  # vehicle s from start to playback at most

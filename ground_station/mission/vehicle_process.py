@@ -55,7 +55,7 @@ class VehicleProcessConfig:
     out: Path  # the vehicle's run folder (can.log, truth, summary, fc.log)
     speedup: float | None = None  # None: as fast as the CPU allows
     seed: int = 0
-    can: str = "virtual:odin"
+    can: str = "local:odin"
     fc: str = "inline"  # "inline"/"thread" (in the simulator's process) or "process" (its own OS process)
     mavlink_port: int = field(default_factory=free_udp_port)
     fault_port: int = field(default_factory=free_udp_port)
