@@ -202,6 +202,9 @@ class FlightController:
         self._health_src: tuple[object, object] | None = None
         self._sensor_health: tuple[SensorStatus, ...] = ()
         self._rx_time = 0.0  # s spent decoding frames since the last tick (part of the tick's cost)
+        self._rx_start = 0.0  # thread time when frame reception for the next tick began
+        # The clock of ``cost``: this thread's CPU time; perf_counter when polled inline (poll_lockstep).
+        self._cost_clock = time.thread_time
         self.stage_time = dict.fromkeys(("rx", "estimator", "executor", "allocator", "driver", "link"), 0.0)
 
     def _open_link(self) -> GroundLink | None:
@@ -336,11 +339,12 @@ class FlightController:
             self._drain()
             self._run(now)
 
-    def _run(self, now: float) -> None:
+    def _run(self, now: float, cpu0: float | None = None) -> None:
         # The cost is CPU time of this thread: what the FC itself uses, not the GIL waits when the
         # simulator shares the process (in-process SITL). Stage splits use the cheaper wall clock
         # (thread_time is a system call, ~3 µs here); the wall time per tick is kept (self.latency).
-        cpu0 = time.thread_time()
+        if cpu0 is None:  # (the lockstep path passes the thread time it read already)
+            cpu0 = self._cost_clock()
         clock = time.perf_counter
         t0 = clock()
         dt = now - self.now if now > self.now else 0.0  # this tick's period: the next one's too
@@ -402,7 +406,7 @@ class FlightController:
         st["executor"] += t3 - t2
         st["allocator"] += t4 - t3
         st["driver"] += t5 - t4
-        self.cost.add(time.thread_time() - cpu0 + self._rx_time)
+        self.cost.add(self._cost_clock() - cpu0 + self._rx_time)
         self.latency.add(t6 - t0)
         self._rx_time = 0.0
 
@@ -515,7 +519,7 @@ class FlightController:
         served = 0
         last = time.monotonic()
         # CPU time between two ticks is all frame reception (a blocked recv uses none): the rx cost.
-        rx_start = time.thread_time()
+        self._rx_start = time.thread_time()
         while not stop.is_set():
             msg = self.bus.recv(timeout=0.05)
             if msg is None:
@@ -523,25 +527,53 @@ class FlightController:
                     log.warning("lockstep: no SITL_SYNC for %.1f s, stopping", timeout_s)
                     break
                 continue
-            with self._lock:
-                self.handle_frame(msg)
-                if self._pending_sync is None:
-                    continue
-                tick, period_us, repeat = self._pending_sync
-                self._pending_sync = None
+            outcome = self._serve_frame(msg)
+            if outcome is not None:
                 last = time.monotonic()
-                if repeat:  # this tick's commands are on the bus already: answer again, no second step
-                    self.sync_repeats += 1
-                    self._send(encode("FC_SYNC", timestamp=self.now, Tick=tick))
-                    continue
-                self.tick = tick
-                self._period_us = period_us
-                self._rx_time = time.thread_time() - rx_start
-                self._run(tick * period_us * 1e-6)
-                self._send(encode("FC_SYNC", timestamp=self.now, Tick=tick))
-                served += 1
-                rx_start = time.thread_time()
+                served += outcome
+                self._rx_start = time.thread_time()
         return served
+
+    def poll_lockstep(self) -> int:
+        """Serve every frame waiting on the bus without blocking; returns the ticks stepped (0 or 1).
+
+        The cooperative twin of :meth:`run_lockstep` for a flight controller that shares a thread
+        with the simulator (``odin-sim vehicle --fc inline``): the same frames, the same protocol and
+        the same steps, only scheduled by the caller instead of a blocking ``recv``.
+        """
+        msg = self.bus.recv(timeout=0.0)
+        if msg is None:
+            return 0
+        served = 0
+        # One thread with the simulator: the FC's time inside its own calls is its CPU time, and
+        # perf_counter costs 0.05 µs where thread_time is a system call (~1 µs, much more on a
+        # loaded VM, three times a tick).
+        self._cost_clock = time.perf_counter
+        self._rx_start = time.perf_counter()
+        while msg is not None:
+            served += self._serve_frame(msg) or 0
+            msg = self.bus.recv(timeout=0.0)
+        return served
+
+    def _serve_frame(self, msg: can.Message) -> int | None:
+        """Handle one lockstep frame: None (not a sync), 0 (a repeated sync answered), 1 (a tick run)."""
+        with self._lock:
+            self.handle_frame(msg)
+            if self._pending_sync is None:
+                return None
+            tick, period_us, repeat = self._pending_sync
+            self._pending_sync = None
+            if repeat:  # this tick's commands are on the bus already: answer again, no second step
+                self.sync_repeats += 1
+                self._send(encode("FC_SYNC", timestamp=self.now, Tick=tick))
+                return 0
+            self.tick = tick
+            self._period_us = period_us
+            cpu0 = self._cost_clock()
+            self._rx_time = cpu0 - self._rx_start
+            self._run(tick * period_us * 1e-6, cpu0)
+            self._send(encode("FC_SYNC", timestamp=self.now, Tick=tick))
+            return 1
 
     def run_free(self, stop: threading.Event) -> int:
         """Run at ``rate_hz`` on the monotonic clock until ``stop`` is set; returns ticks run."""

@@ -90,10 +90,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "time until Ctrl-C/SIGTERM, MAVLink to UDP 127.0.0.1:14550 and a TCP server on "
                     "127.0.0.1:5760, the fault endpoint on 127.0.0.1:14560, state in runs/sitl-state. "
                     "--fast --duration S --mavlink none gives a batch run as fast as possible.")
-    v.add_argument("--can", default="virtual:odin",
-                   help="bus: virtual:<ch>, local:<ch>, socketcan:<iface>, remote:ws://127.0.0.1:PORT/")
-    v.add_argument("--fc", choices=FC_MODES, default="thread",
-                   help="flight controller: in a thread, as a separate process, or none (external)")
+    v.add_argument("--can", default="local:odin",
+                   help="bus: local:<ch>, virtual:<ch>, socketcan:<iface>, remote:ws://127.0.0.1:PORT/")
+    v.add_argument("--fc", choices=FC_MODES, default="inline",
+                   help="flight controller: inline (in the simulator's thread; in a thread of its own on "
+                        "socketcan:/remote:), in a thread, as a separate process, or none (external)")
     pace = v.add_mutually_exclusive_group()
     pace.add_argument("--realtime", action="store_true",
                       help="run at real time (what happens without --fast or --speedup)")

@@ -3,6 +3,12 @@
 The simulator runs in the calling thread (or a background thread with :meth:`SitlVehicle.start`).
 The flight controller runs
 
+- ``fc="inline"`` (default): in-process and in the simulator's thread, on an in-process bus: after
+  each send the simulator lets the FC serve the frames waiting on its bus end
+  (``FlightController.poll_lockstep``), so a tick costs no thread switches (two threads handing
+  the GIL over several times a tick); the FC still sees only CAN frames. A flight controller
+  without ``poll_lockstep`` (a test stub), or a bus that is not in-process (``socketcan:``,
+  ``remote:``, whose frames arrive asynchronously), gets a thread instead;
 - ``fc="thread"``: in-process, in a thread, both on an in-process bus (``virtual:`` / ``local:``);
 - ``fc="process"``: as a separate OS process, ``python -m odin_fc.cli run --can SPEC``. With an
   in-process bus spec a python-can-remote server is started on loopback and both sides use it;
@@ -38,7 +44,7 @@ from sim_bridge.fault_endpoint import FaultEndpoint
 from sim_bridge.faults import FaultEvent, FaultInjector
 from sim_bridge.simulator import SimConfig, SimError, SimResult, Simulator
 
-FC_MODES = ("thread", "process", "none")
+FC_MODES = ("inline", "thread", "process", "none")
 #: ``free``: vehicle time runs on its own; ``gated``: only as far as the ground station grants
 #: (ODIN_SIM_STEP on the fault endpoint; sim_bridge.clock.ClockGate).
 CLOCK_MODES = ("free", "gated")
@@ -54,6 +60,7 @@ class LockstepFC(Protocol):
         """Free the FC's link, log and bus (after :meth:`run_lockstep` returned)."""
 
 
+
 FcFactory = Callable[[can.BusABC], LockstepFC]
 
 
@@ -62,8 +69,8 @@ class LaunchConfig:
     """One SITL run: simulator settings, bus, where the flight controller runs, output folder."""
 
     sim: SimConfig = field(default_factory=SimConfig)
-    can: str = "virtual:odin"
-    fc: str = "thread"
+    can: str = "local:odin"  # the zero-copy in-process bus (odin_fc.protocol.can.bus.LocalBus)
+    fc: str = "inline"
     out: Path | None = None
     faults: Sequence[FaultEvent] = ()
     mavlink: str | None = None  # the FC's ground link URL (passed to the FC), e.g. udpin:127.0.0.1:14550
@@ -83,7 +90,10 @@ class LaunchConfig:
         if self.clock == "gated" and not self.fault_endpoint:
             raise ValueError("clock 'gated' needs the fault endpoint (the grants arrive there): "
                              "give fault_endpoint / --fault-endpoint HOST:PORT")
-        parse_spec(self.can)  # fail early, with the reason, on a bad bus spec
+        kind, _ = parse_spec(self.can)  # fail early, with the reason, on a bad bus spec
+        if self.fc == "inline" and kind not in ("virtual", "local"):
+            # Sharing the thread needs a bus that delivers a frame within send(): an in-process one.
+            self.fc = "thread"
         if self.out is not None and not isinstance(self.out, Path):
             self.out = Path(self.out)
 
@@ -154,7 +164,6 @@ class SitlVehicle:
         out = cfg.out
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
-        runner = _fc_runner(self)
         # Everything started is stopped in reverse order, whatever happens (ExitStack).
         with contextlib.ExitStack() as stack:
             spec = cfg.can
@@ -169,6 +178,7 @@ class SitlVehicle:
             bus = open_bus(spec)
             stack.callback(bus.shutdown)
             sim = self._simulator(bus, log, stack)  # before the FC starts: a bad config fails first
+            runner = _fc_runner(self, sim)
             stack.callback(runner.stop)
             sim.fc_alive = runner.start(spec)
             if self.on_ready is not None:
@@ -194,7 +204,8 @@ class SitlVehicle:
         if cfg.fc == "process":
             # A fresh process imports numpy/casadi first: allow for it (tick 0 waits for the FC).
             sim_cfg = replace(sim_cfg, sync_timeout=max(sim_cfg.sync_timeout, cfg.fc_start_timeout))
-        return Simulator(sim_cfg, bus, faults=self.faults, log=log, announce=cfg.fc != "thread", gate=gate)
+        in_process = cfg.fc in ("thread", "inline")
+        return Simulator(sim_cfg, bus, faults=self.faults, log=log, announce=not in_process, gate=gate)
 
     def _write(self, result: SimResult, spec: str) -> dict[str, Any]:
         cfg = self.config
@@ -248,12 +259,18 @@ class _ThreadFc(_FcRunner):
         self._thread: threading.Thread | None = None
         self._bus: can.BusABC | None = None
 
-    def start(self, spec: str) -> Callable[[], bool]:
+    def start(self, spec: str) -> Callable[[], bool] | None:
+        return self._serve_in_thread(self._make_fc(spec))
+
+    def _make_fc(self, spec: str) -> LockstepFC:
+        """The flight controller on its own handle of bus ``spec``."""
         cfg = self.vehicle.config
         self._bus = open_bus(spec)
         factory = self.vehicle.fc_factory or _default_fc_factory(spec, cfg.mavlink, cfg.plan, cfg.state_dir)
         fc = self.vehicle.fc = factory(self._bus)
+        return fc
 
+    def _serve_in_thread(self, fc: LockstepFC) -> Callable[[], bool]:
         def serve() -> None:
             try:
                 # No wall-clock give-up of its own: the launcher stops it (a gated clock may stand
@@ -277,6 +294,31 @@ class _ThreadFc(_FcRunner):
                 self.errors.append(exc)
         if self._bus is not None:
             self._bus.shutdown()  # idempotent if the FC closed it already
+
+
+class _InlineFc(_ThreadFc):
+    """In-process and in the simulator's thread: after each send the simulator calls the FC's
+    ``poll_lockstep`` (no thread switches a tick). An FC without it (a test stub) gets a thread."""
+
+    def __init__(self, vehicle: SitlVehicle, sim: Simulator) -> None:
+        super().__init__(vehicle)
+        self.sim = sim
+
+    def start(self, spec: str) -> Callable[[], bool] | None:
+        fc = self._make_fc(spec)
+        poll = getattr(fc, "poll_lockstep", None)
+        if not callable(poll):
+            return self._serve_in_thread(fc)
+
+        def serve_inline() -> None:
+            try:
+                poll()
+            except Exception as exc:
+                self.errors.append(exc)
+                raise SimError(f"the flight controller failed: {exc!r}") from exc
+
+        self.sim.fc_poll = serve_inline
+        return None
 
 
 class _ProcessFc(_FcRunner):
@@ -310,8 +352,10 @@ class _ProcessFc(_FcRunner):
             self._log.close()
 
 
-def _fc_runner(vehicle: SitlVehicle) -> _FcRunner:
+def _fc_runner(vehicle: SitlVehicle, sim: Simulator) -> _FcRunner:
     """The runner strategy for ``vehicle.config.fc`` (one of :data:`FC_MODES`)."""
+    if vehicle.config.fc == "inline":
+        return _InlineFc(vehicle, sim)
     if vehicle.config.fc == "thread":
         return _ThreadFc(vehicle)
     if vehicle.config.fc == "process":

@@ -117,6 +117,9 @@ class Simulator:
         self.faults = faults or FaultInjector()
         self.log = log
         self.fc_alive = fc_alive
+        # A flight controller sharing this thread (launcher fc="inline"): called after each send so it
+        # serves the frames waiting on its own bus end, and its answers are on the bus before we read.
+        self.fc_poll: Callable[[], object] | None = None
         # A flight controller in another process may join the bus after tick 0 went out (frames sent
         # before a python-can-remote client connects are lost): repeat tick 0 until it answers.
         self.announce = announce
@@ -206,7 +209,10 @@ class Simulator:
     def _await_fc(self, tick: int, t: float, resend: list[can.Message] | None = None) -> None:
         """Read the bus until FC_SYNC(tick) (lockstep) or until it is empty (free-running FC)."""
         bus = self.bus
+        poll = self.fc_poll
         if not self.config.lockstep:
+            if poll is not None:
+                poll()
             while (msg := bus.recv(0.0)) is not None:
                 self._handle(msg, t)
             return
@@ -214,8 +220,14 @@ class Simulator:
         start = time.perf_counter()
         deadline = start + self.config.sync_timeout
         resent = start
+        if poll is not None:
+            poll()  # the FC serves what we sent: its answer is on the bus when this returns
         while True:
-            msg = bus.recv(0.5)
+            if poll is None:
+                msg = bus.recv(0.5)
+            elif (msg := bus.recv(0.0)) is None:
+                poll()  # nothing (more) from the FC yet: let it serve again, then wait as usual
+                msg = bus.recv(0.5)
             if msg is not None and self._handle(msg, t) == want:
                 now = time.perf_counter()
                 if tick == 0:

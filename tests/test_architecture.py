@@ -34,13 +34,7 @@ ALLOWED = {
 }
 #: Known breaks of the rule that are being moved (issue 15): (file, imported module). Each one must
 #: still exist (test_pending_breaks_still_exist), so the entry goes when the import does.
-PENDING = {
-    # relative_state moves to odin_fc.model (issue 15, "model logic outside odin_fc/model").
-    ("ground_station/report/mission.py", "odin_fc.executor.playback"),
-    ("ground_station/report/mission.py", "odin_fc.executor.playback.relative_state"),
-    ("ground_station/mission/replan.py", "odin_fc.executor.playback"),
-    ("ground_station/mission/replan.py", "odin_fc.executor.playback.relative_state"),
-}
+PENDING: set[tuple[str, str]] = set()
 
 
 def _module_of(path: Path) -> list[str]:

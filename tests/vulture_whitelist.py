@@ -49,8 +49,6 @@ _._recv_internal
 _.robust_parsing
 _.secret_key
 _.sign_outgoing
-_.x_prior
-_.P_prior
 
 # Named values of an enumeration, kept for readers: FS_GCS_ENABLE 2 is the failsafe's default
 # branch (surface), ClockState mirrors the dialect's ODIN_SIM_CLOCK_STATE (FREE = 0 is "running").
@@ -59,3 +57,7 @@ _.FREE
 
 # Dataclass fields written into JSON with dataclasses.asdict (campaign results).
 _.run_folder
+
+# pymavlink parser framing state, reset by odin_fc.link.udp.DatagramParser (read by pymavlink).
+_.buf_index
+_.have_prefix_error

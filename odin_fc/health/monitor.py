@@ -102,8 +102,6 @@ class HealthMonitor:
         self.vehicle = vehicle
         self._lo = [float(v) for v in vehicle.thrust_min]
         self._hi = [float(v) for v in vehicle.thrust_max]
-        self._k_neg = float(vehicle.current_per_newton_negative)
-        self._k_pos = float(vehicle.current_per_newton_positive)
         self._tracks = [_Track() for _ in range(N_THRUSTERS)]
         self.identifier = ThrusterIdentifier(vehicle)
         self._pending: list[ThrusterStatus] = []
@@ -232,7 +230,7 @@ class HealthMonitor:
         self._command_time = now
 
     def _amps(self, thrust: float) -> float:
-        return -self._k_neg * thrust if thrust <= 0.0 else self._k_pos * thrust
+        return self.vehicle.current_of(thrust)  # the model's one current law
 
     def _amp_range(self, lo: float, hi: float) -> tuple[float, float]:
         """Range of the current law over thrusts in [lo, hi] (its minimum, 0 A, is at 0 N)."""
