@@ -94,6 +94,10 @@ def plan_command(request: Any, params_path: str | None = None) -> str:
             words.append("--min-time")
     if request.failed:
         words += ["--failed", ",".join(str(int(i)) for i in request.failed)]
+    bounds = getattr(request, "thrust_bounds", None)
+    if bounds is not None:
+        words += ["--thrust-min", *(repr(float(v)) for v in bounds[0])]
+        words += ["--thrust-max", *(repr(float(v)) for v in bounds[1])]
     words += ["--grid", str(int(request.n_intervals))]
     x0 = np.asarray(request.x0, dtype=float).reshape(N_STATES)
     xT = np.asarray(request.xT, dtype=float).reshape(N_STATES)
@@ -123,13 +127,17 @@ def utc_now() -> str:
     return _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z")
 
 
-def _tidy_thrusts(thrusts: FloatArray, failed: tuple[int, ...], params: VehicleParams) -> FloatArray:
+def _tidy_thrusts(thrusts: FloatArray, failed: tuple[int, ...], params: VehicleParams,
+                  bounds: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
     """Remove solver round-off at the bounds and on failed thrusters; keep real violations."""
     out = np.array(thrusts, dtype=float, copy=True)
-    lo, hi = np.asarray(params.thrust_min), np.asarray(params.thrust_max)
+    lo, hi = (np.asarray(params.thrust_min), np.asarray(params.thrust_max)) if bounds is None else bounds
     near_lo = (out < lo) & (out >= lo - _CLIP_SLACK)
     near_hi = (out > hi) & (out <= hi + _CLIP_SLACK)
     out = np.where(near_lo, lo, np.where(near_hi, hi, out))
+    if bounds is not None:  # a thrust pinned by the bounds (dead, stuck) is exactly its value
+        pinned = hi - lo <= _FAILED_SLACK
+        return np.where(pinned & (np.abs(out - lo) <= _CLIP_SLACK), lo, out)
     for f in failed:
         col = out[:, f - 1]
         out[:, f - 1] = np.where(np.abs(col) <= _FAILED_SLACK, 0.0, col)
@@ -158,6 +166,9 @@ def plan_from_result(
     if criterion not in CRITERIA:
         raise PlanError(f"criterion: '{criterion}' is not one of {', '.join(CRITERIA)}")
     failed = tuple(sorted(int(f) for f in request.failed))
+    raw_bounds = getattr(request, "thrust_bounds", None)
+    bounds = None if raw_bounds is None else (np.asarray(raw_bounds[0], dtype=float).reshape(-1),
+                                              np.asarray(raw_bounds[1], dtype=float).reshape(-1))
     stpp = criterion in STPP_CRITERIA
     junction = request.junction if request.junction is not None else params.junction_duration
     c_t = float(request.c_t) if request.c_t is not None and criterion.endswith("consumption") else None
@@ -171,7 +182,8 @@ def plan_from_result(
         traj_t, traj_x = np.zeros(0), np.zeros((0, N_STATES))
     plan = Plan(
         knot_times=times,
-        knot_thrusts=_tidy_thrusts(np.asarray(result.knot_thrusts, dtype=float), failed, params),
+        knot_thrusts=_tidy_thrusts(np.asarray(result.knot_thrusts, dtype=float), failed, params, bounds),
+        thrust_bounds=bounds,
         criterion=criterion,
         x0=np.asarray(request.x0, dtype=float).reshape(N_STATES),
         xT=np.asarray(request.xT, dtype=float).reshape(N_STATES),

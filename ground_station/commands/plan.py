@@ -137,6 +137,13 @@ def _add_solve_options(p: argparse.ArgumentParser, kind: str) -> None:
     )
     p.add_argument("--failed", type=_thrusters, default=(), metavar="I,J",
                    help="failed thrusters, numbers 1..8 (e.g. 2,3)")
+    p.add_argument("--thrust-min", nargs=8, type=float, default=None, metavar="N",
+                   help="per-thruster lower bounds of the delivered thrust (8 numbers, N), with "
+                        "--thrust-max: a fault identification (dead 0 0, stuck at s: s s, weak g: "
+                        "g x Table II); "
+                        "default Table II with --failed at 0")
+    p.add_argument("--thrust-max", nargs=8, type=float, default=None, metavar="N",
+                   help="per-thruster upper bounds of the delivered thrust (8 numbers, N), with --thrust-min")
     p.add_argument("--grid", type=_positive_int(MIN_GRID), default=1000, metavar="N",
                    help="number of grid intervals N (default 1000; 60..150 for a quick look)")
     if kind in ("min-consumption", "stpp"):
@@ -204,6 +211,11 @@ def build_request(args: argparse.Namespace) -> Any:
     if kind == "stpp":
         kwargs["p"] = args.p
         kwargs["junction"] = args.junction
+    t_min, t_max = getattr(args, "thrust_min", None), getattr(args, "thrust_max", None)
+    if (t_min is None) != (t_max is None):
+        raise BadInputError("--thrust-min and --thrust-max go together (8 numbers each)")
+    if t_min is not None:
+        kwargs["thrust_bounds"] = (tuple(t_min), tuple(t_max))
     return PlanRequest(**kwargs)
 
 

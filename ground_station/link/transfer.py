@@ -17,7 +17,7 @@ the identity too; the downloaded content must hash to it.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -70,6 +70,13 @@ def prepare_upload(plan: Plan, params: VehicleParams | None = None) -> WirePlan:
     """The float32 content to send, validated as the vehicle will validate it (PlanError if not)."""
     wire = wire_plan(plan)
     local = plan_from_wire(wire, params or default_params())
+    if plan.thrust_bounds is not None:
+        # The bounds do not travel: the vehicle checks the knots against its own identification.
+        lo, hi = plan.thrust_bounds
+        slack = 1e-5 * np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))  # float32 rounding
+        par = params or default_params()
+        local = replace(local, thrust_bounds=(np.maximum(np.asarray(lo) - slack, par.thrust_min),
+                                              np.minimum(np.asarray(hi) + slack, par.thrust_max)))
     try:
         validate_plan(local, params, check_params_hash=False)
     except PlanError as exc:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from scipy.optimize import linprog
 
 from ground_station.planner import full as full_mod
 from ground_station.planner import stpp as stpp_mod
@@ -27,7 +28,7 @@ from odin_fc.model import (
     default_params,
     thrust_bounds,
 )
-from odin_fc.model.thrusters import check_thruster_numbers, wrench_reach
+from odin_fc.model.thrusters import AXIS_NAMES, Bounds, check_thruster_numbers, hold_wrench, wrench_range
 
 #: Largest re-simulated final-state error (Euclidean norm over the 12 components) of a plan
 #: reported as a success.
@@ -39,40 +40,96 @@ _CERT_DT = 0.05
 
 
 def unreachable(params: VehicleParams, x0: np.ndarray, xT: np.ndarray, failed: tuple[int, ...],
-                duration: float | None) -> str | None:
+                duration: float | None, bounds: Bounds | None = None) -> str | None:
     """A certificate that no admissible thrust history reaches χT, or None (then: solve).
 
-    The certificate: an LP per wrench axis (:func:`wrench_reach`) shows that the survivors give
-    no force or moment at all, so the only motion is the unforced one from χ0; simulated (RK4),
-    it passes no closer to χT than the planner's own success tolerance (at T for a fixed-T
-    request, over the whole horizon for minimum time). Anything else may be reachable: the
-    planner solves it and says why when it fails.
+    The certificate: an LP per wrench axis (:func:`wrench_range`) shows that every admissible γ
+    gives the same wrench (none at all when the survivors are dead; the stuck thrust when the
+    others are dead too), so the motion from χ0 is fixed; simulated (RK4), it passes no closer
+    to χT than the planner's own success tolerance (at T for a fixed-T request, over the whole
+    horizon for minimum time). Anything else may be reachable: the planner solves it and says
+    why when it fails.
     """
-    reach = wrench_reach(params, failed)
-    if np.any(reach > 1e-9):
+    low, high = wrench_range(params, failed, bounds)
+    if np.any(high - low > 1e-9):
         return None
+    lo, hi = bounds if bounds is not None else thrust_bounds(params, failed)
+    fixed = 0.5 * (np.asarray(lo, float) + np.asarray(hi, float))  # every admissible γ: the same wrench
     model = VehicleModel(params)
     horizon = duration if duration is not None else HORIZON
     steps = int(np.ceil(horizon / _CERT_DT))
-    x, gap, zero = np.array(x0, float), float(np.linalg.norm(x0 - xT)), np.zeros(N_THRUSTERS)
+    x, gap = np.array(x0, float), float(np.linalg.norm(x0 - xT))
     for _ in range(steps):
-        x = model.rk4_step(x, zero, horizon / steps)
+        x = model.rk4_step(x, fixed, horizon / steps)
         gap = min(gap, float(np.linalg.norm(x - xT))) if duration is None else float(np.linalg.norm(x - xT))
     # between two samples the state moves by at most |ẋ|·dt: keep that much margin
-    margin = float(np.linalg.norm(model.derivative(x, zero))) * horizon / steps
+    margin = float(np.linalg.norm(model.derivative(x, fixed))) * horizon / steps
     if gap <= FEASIBILITY_TOL + margin:
         return None
     when = f"at T = {horizon:.3f} s" if duration is not None else f"within {horizon:g} s"
-    return (f"target unreachable: with thrusters {list(failed)} failed the survivors give no force or "
-            f"moment (LP: largest wrench component 0 N), and the unforced motion from χ0 passes "
-            f"{gap:.3g} from χT {when} (tolerance {FEASIBILITY_TOL})")
+    largest = float(np.max(np.abs(high)))
+    what = ("the survivors give no force or moment (LP: largest wrench component 0 N)" if largest <= 1e-9 else
+            f"the wrench is fixed whatever the plan does (LP: every component's range is one value, "
+            f"largest {largest:.3g})")
+    return (f"target unreachable: with thrusters {list(failed)} failed {what}, and the motion from χ0 "
+            f"passes {gap:.3g} from χT {when} (tolerance {FEASIBILITY_TOL})")
 
 
-def hint(params: VehicleParams, failed: tuple[int, ...]) -> str:
-    """Why a solve with ``failed`` may be hard: what the §2.5 test says (not a refusal)."""
-    if not failed:
+def uncancelled(params: VehicleParams, bounds: Bounds) -> str | None:
+    """Why the thrusters cannot hold level and still against a forced thrust, or None.
+
+    Only for bounds that force a thrust (a box excluding 0: a stuck thruster); the certificate is
+    the LP min ‖TCM·γ − hold wrench‖₁ over the box: a positive optimum means no admissible γ holds
+    the vehicle level, so the stuck thrust drives it off any target it reaches (and off the hold).
+    """
+    lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
+    forced = [i + 1 for i in range(N_THRUSTERS) if lo[i] > 1e-9 or hi[i] < -1e-9]
+    if not forced:
+        return None
+    tcm, hold = np.asarray(params.tcm), hold_wrench(params)
+    # variables [γ (8), e⁺ (6), e⁻ (6)]: TCM·γ − e⁺ + e⁻ = hold; minimise Σ e
+    a_eq = np.hstack([tcm, -np.eye(6), np.eye(6)])
+    cost = np.concatenate([np.zeros(N_THRUSTERS), np.ones(12)])
+    box = [(float(lo[i]), float(hi[i])) for i in range(N_THRUSTERS)] + [(0.0, None)] * 12
+    res = linprog(cost, A_eq=a_eq, b_eq=hold, bounds=box, method="highs")
+    if res.status != 0 or res.fun <= 1e-6:
+        return None
+    miss = res.x[N_THRUSTERS:N_THRUSTERS + 6] - res.x[N_THRUSTERS + 6:]
+    worst = int(np.argmax(np.abs(miss)))
+    return (f"refused: the other thrusters cannot cancel the forced thrust of thruster(s) {forced} "
+            f"(bounds {[(round(lo[i - 1], 3), round(hi[i - 1], 3)) for i in forced]} N) while holding level: "
+            f"LP certificate min ‖TCM·γ − hold wrench‖₁ = {res.fun:.3g} > 0 over the admissible box "
+            f"(largest miss {miss[worst]:+.3g} in {AXIS_NAMES[worst]})")
+
+
+def request_bounds(request: PlanRequest, params: VehicleParams) -> Bounds | None:
+    """The request's per-thruster delivered-thrust bounds, checked (None: Table II with failed at 0)."""
+    if request.thrust_bounds is None:
+        return None
+    try:
+        lo_raw, hi_raw = request.thrust_bounds
+        lo = np.asarray(lo_raw, dtype=float).reshape(-1)
+        hi = np.asarray(hi_raw, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise PlanningError(f"thrust_bounds must be (min, max), {N_THRUSTERS} numbers each") from exc
+    shapes_ok = lo.shape == (N_THRUSTERS,) and hi.shape == (N_THRUSTERS,)
+    if not shapes_ok or not np.all(np.isfinite(lo) & np.isfinite(hi)):
+        raise PlanningError(f"thrust_bounds must be (min, max), {N_THRUSTERS} finite numbers each")
+    tmin, tmax = np.asarray(params.thrust_min, float), np.asarray(params.thrust_max, float)
+    for i in range(N_THRUSTERS):
+        if lo[i] > hi[i]:
+            raise PlanningError(f"thrust_bounds: thruster {i + 1} has min {lo[i]:g} N above max {hi[i]:g} N")
+        if lo[i] < tmin[i] - 1e-9 or hi[i] > tmax[i] + 1e-9:
+            raise PlanningError(f"thrust_bounds: thruster {i + 1} [{lo[i]:g}, {hi[i]:g}] N is outside its "
+                                f"Table II bounds [{tmin[i]:g}, {tmax[i]:g}] N")
+    return lo, hi
+
+
+def hint(params: VehicleParams, failed: tuple[int, ...], bounds: Bounds | None = None) -> str:
+    """Why a solve with ``failed`` (or ``bounds``) may be hard: what the §2.5 test says (not a refusal)."""
+    if not failed and bounds is None:
         return ""
-    ctrl = controllability(params, failed)
+    ctrl = controllability(params, failed, bounds=bounds)
     missing = ctrl.missing_directions()
     parts = [f"§2.5 hint for thrusters {list(failed)} failed: "
              + ("the survivors can hold depth and attitude level" if ctrl.can_hold else
@@ -141,7 +198,10 @@ def validate(request: PlanRequest, params: VehicleParams) -> tuple[np.ndarray, n
     duration = None
     if request.criterion.endswith("min-consumption"):
         duration = float(request.c_t) * params.tmin_reference  # type: ignore[arg-type]
-    reason = unreachable(params, x0, xT, failed, duration)
+    bounds = request_bounds(request, params)
+    reason = unreachable(params, x0, xT, failed, duration, bounds)
+    if reason is None and bounds is not None:
+        reason = uncancelled(params, bounds)
     if reason is not None:
         raise PlanningError(reason)
     return x0, xT, failed
@@ -158,7 +218,8 @@ def solve(request: PlanRequest, params: VehicleParams | None = None,
     """
     params = params or default_params()
     x0, xT, failed = validate(request, params)
-    lo, hi = thrust_bounds(params, failed)
+    bounds = request_bounds(request, params)
+    lo, hi = bounds if bounds is not None else thrust_bounds(params, failed)
     t0 = time.perf_counter()
     stages: list[dict] = []
     try:
@@ -167,7 +228,7 @@ def solve(request: PlanRequest, params: VehicleParams | None = None,
         else:
             plan = _full(params, request, x0, xT, lo, hi, progress, stages)
     except PlanningError as exc:
-        why = hint(params, failed)
+        why = hint(params, failed, bounds)
         raise type(exc)(f"{exc}; {why}" if why else str(exc)) from None
     model = VehicleModel(params)
     final = verify.resimulate(model, x0, plan["knot_times"], plan["knot_thrusts"])
@@ -176,8 +237,8 @@ def solve(request: PlanRequest, params: VehicleParams | None = None,
     if success and err > FEASIBILITY_TOL:
         success = False
         status = f"{status}; re-simulated final-state error {err:.3g} exceeds {FEASIBILITY_TOL}"
-    if not success and failed:
-        status = f"{status}; {hint(params, failed)}"
+    if not success and (failed or bounds is not None):
+        status = f"{status}; {hint(params, failed, bounds)}"
     stages.append({"stage": "verify", "final_state_error": err, "fine_dt": verify.FINE_DT})
     return PlanResult(
         request=request, success=success, status=status,

@@ -27,7 +27,7 @@ import numpy as np
 from ground_station.planner import initial_guess as ig
 from ground_station.planner.multistart import choose
 from ground_station.planner.solver import COARSE_MAX_ITER, Progress, SolveOutcome, Solver
-from ground_station.planner.transcription import Layout, bounds, full_problem
+from ground_station.planner.transcription import Layout, bounds, full_problem, relaxed_bounds
 from odin_fc.model import VehicleModel, VehicleParams
 
 COARSE_N = 40
@@ -67,9 +67,9 @@ class FullPlanner:
         h_range = (self.fixed_T / n,) * 2 if self.fixed_T else (T_RANGE[0] / n, T_RANGE[1] / n)
         lo, hi = self.lo, self.hi
         if scale is not None:
-            failed = self.failed_mask()
-            lo = np.where(failed, scale * np.asarray(self.params.thrust_min, float), lo)
-            hi = np.where(failed, scale * np.asarray(self.params.thrust_max, float), hi)
+            full_lo = np.asarray(self.params.thrust_min, float)
+            full_hi = np.asarray(self.params.thrust_max, float)
+            lo, hi = relaxed_bounds(full_lo, full_hi, lo, hi, self.failed_mask(), scale)
         return bounds(lay, self.x0, self.xT, lo, hi, h_range)
 
     def failed_mask(self) -> np.ndarray:

@@ -96,12 +96,14 @@ def inverse_dynamics_thrust(model: VehicleModel, states: np.ndarray, duration: f
     inertia = np.concatenate([params.mass_matrix_diag, params.inertia_diag])
     active = hi > lo
     out = np.zeros((n, NU))
+    out[:, ~active] = lo[~active]  # pinned: dead (0 N) or stuck (its thrust, which the others must cancel)
+    pinned = np.asarray(params.tcm)[:, ~active] @ lo[~active]
     tcm = np.asarray(params.tcm)[:, active]
     for k in range(n):
         xm = 0.5 * (states[k] + states[k + 1])
         accel = (states[k + 1, 6:] - states[k, 6:]) / h
         free = model.derivative(xm, np.zeros(NU))[6:]
-        wrench = inertia * (accel - free)
+        wrench = inertia * (accel - free) - pinned
         res = lsq_linear(tcm, wrench, bounds=(lo[active], hi[active]), method="bvls")
         out[k, active] = res.x
     return out

@@ -39,7 +39,12 @@ from ground_station.planner.errors import NoConvergenceError, PlanningError
 from ground_station.planner.full import HOMOTOPY, workers
 from ground_station.planner.multistart import choose
 from ground_station.planner.solver import COARSE_MAX_ITER, Progress, SolveOutcome, Solver
-from ground_station.planner.transcription import PITCH_LIMIT, thrust_box, thrust_regularisation
+from ground_station.planner.transcription import (
+    PITCH_LIMIT,
+    relaxed_bounds,
+    thrust_box,
+    thrust_regularisation,
+)
 from ground_station.planner.types import PlanRequest
 from odin_fc.model import N_STATES, N_THRUSTERS, VehicleModel, VehicleParams, dynamics_function
 
@@ -425,9 +430,8 @@ def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: 
         for scale in HOMOTOPY:
             if not chained.success:
                 break
-            lb_h[lay.level(jj)], ub_h[lay.level(jj)] = thrust_box(np.where(failed_mask, scale * full_lo, lo),
-                                                                np.where(failed_mask, scale * full_hi, hi),
-                                                                lay.split)
+            lb_h[lay.level(jj)], ub_h[lay.level(jj)] = thrust_box(
+                *relaxed_bounds(full_lo, full_hi, lo, hi, failed_mask, scale), lay.split)
             warm.set_stage(f"stpp homotopy scale {scale:g}")
             chained = warm.run(chained.w, lb_h, ub_h, lbg, ubg, lam_w0=chained.lam_w, lam_g0=chained.lam_g)
             stages.append({"stage": f"stpp homotopy scale {scale:g}", "status": chained.status,

@@ -144,10 +144,23 @@ def full_problem(params: VehicleParams, n: int, criterion: str) -> tuple[Layout,
 
 
 def thrust_box(lo: np.ndarray, hi: np.ndarray, split: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of one thrust vector: [lo, hi], or for split thrust γ⁻ ∈ [lo, 0] and γ⁺ ∈ [0, hi]."""
+    """Bounds of one thrust vector: [lo, hi], or for split thrust γ⁻ ∈ [lo, 0] and γ⁺ ∈ [0, hi].
+
+    A box that excludes 0 (a thruster stuck at s ≠ 0: [s, s]) puts the whole thrust on its side:
+    γ⁻ ∈ [min(lo, 0), min(hi, 0)], γ⁺ ∈ [max(lo, 0), max(hi, 0)].
+    """
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
     if split:
-        return np.concatenate([lo, np.zeros(NU)]), np.concatenate([np.zeros(NU), hi])
-    return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+        return (np.concatenate([np.minimum(lo, 0.0), np.maximum(lo, 0.0)]),
+                np.concatenate([np.minimum(hi, 0.0), np.maximum(hi, 0.0)]))
+    return lo, hi
+
+
+def relaxed_bounds(full_lo: np.ndarray, full_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                   mask: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Homotopy bounds: the ``mask``-ed thrusters get [lo, hi] widened by ``scale`` toward their full
+    range (scale 1: full range, 0: [lo, hi], e.g. 0 N for a dead one, s for one stuck at s)."""
+    return (np.where(mask, lo + scale * (full_lo - lo), lo), np.where(mask, hi + scale * (full_hi - hi), hi))
 
 
 def bounds(lay: Layout, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray, hi: np.ndarray,

@@ -14,7 +14,11 @@ TRANSCRIPTIONS = ("collocation", "shooting")
 
 @dataclass(frozen=True)
 class PlanRequest:
-    """What to plan. ``failed`` thrusters are 1-based; ``c_t`` gives T = c_t · params.tmin_reference."""
+    """What to plan. ``failed`` thrusters are 1-based; ``c_t`` gives T = c_t · params.tmin_reference.
+
+    With ``thrust_bounds`` those bounds are what every thruster may deliver (a failed thruster's
+    bounds then say what it delivers: [0, 0] dead, [s, s] stuck) and ``failed`` is recorded only.
+    """
 
     criterion: str  # "min-time" | "min-consumption" | "stpp-min-consumption" | "stpp-min-time"
     x0: np.ndarray  # 12
@@ -28,6 +32,9 @@ class PlanRequest:
     n_starts: int | None = None  # STPP only: multi-start size (None: stpp.N_STARTS)
     start_iterations: int | None = None  # STPP only: IPOPT iteration cap of one start (None: default)
     enough_converged: int | None = None  # STPP only: end the multi-start once this many starts converged
+    #: Per-thruster delivered-thrust bounds (min (8,), max (8,)) N from a fault identification
+    #: (dead [0, 0], stuck at s [s, s], weak g x Table II); None: Table II with ``failed`` at 0 N.
+    thrust_bounds: tuple[tuple[float, ...], tuple[float, ...]] | None = None
 
 
 @dataclass

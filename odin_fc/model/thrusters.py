@@ -55,17 +55,27 @@ def hold_wrench(params: VehicleParams) -> FloatArray:
     return np.array([0.0, 0.0, -params.net_weight, b * ry, -b * rx, 0.0])
 
 
-def _box(params: VehicleParams, failed: Iterable[int]) -> list[tuple[float, float]]:
+#: Per-thruster delivered-thrust bounds (lower (8,), upper (8,)) in newtons, e.g. from a fault
+#: identification: dead [0, 0], stuck at s [s, s] (a thrust the others must cancel), weak g x Table II.
+Bounds = tuple[FloatArray, FloatArray]
+
+
+def _box(params: VehicleParams, failed: Iterable[int],
+         bounds: Bounds | None = None) -> list[tuple[float, float]]:
+    """LP box of γ: ``bounds`` when given (they say what every thruster delivers, failed ones too),
+    else Table II with the ``failed`` thrusters at 0."""
     lo, hi = thrust_bounds(params, failed)
+    if bounds is not None:
+        lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
     return [(float(lo[i]), float(hi[i])) for i in range(N_THRUSTERS)]
 
 
-def hold_capability(params: VehicleParams, failed: Iterable[int] = ()) -> float:
+def hold_capability(params: VehicleParams, failed: Iterable[int] = (), bounds: Bounds | None = None) -> float:
     """Largest fraction s ≤ 1 of the hold wrench the survivors can give exactly (an LP).
 
     1.0: they can hold depth and attitude level and still (the vehicle may hold in place);
-    below 1: they cannot, whatever they do (LP optimum). ``-inf`` if not even s = 0 is possible
-    (never: γ = 0 gives s = 0).
+    below 1: they cannot, whatever they do (LP optimum). ``-inf`` if not even s = 0 is possible:
+    only with ``bounds`` that force a thrust (a stuck thruster the others cannot cancel).
     """
     tcm = np.asarray(params.tcm)
     hold = hold_wrench(params)
@@ -73,12 +83,13 @@ def hold_capability(params: VehicleParams, failed: Iterable[int] = ()) -> float:
     a_eq = np.hstack([tcm, -hold.reshape(6, 1)])
     cost = np.zeros(N_THRUSTERS + 1)
     cost[-1] = -1.0
-    res = linprog(cost, A_eq=a_eq, b_eq=np.zeros(6), bounds=[*_box(params, failed), (0.0, 1.0)],
+    res = linprog(cost, A_eq=a_eq, b_eq=np.zeros(6), bounds=[*_box(params, failed, bounds), (0.0, 1.0)],
                   method="highs")
     return max(0.0, float(-res.fun)) if res.status == 0 else float("-inf")
 
 
-def pure_directions(params: VehicleParams, failed: Iterable[int] = ()) -> dict[str, float]:
+def pure_directions(params: VehicleParams, failed: Iterable[int] = (),
+                    bounds: Bounds | None = None) -> dict[str, float]:
     """The §2.5 margins: newtons of pure ±surge/±sway/±heave on top of the hold wrench (≤ 0: none).
 
     For each direction d, the largest α such that an admissible γ gives TCM·γ = hold_wrench + α·d
@@ -86,7 +97,7 @@ def pure_directions(params: VehicleParams, failed: Iterable[int] = ()) -> dict[s
     """
     tcm = np.asarray(params.tcm)
     hold = hold_wrench(params)
-    box = _box(params, failed)
+    box = _box(params, failed, bounds)
     margins: dict[str, float] = {}
     for name, axis, sign in TRANSLATION_TESTS:
         direction = np.zeros(6)
@@ -100,20 +111,31 @@ def pure_directions(params: VehicleParams, failed: Iterable[int] = ()) -> dict[s
     return margins
 
 
-def wrench_reach(params: VehicleParams, failed: Iterable[int] = ()) -> np.ndarray:
+def wrench_reach(params: VehicleParams, failed: Iterable[int] = (),
+                 bounds: Bounds | None = None) -> np.ndarray:
     """Largest |component| of the body wrench TCM·γ over admissible γ, per axis (6,), by LP.
 
     All zeros is a certificate that the survivors produce no force or moment at all.
     """
+    low, high = wrench_range(params, failed, bounds)
+    return np.maximum(np.abs(low), np.abs(high))
+
+
+def wrench_range(params: VehicleParams, failed: Iterable[int] = (),
+                 bounds: Bounds | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(smallest, largest) component of the body wrench TCM·γ over admissible γ, per axis (6,) each.
+
+    Equal everywhere: the wrench is fixed whatever the plan does (e.g. every thruster dead or stuck).
+    """
     tcm = np.asarray(params.tcm)
-    box = _box(params, failed)
-    reach = np.zeros(6)
+    box = _box(params, failed, bounds)
+    low, high = np.zeros(6), np.zeros(6)
     for axis in range(6):
-        for sign in (1.0, -1.0):
+        for sign, out in ((1.0, high), (-1.0, low)):
             res = linprog(-sign * tcm[axis], bounds=box, method="highs")
             if res.status == 0:
-                reach[axis] = max(reach[axis], float(-res.fun))
-    return reach
+                out[axis] = sign * float(-res.fun)
+    return low, high
 
 
 @dataclass(frozen=True)
@@ -151,14 +173,15 @@ class Controllability:
 
 
 def controllability(
-    params: VehicleParams, failed: Iterable[int] = (), threshold: float = 1e-3
+    params: VehicleParams, failed: Iterable[int] = (), threshold: float = 1e-3, bounds: Bounds | None = None
 ) -> Controllability:
     """The paper's §2.5 argument as linear programs: the flight controller's hold-or-surface test.
 
     ``controllable`` needs every pure direction of :func:`pure_directions` (a sufficient condition
     for holding any pose and moving from it, not a necessary one for reaching a target: the
-    planner does not use it to refuse); ``can_hold`` is :func:`hold_capability` alone.
+    planner does not use it to refuse); ``can_hold`` is :func:`hold_capability` alone. With
+    ``bounds`` (a fault identification) a stuck thrust is part of every wrench the others make.
     """
     failed_t = check_thruster_numbers(failed)
-    return Controllability(failed=failed_t, margins=pure_directions(params, failed_t), threshold=threshold,
-                           hold=hold_capability(params, failed_t))
+    return Controllability(failed=failed_t, margins=pure_directions(params, failed_t, bounds),
+                           threshold=threshold, hold=hold_capability(params, failed_t, bounds))

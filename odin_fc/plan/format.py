@@ -70,6 +70,9 @@ class Plan:
     solver: SolverInfo = field(default_factory=SolverInfo)
     created: str = ""
     note: str = ""
+    #: Delivered-thrust bounds (lower (8,), upper (8,)) the plan was computed for, when a fault
+    #: identification changed them (stuck [s, s], weak g x Table II); None: Table II, failed at 0 N.
+    thrust_bounds: tuple[FloatArray, FloatArray] | None = None
 
     @property
     def duration(self) -> float:
@@ -157,6 +160,8 @@ def validate_plan(plan: Plan, params: VehicleParams | None = None, check_params_
         raise PlanError(f"knots.t: the plan lasts {times[-1]:g} s, more than the limit of "
                         f"{MAX_DURATION_S:g} s")
     lo, hi = params.thrust_min, params.thrust_max
+    if plan.thrust_bounds is not None:
+        lo, hi = _validate_bounds(plan.thrust_bounds, params)
     for j in range(N_THRUSTERS):
         col = thrusts[:, j]
         if np.any(col < lo[j] - BOUND_TOLERANCE) or np.any(col > hi[j] + BOUND_TOLERANCE):
@@ -168,7 +173,7 @@ def validate_plan(plan: Plan, params: VehicleParams | None = None, check_params_
     for f in plan.failed:
         if not 1 <= f <= N_THRUSTERS:
             raise PlanError(f"failed_thrusters: {f} is not a thruster number 1..{N_THRUSTERS}")
-        if np.any(np.abs(thrusts[:, f - 1]) > FAILED_TOLERANCE):
+        if plan.thrust_bounds is None and np.any(np.abs(thrusts[:, f - 1]) > FAILED_TOLERANCE):
             raise PlanError(f"knots.thrust: failed thruster {f} must be at 0 N throughout")
     if plan.criterion not in CRITERIA:
         raise PlanError(f"criterion: '{plan.criterion}' is not one of {', '.join(CRITERIA)}")
@@ -191,6 +196,24 @@ def validate_plan(plan: Plan, params: VehicleParams | None = None, check_params_
             "vehicle.params_sha256: the plan was computed for other vehicle parameters "
             f"({plan.params_sha256[:12]}…, this vehicle has {params.sha256[:12]}…)"
         )
+
+
+def _validate_bounds(bounds: Any, params: VehicleParams) -> tuple[FloatArray, FloatArray]:
+    """Per-thruster delivered-thrust bounds: 8 + 8 finite numbers, lower <= upper, within Table II."""
+    try:
+        lo_raw, hi_raw = bounds
+    except (TypeError, ValueError) as exc:
+        raise PlanError("thrust_bounds: expected (min, max), each 8 numbers") from exc
+    lo = _finite_array(lo_raw, "thrust_bounds.min", (N_THRUSTERS,))
+    hi = _finite_array(hi_raw, "thrust_bounds.max", (N_THRUSTERS,))
+    tmin, tmax = np.asarray(params.thrust_min, float), np.asarray(params.thrust_max, float)
+    for j in range(N_THRUSTERS):
+        if lo[j] > hi[j] + BOUND_TOLERANCE:
+            raise PlanError(f"thrust_bounds: thruster {j + 1} has min {lo[j]} N above max {hi[j]} N")
+        if lo[j] < tmin[j] - BOUND_TOLERANCE or hi[j] > tmax[j] + BOUND_TOLERANCE:
+            raise PlanError(f"thrust_bounds: thruster {j + 1} [{lo[j]}, {hi[j]}] N is outside its "
+                            f"Table II bounds [{tmin[j]}, {tmax[j]}] N")
+    return lo, hi
 
 
 def _validate_trajectory(times: FloatArray, states: FloatArray) -> None:
@@ -223,6 +246,9 @@ def plan_to_dict(plan: Plan) -> dict[str, Any]:
         "p": plan.p,
         "junction": plan.junction,
         "failed_thrusters": list(plan.failed),
+        **({"thrust_bounds": {"min": np.asarray(plan.thrust_bounds[0], float).tolist(),
+                              "max": np.asarray(plan.thrust_bounds[1], float).tolist()}}
+           if plan.thrust_bounds is not None else {}),
         "x0": plan.x0.tolist(),
         "xT": plan.xT.tolist(),
         "plan_id": plan.plan_id,
@@ -333,9 +359,17 @@ def _plan_from_dict(doc: Any, params: VehicleParams | None, check_params_hash: b
     p_value = doc.get("p")
     if p_value is not None and (isinstance(p_value, bool) or not isinstance(p_value, int) or p_value < 0):
         raise PlanError(f"p: expected a non-negative integer or null, got {p_value!r}")
+    bounds = None
+    if doc.get("thrust_bounds") is not None:  # absent in files written before per-thruster bounds
+        bounds_doc = doc["thrust_bounds"]
+        if not isinstance(bounds_doc, dict):
+            raise PlanError("thrust_bounds: expected an object {min: [8], max: [8]}")
+        bounds = (_finite_array(bounds_doc.get("min"), "thrust_bounds.min", (N_THRUSTERS,)),
+                  _finite_array(bounds_doc.get("max"), "thrust_bounds.max", (N_THRUSTERS,)))
     plan = Plan(
         knot_times=times,
         knot_thrusts=thrusts,
+        thrust_bounds=bounds,
         criterion=str(_get(doc, "criterion")),
         x0=_finite_array(_get(doc, "x0"), "x0", (N_STATES,)),
         xT=_finite_array(_get(doc, "xT"), "xT", (N_STATES,)),
