@@ -29,6 +29,7 @@ from typing import Any
 from rich.table import Table
 
 from ground_station.mission.replan import DEFAULT_REPLANNER
+from ground_station.report.verdict import SAFE_VERDICTS
 from odin_fc.plan import Plan, load_plan
 from sim_bridge.faults import Anchor, FaultEvent, FaultSpec, parse_fault
 
@@ -36,7 +37,6 @@ from sim_bridge.faults import Anchor, FaultEvent, FaultSpec, parse_fault
 DEFAULT_FRACTIONS = (0.25, 0.5, 0.75)
 #: Multi-thruster failure sets injected at the middle of the plan.
 DEFAULT_SETS: tuple[tuple[int, ...], ...] = ((2, 3), (1, 2, 3))
-SAFE_VERDICTS = ("reached", "surfaced")
 
 
 class CampaignError(ValueError):

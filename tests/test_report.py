@@ -57,15 +57,20 @@ def test_perfect_execution_matches_the_plan_and_the_report_is_written(tmp_path):
     thrust = np.array([plan.thrust_at(t - t_play) if t >= t_play else np.zeros(8) for t in times])
     current = default_params().current(thrust)
     record = MissionRecord(plan, times, states, thrust, current, playback_start=t_play,
-                           phases=[(0.0, "DIVE"), (t_play, "PLAYBACK")], outcome="reached target")
+                           phases=[(0.0, "DIVE"), (t_play, "PLAYBACK")],
+                           outcome="completed: plan played to the end")
     cmp = compare_playback(record)
     assert cmp is not None
     errors = cmp.final_errors()
     assert errors["position_error_m"] < 0.01
     assert errors["consumption_actual_As"] == pytest.approx(errors["consumption_planned_As"], rel=0.02)
     summary = write_report(record, tmp_path / "report")
-    assert (tmp_path / "report" / "report.html").read_text().count("<img") == 4
-    assert json.loads((tmp_path / "report" / "report.json").read_text())["plan_id"] == plan.plan_id
+    page = (tmp_path / "report" / "report.html").read_text()
+    # top view, whole-mission consumption, overview; the plan's pose, thrusts, consumption
+    assert page.count("<img") == 6
+    doc = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert doc["plan_id"] == f"{plan.plan_id:#010x}" and f"{plan.plan_id:#010x}" in page
+    assert next(iter(doc)) == "verdict" and doc["verdict"] == "reached"
     assert summary["position_error_m"] < 0.01
 
 
@@ -76,4 +81,5 @@ def test_a_run_that_never_played_has_no_comparison(tmp_path):
                            np.zeros((times.size, 8)), playback_start=None, outcome="aborted")
     assert compare_playback(record) is None
     summary = write_report(record, tmp_path / "r")
-    assert summary["figures"] == ["overview.png"]
+    assert summary["figures"] == ["top_view.png", "consumption_mission.png", "overview.png"]
+    assert summary["verdict"] == "failed"

@@ -21,7 +21,13 @@ from ground_station.argtypes import (
 )
 from ground_station.mission.monitor import TelemetryMonitor, mode_name
 from ground_station.mission.replan import DEFAULT_REPLANNER, REPLANNERS
-from ground_station.mission.runner import EXIT_BAD_INPUT, MissionOptions, MissionRunner, default_run_folder
+from ground_station.mission.runner import (
+    EXIT_BAD_INPUT,
+    EXIT_CODES_HELP,
+    MissionOptions,
+    MissionRunner,
+    default_run_folder,
+)
 from odin_fc.plan import PlanError, load_plan
 from odin_fc.protocol.mavlink.signing import key_from_passphrase
 from sim_bridge.faults import Anchor, FaultError, FaultEvent, parse_fault
@@ -42,7 +48,9 @@ def register(sub: Any) -> None:
         "run", help="fly a plan on a SITL vehicle end to end and write a run folder with a report",
         description="Starts a SITL vehicle (simulator + flight controller) on the embedded defaults, "
                     "uploads PLAN over MAVLink, arms, dives, settles, plays the plan back, injects the "
-                    "requested thruster faults and writes telemetry, CAN log, ground truth and a report.")
+                    "requested thruster faults and writes telemetry, CAN log, ground truth and a report "
+                    "that leads with the verdict (reached, missed, surfaced, failed).",
+        epilog=EXIT_CODES_HELP)
     run.add_argument("plan", type=Path, help="plan file (see plans/)")
     run.add_argument("--fault", type=_fault, action="append", default=[],
                      metavar="N:KIND[=ARGS]@WHEN",
@@ -121,8 +129,11 @@ def _run(args: argparse.Namespace) -> int:
         outcome = runner.run()
     summary = outcome.summary
     out = Table(title="Mission summary", show_header=False)
+    if "verdict" in summary:
+        out.add_row("verdict", f"{str(summary['verdict']).upper()} (exit code {outcome.exit_code})")
     out.add_row("outcome", outcome.outcome)
-    for key, label in (("fault_time_s", "fault injected at [s]"),
+    for key, label in (("consumption_total_As", "total consumption of the mission [A·s]"),
+                       ("fault_time_s", "fault injected at [s]"),
                        ("detection_time_s", "fault detected at [s]"),
                        ("mission_position_error_m", "mission final position error [m] (truth)"),
                        ("position_error_m", "first plan: final position error [m]"),
@@ -131,13 +142,14 @@ def _run(args: argparse.Namespace) -> int:
                        ("consumption_actual_As", "consumption actual [A·s]")):
         if key in summary:
             out.add_row(label, f"{summary[key]:.3f}")
+    for row in summary.get("failures", []):
+        out.add_row(f"thruster {row['thruster']}", f"{row['injected_as'] or row['injected']}: onset "
+                    f"{row['onset_s']:.2f} s, {row['identified_as']}")
     for seg in summary.get("recovery", {}).get("replanned_segments", []):
         out.add_row(f"replan {seg['segment']}",
-                    f"{seg['method']} without {seg['failed']}: replan {seg['replan_s'] or 0:.2f} s, "
+                    f"{seg['method']}, {seg['planned_with']}: replan {seg['replan_s'] or 0:.2f} s, "
                     f"upload {seg['upload_s'] or 0:.2f} s, played {seg['plan_duration_s']:.1f} s from "
                     f"t = {seg['start_s']:.2f} s")
-    if "verdict" in summary:
-        out.add_row("verdict", str(summary["verdict"]))
     out.add_row("run folder", str(outcome.out))
     console.print(out)
     print(outcome.out / "report" / "report.html", file=sys.stdout)

@@ -1,7 +1,9 @@
-"""Follow a vehicle's telemetry: mode changes, vehicle time, depth, attitude, charge, events.
+"""Follow a vehicle's telemetry: mode changes, vehicle time, depth, attitude, charge, events, faults.
 
 It reads common.xml messages (so it follows any vehicle that speaks them) plus ODIN_PLAN_STATUS
-for the plan identity, and it keeps the series the mission report plots.
+for the plan identity and ODIN_THRUSTER_FAULT for the vehicle's identification of each faulty
+thruster (typed fields; event texts are shown, never parsed for faults), and it keeps the series
+the mission report plots.
 """
 
 from __future__ import annotations
@@ -13,13 +15,11 @@ from typing import Any
 
 import numpy as np
 
+from ground_station.mission.faults import ThrusterFault, fault_from_message
 from odin_fc.protocol.modes import Mode
 
 #: "[12.34] ..." : the vehicle stamps its event texts with its own clock (seconds).
 _STAMP = re.compile(r"^\[(?P<t>-?\d+(?:\.\d+)?)\]\s*(?P<text>.*)$", re.S)
-#: The executor's detection event: "thruster 6 unusable: thrust: ..." (odin_fc/executor/machine.py).
-_UNUSABLE = re.compile(r"thruster (?P<n>[1-8]) unusable: (?P<why>.*?)(?: \(detected t=(?P<t>[\d.]+) s\))?$",
-                       re.S)
 
 
 _ESC_FAILURE_GENERIC = 64  # ESC_FAILURE_FLAGS.ESC_FAILURE_GENERIC (common.xml)
@@ -58,7 +58,9 @@ class TelemetryMonitor:
     vehicle_component: int = 1
     odometry: tuple[float, np.ndarray] | None = None  # (vehicle time, 12-state in the mission frame)
     unusable: set[int] = field(default_factory=set)  # thrusters the vehicle reported unusable (1..8)
-    detections: list[tuple[float, int, str]] = field(default_factory=list)  # (time, thruster, reason)
+    detections: list[tuple[float, int, str]] = field(default_factory=list)  # (detected, thruster, what)
+    faults: dict[int, ThrusterFault] = field(default_factory=dict)  # latest identification per thruster
+    fault_reports: list[ThrusterFault] = field(default_factory=list)  # each new or changed identification
 
     def handle(self, msg: Any) -> None:
         """Take one received message into account."""
@@ -125,6 +127,25 @@ class TelemetryMonitor:
                 if int(flags) & _ESC_FAILURE_GENERIC:  # the vehicle marks unusable thrusters GENERIC
                     self.unusable.add(base + i + 1)
 
+    def _on_odin_thruster_fault(self, msg: Any) -> None:
+        fault = fault_from_message(msg)
+        if fault is None:  # malformed (thruster outside 1..8, unknown kind): ignored
+            return
+        n = fault.thruster
+        if fault.healthy:
+            if self.faults.pop(n, None) is not None:
+                self.fault_reports.append(fault)
+            self.unusable.discard(n)
+            return
+        before = self.faults.get(n)
+        self.faults[n] = fault
+        if before is None or _changed(before, fault):  # the 1 Hz repeats are not news
+            self.fault_reports.append(fault)
+        if n not in self.unusable:
+            self.unusable.add(n)
+        if before is None:
+            self.detections.append((fault.detected, n, fault.describe()))
+
     def _on_odometry(self, msg: Any) -> None:
         w, x, y, z = (float(v) for v in msg.q)
         # ZYX Euler from the quaternion (the project's convention, R = Rz(ψ) Ry(θ) Rx(φ)).
@@ -152,13 +173,6 @@ class TelemetryMonitor:
         when = float(match.group("t")) if match else self.vehicle_time
         body = match.group("text") if match else text
         self.events.append((when, body))
-        found = _UNUSABLE.search(body)
-        if found:
-            thruster = int(found.group("n"))
-            if thruster not in self.unusable:
-                self.unusable.add(thruster)
-                at = float(found.group("t")) if found.group("t") else when
-                self.detections.append((at, thruster, found.group("why")))
 
     def _sample(self) -> None:
         self._series_t.append(self.vehicle_time)
@@ -185,3 +199,13 @@ class TelemetryMonitor:
         """(time, depth, attitude[n, 3]) sampled at the ATTITUDE rate."""
         return (np.array(self._series_t), np.array(self._series_depth),
                 np.array(self._series_att).reshape(-1, 3))
+
+
+def _changed(old: ThrusterFault, new: ThrusterFault) -> bool:
+    """A new identification (kind, bounds or detection), not a 1 Hz repeat of the same one."""
+    def same(a: float, b: float) -> bool:
+        return (math.isnan(a) and math.isnan(b)) or abs(a - b) <= 1e-6 * max(1.0, abs(a))
+
+    pairs = ((old.thrust_min, new.thrust_min), (old.thrust_max, new.thrust_max), (old.gain, new.gain),
+             (old.bias, new.bias))
+    return old.kind != new.kind or old.detected != new.detected or not all(same(a, b) for a, b in pairs)

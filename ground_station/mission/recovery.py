@@ -2,13 +2,16 @@
 
 Called by the mission runner when the vehicle reports FAULT_HOLD. Steps:
 
-1. wait until the hold has (nearly) stopped the vehicle and take its ODOMETRY state, and the failed
-   set the vehicle reported (STATUSTEXT "thruster N unusable", ESC_INFO failure flags) plus the
-   plan's own;
-2. replan from that state to the mission's target with those thrusters at zero (in a worker thread,
-   so the link keeps its heartbeat while the solver runs);
+1. wait until the hold has (nearly) stopped the vehicle and take its ODOMETRY state, and the
+   faulty thrusters the vehicle reported: its identification of each (ODIN_THRUSTER_FAULT: dead,
+   stuck at s, weak g, ...), the ESC_INFO failure flags of any it has not identified, and the
+   plan's own failed set;
+2. replan from that state to the mission's target with every thruster within its delivered-thrust
+   bounds (dead [0, 0], stuck [s, s], weak g x Table II; ground_station/mission/faults.py), in a
+   worker, so the link keeps its heartbeat while the solver runs;
 3. upload the plan (the vehicle validates it and keeps the old one on any failure);
-4. if the failed set grew meanwhile (a second failure), start again; else RESUME_PLAYBACK.
+4. if the failed set or an identification changed meanwhile (a second failure, a refined
+   estimate), start again; else RESUME_PLAYBACK.
 
 Every step is timed on the mission's clock and written into a :class:`RecoveryRecord`. In the SITL
 lockstep (``latency`` given) the vehicle does not run while the solver does; afterwards it runs the
@@ -28,9 +31,10 @@ import numpy as np
 from ground_station.link.connection import GroundConnection
 from ground_station.link.operations import resume
 from ground_station.link.transfer import PlanRejectedError, upload_plan
+from ground_station.mission.faults import ThrusterFault, delivered_bounds
 from ground_station.mission.monitor import TelemetryMonitor
-from ground_station.mission.replan import Replan, ReplanError, Replanner, replan
-from odin_fc.model import VehicleParams
+from ground_station.mission.replan import Bounds, Replan, ReplanError, Replanner, replan
+from odin_fc.model import VehicleParams, default_params
 from odin_fc.model.params import FloatArray
 from odin_fc.protocol.modes import Mode
 
@@ -41,6 +45,8 @@ class RecoveryRecord:
 
     hold_time: float  # vehicle time the vehicle entered FAULT_HOLD
     failed: tuple[int, ...] = ()
+    faults: tuple[ThrusterFault, ...] = ()  # the vehicle's identifications the replan used
+    bounds: Bounds | None = None  # delivered-thrust bounds of the replan (None: failed at 0 N)
     state: FloatArray | None = None  # mission frame, the state the replan starts from
     state_time: float | None = None
     method: str = ""
@@ -58,6 +64,20 @@ class RecoveryRecord:
     def succeeded(self) -> bool:
         """True when the vehicle resumed with a new plan."""
         return self.resume_time is not None
+
+
+#: A change of an identified bound (N) that makes a replan in progress stale (the 1 Hz reports
+#: refine the estimate by less than this without invalidating the plan).
+BOUNDS_CHANGE = 0.1
+
+
+def _differs(a: tuple, b: tuple) -> bool:
+    """Whether two (failed, bounds) situations call for different plans."""
+    if a[0] != b[0] or (a[1] is None) != (b[1] is None):
+        return True
+    if a[1] is None:
+        return False
+    return bool(np.max(np.abs(np.asarray(a[1]) - np.asarray(b[1]))) > BOUNDS_CHANGE)
 
 
 class Recovery:
@@ -85,7 +105,21 @@ class Recovery:
         self.clock = clock  # the mission's clock (vehicle s in lockstep)
 
     def _failed_now(self) -> tuple[int, ...]:
-        return tuple(sorted(set(self.monitor.unusable) | set(self.plan_failed)))
+        return tuple(sorted(set(self.monitor.unusable) | set(self.monitor.faults) | set(self.plan_failed)))
+
+    def _faults_now(self) -> tuple[ThrusterFault, ...]:
+        return tuple(self.monitor.faults[i] for i in sorted(self.monitor.faults))
+
+    def _bounds_now(self) -> Bounds | None:
+        """Delivered-thrust bounds from the identifications; None when there are none (failed at 0)."""
+        faults = self._faults_now()
+        if not faults:
+            return None
+        return delivered_bounds(self.params or default_params(), faults, self._failed_now())
+
+    def _situation(self) -> tuple:
+        bounds = self._bounds_now()
+        return self._failed_now(), None if bounds is None else (tuple(bounds[0]), tuple(bounds[1]))
 
     def _fresh_state(self, since: float) -> tuple[float, FloatArray] | None:
         """The newest ODOMETRY once the hold has nearly stopped the vehicle (or after ``settle_time``).
@@ -109,20 +143,20 @@ class Recovery:
                 return odo
             self.pump(0.02)
 
-    def _solve(self, state: FloatArray, failed: tuple[int, ...]) -> Replan:
+    def _solve(self, state: FloatArray, failed: tuple[int, ...], bounds: Bounds | None = None) -> Replan:
         """Replan; the vehicle meanwhile runs the modelled latency (lockstep) or the real time."""
         if self.latency is not None:
             # Lockstep: the vehicle is stopped while we solve; then it runs as long as the replan
             # is modelled to take (the heartbeat goes on through the pump).
             began = time.monotonic()
-            result = replan(self.replanner, state, self.target, failed, self.params)
+            result = replan(self.replanner, state, self.target, failed, self.params, bounds)
             self.pump(self.latency(time.monotonic() - began))
             return result
         box: dict[str, Any] = {}
 
         def work() -> None:
             try:
-                box["result"] = replan(self.replanner, state, self.target, failed, self.params)
+                box["result"] = replan(self.replanner, state, self.target, failed, self.params, bounds)
             except Exception as exc:  # handed back to the caller below
                 box["error"] = exc
 
@@ -148,14 +182,16 @@ class Recovery:
                 rec.error = "no ODOMETRY from the vehicle: cannot replan"
                 return rec
             rec.state_time, rec.state = odo[0], odo[1]
-            failed = self._failed_now()
-            rec.failed = failed
-            self.status(f"replanning without thrusters {list(failed)} ({self.replanner.name})")
+            situation = self._situation()
+            failed, bounds, faults = situation[0], self._bounds_now(), self._faults_now()
+            rec.failed, rec.bounds, rec.faults = failed, bounds, faults
+            what = "; ".join(f.describe() for f in faults) if faults else f"without thrusters {list(failed)}"
+            self.status(f"replanning: {what} ({self.replanner.name})")
             solve_began = self.clock()
             began = solve_began if began is None else began
             wall = time.monotonic()
             try:
-                result = self._solve(rec.state, failed)
+                result = self._solve(rec.state, failed, bounds)
             except ReplanError as exc:
                 rec.error = f"replan failed: {exc}"
                 return rec
@@ -169,9 +205,11 @@ class Recovery:
                 rec.error = f"the vehicle rejected the new plan: {exc}"
                 return rec
             rec.upload_seconds = up.seconds
-            if self._failed_now() != failed:
-                rec.notes.append(f"thrusters {sorted(set(self._failed_now()) - set(failed))} failed during "
-                                 "the replan: replanning again")
+            if _differs(self._situation(), situation):
+                grown = sorted(set(self._failed_now()) - set(failed))
+                rec.notes.append(f"thrusters {grown} failed during the replan: replanning again" if grown else
+                                 "the vehicle changed its fault identification during the replan "
+                                 f"(by more than {BOUNDS_CHANGE:g} N): replanning again")
                 continue
             outcome = resume(self.gc)
             if outcome.accepted:

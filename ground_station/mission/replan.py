@@ -17,6 +17,12 @@ Replanners (one interface, :class:`Replanner`):
   (1–4 s a replan on the development machine; the collocation grid takes 3–6 s with outliers);
 - ``rollout`` (:class:`RolloutReplanner`): a guidance law flown on the model
   (ground_station/mission/rollout.py), not optimal; kept as an alternative.
+
+Faulty thrusters. A replan is given the failed set and, from the vehicle's identification
+(ground_station/mission/faults.py), per-thruster *delivered-thrust* bounds: dead [0, 0], stuck at
+s [s, s] (a thrust the others must cancel), weak g x Table II. The plan's knots are delivered
+thrusts; the plan records the bounds (``Plan.thrust_bounds``) and the flight controller maps
+delivered thrust to commands.
 """
 
 from __future__ import annotations
@@ -32,6 +38,9 @@ from odin_fc.executor.playback import relative_state
 from odin_fc.model import VehicleParams, controllability, default_params
 from odin_fc.model.params import N_STATES, FloatArray
 from odin_fc.plan import Plan
+
+#: Per-thruster delivered-thrust bounds (lower (8,), upper (8,)) N.
+Bounds = tuple[FloatArray, FloatArray]
 
 REPLANNERS = ("stpp", "rollout")
 DEFAULT_REPLANNER = "stpp"
@@ -78,10 +87,11 @@ class Replan:
     seconds: float  # wall time of the solve
     state: FloatArray  # the vehicle state it starts from (mission frame)
     failed: tuple[int, ...]
+    bounds: Bounds | None = None  # delivered-thrust bounds it was planned with (None: failed at 0)
 
 
 class Replanner(Protocol):
-    """Makes a plan from x0 to xT (plan frame) without the ``failed`` thrusters."""
+    """Makes a plan from x0 to xT (plan frame) without the ``failed`` thrusters (or within ``bounds``)."""
 
     name: str
     #: What made the last plan: ``name``, or e.g. "rollout (fallback: ...)" for a fallback.
@@ -91,7 +101,8 @@ class Replanner(Protocol):
         """Do the one-off set-up (building, compiling) now, so the first replan is fast."""
         ...
 
-    def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...]) -> Plan:
+    def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...],
+             bounds: Bounds | None = None) -> Plan:
         """The new plan; :class:`ReplanError` when there is none."""
         ...
 
@@ -110,12 +121,14 @@ class RolloutReplanner:
     def prepare(self) -> None:
         """Nothing to prepare: the rollout needs no set-up."""
 
-    def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...]) -> Plan:
+    def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...],
+             bounds: Bounds | None = None) -> Plan:
         """Rollout plan; a guidance failure becomes a :class:`ReplanError`."""
         from ground_station.mission.rollout import RolloutError
 
         try:
-            return self._planner.plan(x0, xT, failed, note=f"replan (rollout) without {list(failed)}")
+            return self._planner.plan(x0, xT, failed, note=replan_note("rollout", failed, bounds),
+                                      bounds=bounds)
         except RolloutError as exc:
             raise ReplanError(f"rollout replanner: {exc}") from None
 
@@ -143,7 +156,8 @@ class StppReplanner:
         junction = self.params.junction_duration
         stpp_problem(self.params, self.p, junction, "time", replan_grid(8.0, junction))
 
-    def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...]) -> Plan:
+    def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...],
+             bounds: Bounds | None = None) -> Plan:
         """Solve ``stpp-min-time`` (shooting) and convert the result into a plan."""
         try:
             from ground_station.planner import PlanningError, PlanRequest, solve
@@ -155,7 +169,9 @@ class StppReplanner:
         request = PlanRequest(criterion="stpp-min-time", x0=np.asarray(x0, dtype=float),
                               xT=np.asarray(xT, dtype=float), failed=tuple(failed), p=self.p,
                               transcription="shooting", n_starts=self.n_starts,
-                              start_iterations=self.START_ITERATIONS, enough_converged=self.ENOUGH_CONVERGED)
+                              start_iterations=self.START_ITERATIONS, enough_converged=self.ENOUGH_CONVERGED,
+                              thrust_bounds=None if bounds is None else (
+                                  tuple(float(v) for v in bounds[0]), tuple(float(v) for v in bounds[1])))
         try:
             result = solve(request, self.params)
         except PlanningError as exc:
@@ -163,7 +179,8 @@ class StppReplanner:
         if not result.success:
             raise ReplanError(f"stpp replanner: no verified plan ({result.status})")
         try:
-            return plan_from_result(result, self.params, note=f"replan (stpp) without {list(failed)}")
+            # No recorded command: `odin-gs plan` has no shooting grid or iteration budgets.
+            return plan_from_result(result, self.params, note=replan_note("stpp", failed, bounds))
         except PlanError as exc:
             raise ReplanError(f"stpp replanner: {exc}") from None
 
@@ -185,15 +202,16 @@ class FallbackReplanner:
         self.primary.prepare()
         self.secondary.prepare()
 
-    def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...]) -> Plan:
+    def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...],
+             bounds: Bounds | None = None) -> Plan:
         """The primary's plan, else the secondary's; ReplanError only when both fail."""
         try:
-            plan = self.primary.make(x0, xT, failed)
+            plan = self.primary.make(x0, xT, failed, bounds)
             self.last_method = self.primary.last_method
             return plan
         except ReplanError as first:
             try:
-                plan = self.secondary.make(x0, xT, failed)
+                plan = self.secondary.make(x0, xT, failed, bounds)
             except ReplanError as second:
                 raise ReplanError(f"{first}; then {second}") from None
             self.last_method = f"{self.secondary.last_method} (fallback: {first})"
@@ -209,18 +227,30 @@ def make_replanner(name: str, params: VehicleParams | None = None) -> Replanner:
     raise ValueError(f"replanner: '{name}' is not one of {', '.join(REPLANNERS)}")
 
 
-def replan(replanner: Replanner, state: FloatArray, target: FloatArray, failed: tuple[int, ...],
-           params: VehicleParams | None = None) -> Replan:
-    """A plan from ``state`` to ``target`` (both mission frame) without ``failed``.
+def replan_note(method: str, failed: tuple[int, ...], bounds: Bounds | None) -> str:
+    """The plan's note: which replanner, which thrusters, with which delivered-thrust bounds."""
+    text = f"replan ({method}) without {list(failed)}"
+    if bounds is None:
+        return text
+    parts = [f"{i}: [{bounds[0][i - 1]:+.3f}, {bounds[1][i - 1]:+.3f}] N" for i in failed]
+    return f"replan ({method}) with thrusters {list(failed)} at delivered-thrust bounds " + ", ".join(parts)
 
-    Checks §2.5 controllability first: an uncontrollable set gets a :class:`ReplanError` at once.
+
+def replan(replanner: Replanner, state: FloatArray, target: FloatArray, failed: tuple[int, ...],
+           params: VehicleParams | None = None, bounds: Bounds | None = None) -> Replan:
+    """A plan from ``state`` to ``target`` (both mission frame) without ``failed``, or with every
+    thruster within ``bounds`` (the faulty ones as identified: a stuck one at its thrust).
+
+    Checks §2.5 controllability first, with the bounds (a stuck thrust is a disturbance the others
+    must cancel): an uncontrollable case gets a :class:`ReplanError` at once.
     """
     params = params or default_params()
-    ctrl = controllability(params, failed)
+    ctrl = controllability(params, failed, bounds=bounds)
     if not ctrl.controllable:
-        raise ReplanError(ctrl.reason())
+        raise ReplanError(ctrl.reason() if bounds is None else
+                          f"{ctrl.reason()} (with the identified bounds; hold fraction {ctrl.hold:.0%})")
     x0, xT = replan_frame(state, target)
     t0 = time.perf_counter()
-    plan = replanner.make(x0, xT, tuple(sorted(failed)))
+    plan = replanner.make(x0, xT, tuple(sorted(failed)), bounds)
     return Replan(plan, replanner.last_method, time.perf_counter() - t0, np.asarray(state, dtype=float),
-                  tuple(sorted(failed)))
+                  tuple(sorted(failed)), bounds)

@@ -46,10 +46,11 @@ class ReplanService:
     def prepare(self) -> None:
         """Nothing to do here: the worker prepares itself as soon as it starts."""
 
-    def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...]) -> Plan:
+    def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...],
+             bounds: tuple[FloatArray, FloatArray] | None = None) -> Plan:
         """Ask the worker for a plan; :class:`ReplanError` for its errors and for a dead worker."""
         with self._lock:
-            reply = self._ask(("replan", x0, xT, tuple(failed)))
+            reply = self._ask(("replan", x0, xT, tuple(failed), bounds))
         if reply[0] == "ok":
             self.last_method = reply[2]
             return reply[1]
@@ -83,7 +84,7 @@ class ReplanService:
 
 
 def serve(name: str, requests: IO[bytes], replies: IO[bytes]) -> int:
-    """The worker's loop: prepare, then answer ``("replan", x0, xT, failed)`` until ``("quit",)``."""
+    """The worker's loop: prepare, then answer ``("replan", x0, xT, failed, bounds)`` until ``("quit",)``."""
     replanner = make_replanner(name)
     try:
         replanner.prepare()
@@ -96,10 +97,10 @@ def serve(name: str, requests: IO[bytes], replies: IO[bytes]) -> int:
             return 0
         if request[0] == "quit":
             return 0
-        _, x0, xT, failed = request
+        _, x0, xT, failed, bounds = request
         reply: tuple[Any, ...]
         try:
-            plan = replanner.make(x0, xT, failed)
+            plan = replanner.make(x0, xT, failed, bounds)
             reply = ("ok", plan, replanner.last_method)
         except ReplanError as exc:
             reply = ("error", str(exc))

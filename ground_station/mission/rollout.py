@@ -63,23 +63,31 @@ class RolloutPlanner:
         self.params = params or default_params()
         self.config = config or RolloutConfig()
         self.model = VehicleModel(self.params)
-        self._alloc: dict[tuple[int, ...], _Allocation] = {}
+        self._alloc: dict[tuple, tuple[_Allocation, FloatArray, FloatArray]] = {}
 
-    def _allocate(self, wrench: FloatArray, failed: tuple[int, ...]) -> FloatArray:
-        cached = self._alloc.get(failed)
+    def _allocate(self, wrench: FloatArray, failed: tuple[int, ...],
+                  bounds: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
+        """Thrust for ``wrench``; a pinned thruster (dead, stuck: bounds [s, s]) delivers its s, which the
+        others cancel."""
+        key = (failed, None if bounds is None else (tuple(bounds[0]), tuple(bounds[1])))
+        cached = self._alloc.get(key)
         if cached is None:
-            lo_all, hi_all = thrust_bounds(self.params, failed)
-            alive_idx = [i for i in range(N_THRUSTERS) if i + 1 not in failed]
-            tcm_alive = np.asarray(self.params.tcm, dtype=float)[:, alive_idx]
-            cached = (alive_idx, tcm_alive, np.asarray(np.linalg.pinv(tcm_alive), dtype=float),
-                      lo_all[alive_idx], hi_all[alive_idx])
-            self._alloc[failed] = cached
-        alive, tcm, pinv, lo, hi = cached
+            lo_all, hi_all = thrust_bounds(self.params, failed) if bounds is None else (
+                np.asarray(bounds[0], float), np.asarray(bounds[1], float))
+            alive_idx = [i for i in range(N_THRUSTERS) if hi_all[i] > lo_all[i]]
+            tcm_all = np.asarray(self.params.tcm, dtype=float)
+            tcm_alive = tcm_all[:, alive_idx]
+            pinned = np.where(hi_all > lo_all, 0.0, lo_all)
+            cached = ((alive_idx, tcm_alive, np.asarray(np.linalg.pinv(tcm_alive), dtype=float),
+                       lo_all[alive_idx], hi_all[alive_idx]), pinned, tcm_all @ pinned)
+            self._alloc[key] = cached
+        (alive, tcm, pinv, lo, hi), pinned, pinned_wrench = cached
+        wrench = wrench - pinned_wrench
         gamma = pinv @ wrench  # minimum norm; exact when the wrench is reachable
         if (np.any(gamma < lo) or np.any(gamma > hi)
                 or np.linalg.norm(tcm @ gamma - wrench) > 1e-6 * (1.0 + np.linalg.norm(wrench))):
             gamma = lsq_linear(tcm, wrench, bounds=(lo, hi), method="bvls").x
-        out = np.zeros(N_THRUSTERS)
+        out = pinned.copy()
         out[alive] = gamma
         return out
 
@@ -104,8 +112,10 @@ class RolloutPlanner:
         torque = hold_torque + c.attitude_kp * att_err - c.attitude_kd * x[9:12]
         return np.concatenate([force_body, torque])
 
-    def plan(self, x0: FloatArray, target: FloatArray, failed: tuple[int, ...] = (), note: str = "") -> Plan:
-        """A validated plan from ``x0`` to ``target`` (both 12-state, plan frame) without ``failed``."""
+    def plan(self, x0: FloatArray, target: FloatArray, failed: tuple[int, ...] = (), note: str = "",
+             bounds: tuple[FloatArray, FloatArray] | None = None) -> Plan:
+        """A validated plan from ``x0`` to ``target`` (both 12-state, plan frame) without ``failed``
+        (or, with ``bounds``, every thruster within its delivered-thrust bounds)."""
         c = self.config
         x0 = np.asarray(x0, dtype=float).reshape(N_STATES)
         target = np.asarray(target, dtype=float).reshape(N_STATES)
@@ -115,7 +125,7 @@ class RolloutPlanner:
         arrived_at: float | None = None
         steps = int(c.max_duration / c.dt)
         for k in range(steps):
-            gamma = self._allocate(self._wrench(x, target), failed)
+            gamma = self._allocate(self._wrench(x, target), failed, bounds)
             thrusts.append(gamma)
             x = self.model.rk4_step(x, gamma, c.dt)
             if not np.all(np.isfinite(x)):
@@ -135,7 +145,7 @@ class RolloutPlanner:
         knots = np.vstack(thrusts)
         times = np.arange(knots.shape[0], dtype=float) * c.dt
         draft = Plan(knot_times=times, knot_thrusts=knots, criterion="manual", x0=x0, xT=target,
-                     failed=failed, params_sha256=self.params.sha256)
+                     failed=failed, params_sha256=self.params.sha256, thrust_bounds=bounds)
         t_pred, states = self.model.simulate(x0, draft.thrust_at, draft.duration, 0.05)
         final_error = float(np.linalg.norm(states[-1] - target))
         if final_error > c.accept_error:
@@ -145,7 +155,8 @@ class RolloutPlanner:
         amps = np.array([self.params.current(draft.thrust_at(float(t))).sum() for t in t_pred])
         consumption = float(np.sum(0.5 * (amps[1:] + amps[:-1]) * dt))
         plan = Plan(knot_times=times, knot_thrusts=knots, criterion="manual", x0=x0, xT=target,
-                    failed=failed, params_sha256=self.params.sha256, predicted_consumption=consumption,
+                    failed=failed, params_sha256=self.params.sha256, thrust_bounds=bounds,
+                    predicted_consumption=consumption,
                     predicted_final_error=final_error, predicted_times=t_pred, predicted_states=states,
                     note=note or "guidance rollout (ground_station.mission.rollout)")
         validate_plan(plan, self.params)

@@ -35,25 +35,26 @@ from ground_station.mission.replan import DEFAULT_REPLANNER
 from ground_station.mission.replan_service import ReplanService
 from ground_station.mission.vehicle_process import VehicleProcess, VehicleProcessConfig
 from ground_station.report import MissionRecord, write_report
-from ground_station.report.recovery import RecoveryInfo, ReplanSegment, fault_onsets
+from ground_station.report.recovery import FAULT_NAMES, RecoveryInfo, ReplanSegment, fault_onsets
+from ground_station.report.verdict import SURFACED_DEPTH, classify, honest_outcome
 from odin_fc.plan import Plan
 from odin_fc.protocol.modes import Mode
 from sim_bridge.faults import FaultEvent
 from sim_bridge.truth import load_truth
 
-#: Exit codes of ``odin-gs mission run``.
-EXIT_COMPLETED = 0
-EXIT_FAILED = 1
-EXIT_BAD_INPUT = 2
-EXIT_REJECTED = 3
-EXIT_SURFACED = 4  # a failsafe brought the vehicle up safely (not the mission's target)
-
-#: Telemetry depth (m) at which a failsafe ascent counts as surfaced.
-SURFACED_DEPTH = 0.2
+#: Exit codes of ``odin-gs mission run`` (README "Exit codes", `odin-gs mission run --help`).
+EXIT_COMPLETED = 0  # verdict "reached": the last plan played to the end, within tolerance of the target
+EXIT_FAILED = 1  # verdict "failed": aborted, no playback, vehicle or link failure, failsafe not surfaced
+EXIT_BAD_INPUT = 2  # the plan file or an option is wrong: nothing was flown
+EXIT_REJECTED = 3  # the vehicle refused the plan, a parameter, arming or the start
+EXIT_SURFACED = 4  # verdict "surfaced": a failsafe gave the target up and brought the vehicle up safely
+EXIT_MISSED = 5  # verdict "missed": the last plan played to the end but ended outside the tolerance
+EXIT_CODES_HELP = ("exit codes: 0 reached the target (within --tolerance); 1 failed (aborted, no playback, "
+                   "vehicle or link failure); 2 bad input; 3 refused by the vehicle (plan, parameter, arm, "
+                   "start); 4 surfaced by a failsafe (target given up, vehicle safe); 5 missed (the plan "
+                   "played to the end but the vehicle ended outside --tolerance of the target)")
 
 _END_MODES = (Mode.PLAN_END_HOLD, Mode.SURFACE)
-#: The simulator's truth fault codes (sim_bridge/truth.py "fault" column).
-FAULT_NAMES = {1: "dead", 2: "stuck", 3: "weak", 4: "phantom", 5: "silent"}
 
 
 @dataclass
@@ -154,7 +155,9 @@ class MissionRunner:
             vehicle.stop()
             self._replanner.close()
         summary = self._write(outcome)
-        return MissionOutcome(code, outcome, opts.out, summary)
+        if code == EXIT_COMPLETED and summary.get("verdict") == "missed":
+            code = EXIT_MISSED  # played to the end, but not where it should be: not a success
+        return MissionOutcome(code, str(summary.get("outcome", outcome)), opts.out, summary)
 
     # --- the flight -------------------------------------------------------------------------------
 
@@ -329,12 +332,16 @@ class MissionRunner:
                 phases=mon.phases, events=mon.events, faults=faults,
                 telemetry_time=t_tel, telemetry_depth=depth_tel, telemetry_attitude=att_tel,
                 outcome=outcome, recovery=info, truth_fault=truth.get("fault"),
+                truth_setpoint=truth.get("setpoint"),
+                identifications=[f.to_dict() for f in mon.fault_reports],
+                injected=[e.describe() for e in opts.faults], tolerance=opts.target_tolerance,
             )
             summary["fault_onsets"] = [[float(t), int(i), k] for t, i, k in faults]
             summary.update(write_report(record, opts.out / "report"))
             summary.update(self._classify(outcome, summary, truth))
         else:
             summary["report"] = "no ground truth was written by the vehicle: no report"
+            summary["verdict"] = "failed"
         for name in ("can.log", "summary.json"):
             if (vehicle_dir / name).exists():
                 summary.setdefault("files", []).append(f"vehicle/{name}")
@@ -376,7 +383,8 @@ class MissionRunner:
             began = start if start is not None else (rec.resume_time or 0.0)
             segments.append(ReplanSegment(rec.replan.plan, began, end, rec.failed, rec.method,
                                           rec.replan_seconds, rec.upload_seconds, rec.total_seconds,
-                                          rec.hold_time))
+                                          rec.hold_time, anchor=rec.state,
+                                          faults=[f.to_dict() for f in rec.faults]))
         return RecoveryInfo(target=np.asarray(self.options.plan.xT, dtype=float),
                             detections=list(mon.detections), segments=segments,
                             failures=[r.error for r in self.recoveries if not r.succeeded],
@@ -390,22 +398,17 @@ class MissionRunner:
         return None
 
     def _classify(self, outcome: str, summary: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
-        """reached / surfaced / failed, with the numbers the campaign tabulates."""
+        """The verdict (ground_station/report/verdict.py, as the report has it), with the numbers the
+        campaign tabulates."""
         opts = self.options
         final_depth = float(truth["state"][-1, 2])
-        err = summary.get("mission_position_error_m", summary.get("position_error_m"))
-        if outcome.startswith("completed"):
-            reached = err is not None and err <= opts.target_tolerance
-            verdict = "reached" if reached else "missed"
-        elif outcome.startswith("surfaced"):
-            verdict = "surfaced" if final_depth <= SURFACED_DEPTH + 0.05 else "failed"
-        else:
-            verdict = "failed"
-        consumption = float(np.sum(truth["current"].sum(axis=1)) * float(np.median(np.diff(truth["time"]))))
+        err = summary.get("mission_position_error_m")
+        verdict = summary.get("verdict") or classify(outcome, err, final_depth, opts.target_tolerance)
         if verdict == "surfaced":
             err = None  # the target was given up: a distance to it means nothing
-        return {"verdict": verdict, "final_depth_m": final_depth, "final_position_error_m": err,
-                "consumption_total_As": consumption,
+        return {"verdict": verdict, "outcome": honest_outcome(outcome, verdict, err, opts.target_tolerance),
+                "final_depth_m": final_depth, "final_position_error_m": err,
+                "consumption_total_As": summary.get("consumption_total_As"),
                 "recoveries": [{"failed": list(r.failed), "method": r.method, "replan_s": r.replan_seconds,
                                 "upload_s": r.upload_seconds, "total_s": r.total_seconds,
                                 "resumed": r.succeeded, "error": r.error, "notes": r.notes}

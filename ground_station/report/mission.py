@@ -1,10 +1,14 @@
-"""The mission report: what the plan predicted against what the vehicle did.
+"""The mission report (report.html, report.json, PNG figures): the verdict first, then why.
 
-Inputs are plain arrays (the simulator's ground truth, the ground station's telemetry record)
-so the same report serves a SITL run and, with truth replaced by an external track (the
-paper's video), a pool run. Figures: the paper's Fig. 6 (planned vs actual position and
-attitude during playback), thrusts planned vs applied, consumption planned vs actual, and an
-overview of the whole run (depth and executor mode).
+The page leads with the verdict (ground_station/report/verdict.py), the total consumption of the
+whole mission and the final error against the target; then the failures (onset from the
+simulator's truth, detection and identification from the vehicle's ODIN_THRUSTER_FAULT, the
+identification against what the thruster truly delivered); then the plans: the original one and
+every replan (a recovered mission has several, each played from where the vehicle was). Figures:
+top view, consumption over the whole mission, the run's overview, and per segment pose, thrust
+(with bounds and the failed/identified thrusters marked) and consumption, on time axes that fit
+the segment. report.json holds the same numbers under stable keys; the page shows them with
+human labels and units.
 """
 
 from __future__ import annotations
@@ -12,224 +16,120 @@ from __future__ import annotations
 import html
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib.figure import Figure
 
-from odin_fc.executor.playback import relative_state
-from odin_fc.model.params import N_THRUSTERS, FloatArray, VehicleParams, default_params
-from odin_fc.plan import Plan
+from ground_station.report.figures import (
+    cumulative_consumption,
+    figure_consumption,
+    figure_mission_consumption,
+    figure_overview,
+    figure_pose,
+    figure_thrusts,
+    figure_top_view,
+)
+from ground_station.report.record import MissionRecord, compare_playback
+from ground_station.report.recovery import RecoveryInfo, mission_final_error, recovery_summary, thruster_marks
+from ground_station.report.recovery import failure_rows as _failure_rows
+from ground_station.report.verdict import VERDICTS, classify, honest_outcome
+from odin_fc.model.params import VehicleParams, default_params
 
-POSE_LABELS = ("x [m]", "y [m]", "z (down) [m]", "φ roll [deg]", "θ pitch [deg]", "ψ yaw [deg]")
-
-
-@dataclass
-class MissionRecord:
-    """Everything the report needs about one run."""
-
-    plan: Plan
-    truth_time: FloatArray  # (n,) vehicle seconds
-    truth_state: FloatArray  # (n, 12)
-    truth_thrust: FloatArray  # (n, 8) delivered thrust
-    truth_current: FloatArray  # (n, 8) A
-    playback_start: float | None  # vehicle time playback began (None: never reached)
-    playback_end: float | None = None
-    phases: list[tuple[float, str]] = field(default_factory=list)  # (time, mode) transitions
-    events: list[tuple[float, str]] = field(default_factory=list)  # STATUSTEXT and the like
-    faults: list[tuple[float, int, str]] = field(default_factory=list)  # injected (time, thruster, kind)
-    telemetry_time: FloatArray = field(default_factory=lambda: np.zeros(0))
-    telemetry_depth: FloatArray = field(default_factory=lambda: np.zeros(0))
-    telemetry_attitude: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))  # rad
-    outcome: str = ""
-    # Fault recovery (ground_station/report/recovery.py): a RecoveryInfo, and the simulator's
-    # per-tick fault codes (truth "fault" column) to find the true fault onsets.
-    recovery: Any = None
-    truth_fault: FloatArray | None = None
-
-
-def to_plan_frame(states: FloatArray, start: FloatArray) -> FloatArray:
-    """Express earth-frame poses relative to the playback start pose (the plan's χ0 = 0 frame).
-
-    Positions are shifted to the start point and turned by the start heading, yaw is taken
-    relative to the start heading; roll and pitch stay absolute (the dive levels the vehicle).
-    """
-    # The vehicle's own definition of the plan frame, applied row by row.
-    return np.array([relative_state(start, row) for row in np.asarray(states, dtype=float)])
-
-
-def planned_consumption_curve(plan: Plan, times: FloatArray, params: VehicleParams) -> FloatArray:
-    """Cumulative A·s the plan predicts at each of ``times`` (fine trapezoidal quadrature)."""
-    fine = np.linspace(0.0, plan.duration, max(2000, plan.n_knots * 4))
-    amps = np.array([params.current(plan.thrust_at(float(t))).sum() for t in fine])
-    cumulative = np.concatenate([[0.0], np.cumsum(0.5 * (amps[1:] + amps[:-1]) * np.diff(fine))])
-    return np.interp(times, fine, cumulative)
-
-
-@dataclass(frozen=True)
-class PlaybackComparison:
-    """Planned vs actual over the playback window, in the plan frame."""
-
-    time: FloatArray  # seconds since playback start
-    actual: FloatArray  # (n, 12)
-    planned: FloatArray  # (n, 12), interpolated from the plan's predicted trajectory
-    thrust_applied: FloatArray  # (n, 8)
-    consumption_actual: FloatArray  # cumulative A·s
-    consumption_planned: FloatArray
-
-    def final_errors(self) -> dict[str, float]:
-        """Errors at the end of playback against the plan's target χT."""
-        if self.time.size == 0:
-            return {}
-        end = self.actual[-1]
-        target = self.planned[-1]
-        return {
-            "position_error_m": float(np.linalg.norm(end[0:3] - target[0:3])),
-            "depth_error_m": float(end[2] - target[2]),
-            "attitude_error_deg": float(np.degrees(np.linalg.norm(end[3:6] - target[3:6]))),
-            "consumption_actual_As": float(self.consumption_actual[-1]),
-            "consumption_planned_As": float(self.consumption_planned[-1]),
-        }
-
-
-def compare_playback(record: MissionRecord, params: VehicleParams | None = None) -> PlaybackComparison | None:
-    """Cut the playback window out of the truth and line it up with the plan; None if never played."""
-    params = params or default_params()
-    if record.playback_start is None:
-        return None
-    plan_end = record.playback_start + record.plan.duration
-    end = plan_end if record.playback_end is None else min(record.playback_end, plan_end)
-    mask = (record.truth_time >= record.playback_start - 1e-9) & (record.truth_time <= end + 1e-9)
-    if mask.sum() < 2:
-        return None
-    t = record.truth_time[mask] - record.playback_start
-    actual = to_plan_frame(record.truth_state[mask], record.truth_state[mask][0])
-    plan = record.plan
-    if plan.predicted_times.size:
-        planned = np.column_stack(
-            [np.interp(t, plan.predicted_times, plan.predicted_states[:, j]) for j in range(12)]
-        )
-    else:
-        planned = np.full((t.size, 12), np.nan)
-    period = np.diff(record.truth_time[mask], prepend=record.truth_time[mask][0])
-    amps = record.truth_current[mask].sum(axis=1)
-    consumption = np.cumsum(amps * period)
-    return PlaybackComparison(
-        time=t,
-        actual=actual,
-        planned=planned,
-        thrust_applied=record.truth_thrust[mask],
-        consumption_actual=consumption,
-        consumption_planned=planned_consumption_curve(plan, t, params),
-    )
+#: report.json keys -> the label the page shows (with the unit).
+LABELS = {
+    "verdict": "Verdict",
+    "outcome": "Outcome",
+    "consumption_total_As": "Total consumption of the whole mission [A·s]",
+    "mission_position_error_m": "Final position error against the target [m] (truth)",
+    "target_tolerance_m": "Tolerance for reaching the target [m]",
+    "mission_depth_error_m": "Final depth error [m] (+ = too deep)",
+    "final_depth_m": "Final depth [m] (truth)",
+    "plan_id": "Original plan id",
+    "criterion": "Plan criterion",
+    "plan_duration_s": "Original plan duration [s]",
+    "failed_in_plan": "Failed thrusters assumed by the original plan",
+    "faults_injected": "Faults injected (simulator)",
+    "playback_start_s": "Playback started at [s] (vehicle time)",
+    "playback_end_s": "Original plan stopped at [s] (vehicle time)",
+    "mission_end_s": "Mission ended at [s] (vehicle time)",
+    "fault_time_s": "First fault at [s] (truth)",
+    "detection_time_s": "First detection at [s] (vehicle)",
+    "position_error_m": "Original plan: final position error against its prediction [m]",
+    "depth_error_m": "Original plan: final depth error against its prediction [m]",
+    "attitude_error_deg": "Original plan: final attitude error against its prediction [deg]",
+    "consumption_actual_As": "Original plan: consumption during its playback, actual [A·s]",
+    "consumption_planned_As": "Original plan: consumption during its playback, predicted [A·s]",
+    # replanned segments
+    "segment": "Segment",
+    "failed": "Failed thrusters of the replan",
+    "planned_with": "Planned with",
+    "method": "Replanner",
+    "hold_time_s": "FAULT_HOLD entered at [s]",
+    "start_s": "Playback started at [s]",
+    "end_s": "Playback ended at [s]",
+    "plan_knots": "Knots",
+    "replan_s": "Replan took [s] (vehicle time)",
+    "upload_s": "Upload took [s]",
+    "recovery_s": "Hold to resume [s]",
+    "predicted_consumption_As": "Predicted consumption [A·s]",
+    "planned_vs_actual_position_error_m": "Final position error against its prediction [m]",
+    "planned_vs_actual_depth_error_m": "Final depth error against its prediction [m]",
+    "planned_vs_actual_attitude_error_deg": "Final attitude error against its prediction [deg]",
+    "planned_vs_actual_consumption_actual_As": "Consumption during its playback, actual [A·s]",
+    "planned_vs_actual_consumption_planned_As": "Consumption during its playback, predicted [A·s]",
+    # failures
+    "thruster": "Thruster",
+    "injected": "Injected",
+    "injected_as": "Injected as",
+    "onset_s": "Onset [s] (truth)",
+    "detected_s": "Detected [s] (vehicle)",
+    "latency_s": "Detection latency [s]",
+    "identified_as": "Identified as (ODIN_THRUSTER_FAULT)",
+    "true_thrust_N": "True delivered thrust after onset, median [N]",
+    "true_gain": "True gain delivered/commanded, median",
+    "estimate_bias_N": "Estimated bias [N]",
+    "estimate_gain": "Estimated gain",
+}
+#: The lead table, in this order.
+_LEAD = ("verdict", "consumption_total_As", "mission_position_error_m", "target_tolerance_m",
+         "mission_depth_error_m", "final_depth_m", "plan_id", "criterion", "plan_duration_s",
+         "failed_in_plan",
+         "faults_injected", "playback_start_s", "playback_end_s", "mission_end_s", "fault_time_s",
+         "detection_time_s", "position_error_m", "depth_error_m", "attitude_error_deg",
+         "consumption_actual_As", "consumption_planned_As")
+_FAILURE_COLUMNS = ("thruster", "injected_as", "onset_s", "detected_s", "latency_s", "identified_as",
+                    "true_thrust_N", "true_gain")
 
 
-# --- figures ------------------------------------------------------------------------------------
+def label(key: str) -> str:
+    """The human label of a report.json key (the key itself, made readable, if it has none)."""
+    return LABELS.get(key, key.replace("_", " "))
 
 
-def _pose_columns(states: FloatArray) -> FloatArray:
-    cols = states[:, 0:6].copy()
-    cols[:, 3:6] = np.degrees(cols[:, 3:6])
-    return cols
+def _fmt(value: Any) -> str:
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list | tuple):
+        return ", ".join(str(v) for v in value) if value else "none"
+    return "—" if value is None else str(value)
 
 
-def figure_pose(cmp: PlaybackComparison, record: MissionRecord, path: Path) -> Path:
-    """The paper's Fig. 6: planned vs actual x, y, z, φ, θ, ψ during playback."""
-    fig = Figure(figsize=(11, 8))
-    axes = fig.subplots(3, 2, sharex=True)
-    actual, planned = _pose_columns(cmp.actual), _pose_columns(cmp.planned)
-    for j, ax in enumerate(axes.T.flat):
-        ax.plot(cmp.time, planned[:, j], color="tab:blue", ls="--", lw=1.2, label="planned")
-        ax.plot(cmp.time, actual[:, j], color="tab:orange", lw=1.2, label="actual (truth)")
-        for t_fault, _thruster, _kind in record.faults:
-            if record.playback_start is not None:
-                ax.axvline(t_fault - record.playback_start, color="tab:red", lw=0.8, alpha=0.6)
-        ax.set_ylabel(POSE_LABELS[j])
-        ax.grid(True, alpha=0.3)
-    axes[0, 0].legend(loc="best", fontsize=8)
-    for ax in axes[-1]:
-        ax.set_xlabel("time since playback start [s]")
-    fig.suptitle("Planned vs actual pose (plan frame)", fontsize=10)
-    fig.tight_layout()
-    return _save(fig, path)
+def _table(rows: Sequence[tuple[str, Any]], css: str = "") -> str:
+    body = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(_fmt(v))}</td></tr>" for k, v in rows)
+    return f'<table class="{css}">{body}</table>' if css else f"<table>{body}</table>"
 
 
-def figure_thrusts(cmp: PlaybackComparison, plan: Plan, path: Path) -> Path:
-    """The eight thrusts: planned (knots, linear between them) vs what the ESCs delivered."""
-    fig = Figure(figsize=(11, 9))
-    axes = fig.subplots(4, 2, sharex=True)
-    for i, ax in enumerate(axes.flat[:N_THRUSTERS]):
-        ax.plot(plan.knot_times, plan.knot_thrusts[:, i], color="tab:blue", ls="--", lw=1.1, label="planned")
-        ax.plot(cmp.time, cmp.thrust_applied[:, i], color="tab:orange", lw=1.0, label="applied")
-        ax.set_ylabel(f"γ{i + 1} [N]")
-        ax.grid(True, alpha=0.3)
-    axes[0, 0].legend(loc="best", fontsize=8)
-    for ax in axes[-1]:
-        ax.set_xlabel("time since playback start [s]")
-    fig.suptitle("Thrust planned vs applied", fontsize=10)
-    fig.tight_layout()
-    return _save(fig, path)
-
-
-def figure_consumption(cmp: PlaybackComparison, path: Path) -> Path:
-    """Cumulative consumption (A·s) planned vs actual."""
-    fig = Figure(figsize=(8, 4))
-    ax = fig.subplots()
-    ax.plot(cmp.time, cmp.consumption_planned, ls="--", label="planned")
-    ax.plot(cmp.time, cmp.consumption_actual, label="actual (ESC currents)")
-    ax.set_xlabel("time since playback start [s]")
-    ax.set_ylabel("consumption [A·s]")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best")
-    fig.tight_layout()
-    return _save(fig, path)
-
-
-def figure_overview(record: MissionRecord, path: Path) -> Path:
-    """The whole run: true and measured depth, attitude, and the executor phases."""
-    fig = Figure(figsize=(11, 6))
-    ax_z, ax_att = fig.subplots(2, 1, sharex=True)
-    ax_z.plot(record.truth_time, record.truth_state[:, 2], label="depth (truth)")
-    if record.telemetry_time.size:
-        ax_z.plot(record.telemetry_time, record.telemetry_depth, ls=":", label="depth (telemetry)")
-    for j, name in enumerate(("φ", "θ", "ψ")):
-        ax_att.plot(record.truth_time, np.degrees(record.truth_state[:, 3 + j]), label=f"{name} (truth)")
-    for t, mode in record.phases:
-        for ax in (ax_z, ax_att):
-            ax.axvline(t, color="0.6", lw=0.7)
-        ax_z.annotate(mode, (t, 1.0), xycoords=("data", "axes fraction"), fontsize=7, rotation=90,
-                      va="top", ha="right")
-    for t_fault, thruster, kind in record.faults:
-        for ax in (ax_z, ax_att):
-            ax.axvline(t_fault, color="tab:red", lw=0.9)
-        ax_att.annotate(f"T{thruster} {kind}", (t_fault, 0.02), xycoords=("data", "axes fraction"),
-                        fontsize=7, color="tab:red")
-    ax_z.invert_yaxis()
-    ax_z.set_ylabel("depth [m]")
-    ax_att.set_ylabel("attitude [deg]")
-    ax_att.set_xlabel("vehicle time [s]")
-    for ax in (ax_z, ax_att):
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    fig.suptitle("Mission overview", fontsize=10)
-    fig.tight_layout()
-    return _save(fig, path)
-
-
-def _save(fig: Figure, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    return path
-
-
-# --- the report -----------------------------------------------------------------------------------
-
-
-def _table(rows: Sequence[tuple[str, Any]]) -> str:
-    body = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(v))}</td></tr>" for k, v in rows)
-    return f"<table>{body}</table>"
+def _grid(rows: Sequence[dict[str, Any]], columns: Sequence[str], empty: str) -> str:
+    head = "".join(f"<th>{html.escape(label(c))}</th>" for c in columns)
+    if not rows:
+        none = f'<tr><td colspan="{len(columns)}">{html.escape(empty)}</td></tr>'
+        return f'<table class="grid"><tr>{head}</tr>{none}</table>'
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(r.get(c)))}</td>" for c in columns) + "</tr>"
+                   for r in rows)
+    return f'<table class="grid"><tr>{head}</tr>{body}</table>'
 
 
 def _json_value(value: Any) -> Any:
@@ -240,81 +140,134 @@ def _json_value(value: Any) -> Any:
     return str(value)
 
 
-def _fmt(value: Any) -> str:
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return "—" if value is None else str(value)
-
-
-def _recovery_html(rec: dict[str, Any]) -> str:
-    """The fault/detection table and one table per replanned segment."""
-    det = "".join(
-        f"<tr><td>{d['thruster']}</td><td>{_fmt(d['fault_time_s'])}</td><td>{_fmt(d['detection_time_s'])}</td>"
-        f"<td>{_fmt(d['latency_s'])}</td></tr>" for d in rec.get("fault_detection", []))
-    parts = ["<h2>Thruster faults and recovery</h2>",
-             "<table><tr><th>thruster</th><th>fault [s]</th><th>detected [s]</th><th>latency [s]</th></tr>"
-             f"{det or '<tr><td colspan=4>no fault injected</td></tr>'}</table>"]
-    for row in rec.get("replanned_segments", []):
-        parts.append(f"<h3>Replanned segment {row['segment']}</h3>")
-        parts.append(_table([(k, _fmt(v)) for k, v in row.items() if k != "segment"]))
-    for text in rec.get("recovery_failures", []):
-        parts.append(f"<p>recovery failed: {html.escape(text)}</p>")
-    return "\n".join(parts)
+def _info(record: MissionRecord) -> RecoveryInfo:
+    """The recovery record, or one for a run without a recovery (the plan's own end and target)."""
+    if isinstance(record.recovery, RecoveryInfo):
+        return record.recovery
+    end = record.playback_end
+    if end is None and record.playback_start is not None:
+        end = min(record.playback_start + record.plan.duration, float(record.truth_time[-1]))
+    return RecoveryInfo(target=np.asarray(record.plan.xT, dtype=float), mission_end=end)
 
 
 def write_report(record: MissionRecord, out_dir: Path, params: VehicleParams | None = None) -> dict[str, Any]:
     """Write report.html, the PNG figures and report.json into ``out_dir``; return the summary."""
     params = params or default_params()
     out_dir.mkdir(parents=True, exist_ok=True)
-    figures = [figure_overview(record, out_dir / "overview.png")]
-    cmp = compare_playback(record, params)
+    info = _info(record)
+    final = mission_final_error(record, info)
+    final_depth = float(record.truth_state[-1, 2]) if record.truth_time.size else float("nan")
+    error = final.get("mission_position_error_m")
+    verdict = classify(record.outcome, error, final_depth, record.tolerance)
+    total = cumulative_consumption(record)
+    failures = _failure_rows(record)
     summary: dict[str, Any] = {
-        "outcome": record.outcome,
-        "plan_id": record.plan.plan_id,
+        "verdict": verdict,
+        "verdict_meaning": VERDICTS[verdict],
+        "outcome": honest_outcome(record.outcome, verdict, error, record.tolerance),
+        "consumption_total_As": float(total[-1]) if total.size else 0.0,
+        "mission_position_error_m": None if verdict == "surfaced" else error,
+        "target_tolerance_m": record.tolerance,
+        "final_depth_m": final_depth,
+        "failures": failures,
+        "identifications": list(record.identifications),
+        "plan_id": f"{record.plan.plan_id:#010x}",
         "criterion": record.plan.criterion,
         "plan_duration_s": record.plan.duration,
         "failed_in_plan": list(record.plan.failed),
+        "faults_injected": list(record.injected),
         "playback_start_s": record.playback_start,
         "playback_end_s": record.playback_end,
         "faults": [{"time": t, "thruster": i, "kind": k} for t, i, k in record.faults],
         "phases": [{"time": t, "mode": m} for t, m in record.phases],
     }
+    for key in ("mission_depth_error_m", "mission_end_s"):
+        if key in final:
+            summary[key] = final[key]
+    segments = info.segments
+    figures: list[tuple[Path, str]] = [
+        (figure_top_view(record, segments, info.target, out_dir / "top_view.png"),
+         "Top view (x-y, mission frame): the original plan, every replan from where it began, the actual "
+         "path (truth), the faults and the target with its tolerance"),
+        (figure_mission_consumption(record, segments, out_dir / "consumption_mission.png", params),
+         "Consumption over the whole mission (truth currents), with each plan's prediction from its start"),
+        (figure_overview(record, out_dir / "overview.png"),
+         "The whole run: depth (truth and telemetry), attitude, the executor's modes and the faults"),
+    ]
+    cmp = compare_playback(record, params)
     if cmp is not None:
+        name = f"the original plan ({summary['plan_id']})"
         figures += [
-            figure_pose(cmp, record, out_dir / "pose.png"),
-            figure_thrusts(cmp, record.plan, out_dir / "thrusts.png"),
-            figure_consumption(cmp, out_dir / "consumption.png"),
+            (figure_pose(cmp, record, out_dir / "pose.png", f"Planned vs actual pose, {name}, plan frame"),
+             f"Planned vs actual pose during {name}, in its plan frame (red lines: faults)"),
+            (figure_thrusts(cmp, record.plan, out_dir / "thrusts.png", f"Thrust planned vs delivered, {name}",
+                            params, thruster_marks(record, [])),
+             f"Thrust planned vs delivered during {name}: Table II bounds dashed, failed and faulty "
+             "thrusters in red"),
+            (figure_consumption(cmp, out_dir / "consumption.png", f"Consumption during {name}"),
+             f"Cumulative consumption during {name}, predicted vs actual"),
         ]
         summary.update(cmp.final_errors())
     recovery_html = ""
-    if record.recovery is not None:
-        from ground_station.report.recovery import recovery_summary
-
+    if isinstance(record.recovery, RecoveryInfo):
         rec_summary, rec_figures = recovery_summary(record, record.recovery, record.truth_fault, out_dir,
                                                     params)
         figures += rec_figures
         summary["recovery"] = rec_summary
-        for key in ("fault_time_s", "detection_time_s", "mission_position_error_m", "mission_depth_error_m"):
+        for key in ("fault_time_s", "detection_time_s"):
             if key in rec_summary:
                 summary[key] = rec_summary[key]
         recovery_html = _recovery_html(rec_summary)
     (out_dir / "report.json").write_text(json.dumps(summary, indent=1, default=_json_value), encoding="utf-8")
-    rows = [(k, f"{v:.4g}" if isinstance(v, float) else v) for k, v in summary.items()
-            if not isinstance(v, list | dict)]
+    (out_dir / "report.html").write_text(_page(record, summary, failures, recovery_html, figures),
+                                         encoding="utf-8")
+    summary["figures"] = [p.name for p, _ in figures]
+    return summary
+
+
+def _recovery_html(rec: dict[str, Any]) -> str:
+    """One table per replanned segment, and the recoveries that did not resume."""
+    parts = []
+    for row in rec.get("replanned_segments", []):
+        parts.append(f"<h3>Replan {row['segment']} (plan {html.escape(str(row['plan_id']))})</h3>")
+        parts.append(_table([(label(k), v) for k, v in row.items() if k not in ("segment", "plan_id")]))
+    for text in rec.get("recovery_failures", []):
+        parts.append(f"<p class=\"bad\">recovery failed: {html.escape(text)}</p>")
+    if not parts:
+        return ""
+    return "<h2>Replans</h2>\n" + "\n".join(parts)
+
+
+def _page(record: MissionRecord, summary: dict[str, Any], failures: list[dict[str, Any]], recovery_html: str,
+          figures: list[tuple[Path, str]]) -> str:
+    verdict = summary["verdict"]
+    lead = [(label(k), summary[k]) for k in _LEAD if k in summary and k != "verdict"]
     events = "".join(f"<li>{t:8.2f} s — {html.escape(text)}</li>" for t, text in record.events)
-    images = "".join(f'<figure><img src="{p.name}" alt="{p.stem}"><figcaption>{p.stem}</figcaption></figure>'
-                     for p in figures)
-    page = f"""<!doctype html>
-<html lang="en"><head><meta charset="utf-8"><title>ODIN mission report</title>
-<style>body{{font-family:sans-serif;max-width:1200px;margin:auto}}th{{text-align:left;padding-right:1em}}
-img{{max-width:100%}}</style></head><body>
+    images = "".join(f'<figure><img src="{html.escape(p.name)}" alt="{html.escape(caption)}">'
+                     f"<figcaption>Figure {k}. {html.escape(caption)}</figcaption></figure>"
+                     for k, (p, caption) in enumerate(figures, start=1))
+    idents = "".join(f"<li>{html.escape(f['text'])}</li>" for f in record.identifications)
+    return f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>ODIN mission report: {html.escape(verdict)}</title>
+<style>body{{font-family:sans-serif;max-width:1200px;margin:auto;padding:0 1em}}
+th{{text-align:left;padding-right:1em;font-weight:normal;color:#333}}td{{font-weight:bold}}
+table.grid td,table.grid th{{border:1px solid #ccc;padding:2px 6px}}table.grid{{border-collapse:collapse}}
+.verdict{{font-size:1.6em;padding:.4em .6em;border-radius:6px;display:inline-block}}
+.verdict-reached{{background:#d7f5dc}}.verdict-surfaced{{background:#dbe8fb}}
+.verdict-missed{{background:#fde7c8}}.verdict-failed{{background:#f9d2d2}}.bad{{color:#a00}}
+img{{max-width:100%}}figcaption{{font-size:.9em;color:#333;margin-bottom:1.5em}}</style></head><body>
 <h1>ODIN mission report</h1>
-{_table(rows)}
+<p id="verdict" class="verdict verdict-{html.escape(verdict)}">
+Verdict: <b>{html.escape(verdict.upper())}</b></p>
+<p>{html.escape(summary['verdict_meaning'])}.</p>
+<p id="outcome">{html.escape(summary['outcome'])}</p>
+{_table(lead, "lead")}
+<h2>Failures</h2>
+{_grid(failures, _FAILURE_COLUMNS, "no fault injected")}
+<h3>The vehicle's identifications (ODIN_THRUSTER_FAULT, each new or changed one)</h3>
+<ul>{idents or "<li>none</li>"}</ul>
 {recovery_html}
-<h2>Events</h2><ul>{events or "<li>none</li>"}</ul>
 <h2>Figures</h2>{images}
+<h2>Events</h2><ul>{events or "<li>none</li>"}</ul>
 </body></html>
 """
-    (out_dir / "report.html").write_text(page, encoding="utf-8")
-    summary["figures"] = [p.name for p in figures]
-    return summary
