@@ -96,7 +96,7 @@ def test_stpp_replanner_reports_a_planner_failure_as_replan_error(monkeypatch):
 def test_stpp_falls_back_to_the_rollout_and_says_why(monkeypatch):
     from ground_station.mission.replan import make_replanner
 
-    def fail(self, x0, xT, failed):
+    def fail(self, x0, xT, failed, bounds=None):
         raise ReplanError("stpp replanner: no verified plan (test)")
 
     monkeypatch.setattr(StppReplanner, "make", fail)
@@ -110,7 +110,7 @@ def _msg(kind: str, **fields):
                            **fields)
 
 
-def test_monitor_reads_odometry_and_the_detection_events():
+def test_monitor_reads_odometry_and_the_esc_failure_flags():
     mon = TelemetryMonitor()
     s = moving_state()
     q = euler_to_quaternion(*s[3:6])
@@ -118,9 +118,8 @@ def test_monitor_reads_odometry_and_the_detection_events():
                     rollspeed=s[9], pitchspeed=s[10], yawspeed=s[11]))
     assert mon.odometry is not None and mon.odometry[0] == pytest.approx(12.34)
     np.testing.assert_allclose(mon.odometry[1], s, atol=1e-9)
-    mon.handle(_msg("STATUSTEXT", text=b"thruster 6 unusable: thrust: 0.00 N reported (detected t=30.480 s)",
-                    id=0, severity=2))
-    assert mon.unusable == {6} and mon.detections == [(30.48, 6, "thrust: 0.00 N reported")]
+    # Detections and identifications come from ODIN_THRUSTER_FAULT (test_fault_identification_ground.py);
+    # the common ESC_INFO GENERIC flag marks a thruster unusable too (a vehicle that does not identify).
     mon.handle(_msg("ESC_INFO", index=4, failure_flags=[0, 64, 0, 0]))  # GENERIC on thruster 6
     mon.handle(_msg("ESC_INFO", index=0, failure_flags=[0, 0, 64, 0]))  # and on 3
     assert mon.unusable == {3, 6}

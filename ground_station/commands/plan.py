@@ -214,7 +214,7 @@ def build_request(args: argparse.Namespace) -> Any:
     t_min, t_max = getattr(args, "thrust_min", None), getattr(args, "thrust_max", None)
     if (t_min is None) != (t_max is None):
         raise BadInputError("--thrust-min and --thrust-max go together (8 numbers each)")
-    if t_min is not None:
+    if t_min is not None and t_max is not None:
         kwargs["thrust_bounds"] = (tuple(t_min), tuple(t_max))
     return PlanRequest(**kwargs)
 
