@@ -120,7 +120,7 @@ def test_recovery_plans_with_the_identified_bounds(vehicle):
                              lo=0.5 * P.thrust_min[5], hi=0.5 * P.thrust_max[5]))
     rec = Recovery(gc=None, monitor=mon, replanner=None, target=np.zeros(12), plan_failed=(8,),  # type: ignore[arg-type]
                    pump=lambda s: None, params=P)
-    assert rec._failed_now() == (3, 6, 8)
+    assert rec._failed_now() == (8,)  # stuck 3 and weak 6 are planned at what they deliver, not failed
     lo, hi = rec._bounds_now()
     np.testing.assert_allclose(lo[[2, 5, 7]], [2.5, 0.5 * P.thrust_min[5], 0.0])
     np.testing.assert_allclose(hi[[2, 5, 7]], [2.5, 0.5 * P.thrust_max[5], 0.0])

@@ -49,12 +49,13 @@ def resimulated_error(plan) -> float:
 @pytest.mark.parametrize("stuck", [2.5, -2.0])
 def test_a_stuck_thruster_is_planned_at_its_thrust_at_every_knot(stuck):
     bounds = bounds_with(t3=(stuck, stuck))
-    result = solve(shooting_request(bounds, (3,)), P)
+    result = solve(shooting_request(bounds, ()), P)
     assert result.success, result.status
     np.testing.assert_array_equal(result.knot_thrusts[:, 2], stuck)
     plan = plan_from_result(result, P, note="test")
     np.testing.assert_array_equal(plan.knot_thrusts[:, 2], stuck)
-    assert plan.failed == (3,) and plan.thrust_bounds is not None
+    # Not "failed" (held at 0 N): its knots are what it delivers (the flight controller's contract).
+    assert plan.failed == () and plan.thrust_bounds is not None
     # The stuck thrust is part of the dynamics the plan was checked with: it still reaches the target.
     assert resimulated_error(plan) < 0.1
     # The same knots with the thruster at 0 N (what the old planner assumed) miss the target.
@@ -71,7 +72,7 @@ def test_a_stuck_thruster_is_planned_at_its_thrust_at_every_knot(stuck):
 def test_a_weak_thruster_stays_within_its_scaled_bounds():
     g = 0.5
     bounds = bounds_with(t6=(g * TMIN[5], g * TMAX[5]))
-    result = solve(shooting_request(bounds, (6,), xT=(2.0, -1.0, 0.5)), P)
+    result = solve(shooting_request(bounds, (), xT=(2.0, -1.0, 0.5)), P)
     assert result.success, result.status
     col = result.knot_thrusts[:, 5]
     assert np.all(col >= g * TMIN[5] - 1e-6) and np.all(col <= g * TMAX[5] + 1e-6)
@@ -85,9 +86,12 @@ def test_a_stuck_thrust_the_others_cannot_cancel_is_refused_with_a_certificate()
     assert hold_capability(P, (), bounds=bounds) == float("-inf")
     refusal = r"cannot cancel the forced thrust of thruster\(s\) \[2\].*LP certificate"
     with pytest.raises(PlanningError, match=refusal):
-        validate(shooting_request(bounds, (2,)), P)
+        validate(shooting_request(bounds, ()), P)
     # The same thruster dead is not refused (the survivors hold without it).
     validate(shooting_request(bounds_with(t2=(0.0, 0.0)), (2,)), P)
+    # A failed thruster is held at 0 N: bounds that say otherwise contradict the request.
+    with pytest.raises(PlanningError, match=r"failed thruster\(s\) \[2\] must have bounds \[0, 0\]"):
+        validate(shooting_request(bounds, (2,)), P)
 
 
 def test_a_fixed_wrench_is_an_unreachability_certificate_with_the_stuck_thrust_in_it():
@@ -117,15 +121,15 @@ def test_request_bounds_are_validated():
 
 
 def test_plan_file_records_the_bounds_and_the_command_and_old_files_load(tmp_path):
-    bounds = bounds_with(t3=(2.5, 2.5))
-    result = solve(shooting_request(bounds, (3,)), P)
+    bounds = bounds_with(t3=(2.5, 2.5), t6=(0.0, 0.0))
+    result = solve(shooting_request(bounds, (6,)), P)
     plan = plan_from_result(result, P)
     doc = plan_to_dict(plan)
     assert doc["thrust_bounds"]["min"][2] == 2.5 and doc["thrust_bounds"]["max"][2] == 2.5
     again = plan_from_dict(json.loads(json.dumps(doc)), P)
     np.testing.assert_array_equal(again.thrust_bounds[0], bounds[0])
     # The command that reproduces a plan carries the bounds.
-    cmd = plan_command(shooting_request(bounds, (3,)))
+    cmd = plan_command(shooting_request(bounds, (6,)))
     assert "--thrust-min" in cmd and "2.5" in cmd.split("--thrust-max")[0]
     # A knot outside the recorded bounds is rejected, naming the field.
     doc2 = plan_to_dict(plan)
@@ -133,10 +137,12 @@ def test_plan_file_records_the_bounds_and_the_command_and_old_files_load(tmp_pat
     del doc2["checksum"]
     with pytest.raises(PlanError, match="outside its bounds"):
         plan_from_dict(doc2, P)
-    # Without bounds a failed thruster must still be at 0 N (old rule).
+    # A failed thruster must be at 0 N, with or without bounds.
     doc3 = plan_to_dict(plan)
-    del doc3["thrust_bounds"], doc3["checksum"]
-    with pytest.raises(PlanError, match="failed thruster 3 must be at 0 N"):
+    doc3["knots"]["thrust"][1][5] = 0.5
+    doc3["thrust_bounds"]["max"][5] = 1.0
+    del doc3["checksum"]
+    with pytest.raises(PlanError, match="failed thruster 6 must be at 0 N"):
         plan_from_dict(doc3, P)
     # Every committed plan (written before the field existed) loads unchanged.
     for path in sorted(PLANS.glob("*.json")):
@@ -145,9 +151,9 @@ def test_plan_file_records_the_bounds_and_the_command_and_old_files_load(tmp_pat
 
 def test_upload_checks_the_float32_knots_against_the_bounds():
     bounds = bounds_with(t3=(2.5, 2.5))
-    plan = plan_from_result(solve(shooting_request(bounds, (3,)), P), P)
+    plan = plan_from_result(solve(shooting_request(bounds, ()), P), P)
     wire = prepare_upload(plan, P)
-    assert wire.failed == (3,)
+    assert wire.failed == ()
     np.testing.assert_allclose(wire.thrusts[:, 2], 2.5, rtol=1e-6)
 
 
@@ -158,7 +164,7 @@ def test_replanners_plan_with_the_identified_bounds(replanner):
     target = np.zeros(12)
     target[:3] = (5.0, 4.0, 1.0)
     bounds = bounds_with(t3=(-2.0, -2.0))
-    result = replan(replanner(), state, target, (3,), P, bounds)
+    result = replan(replanner(), state, target, (), P, bounds)
     plan = result.plan
     np.testing.assert_allclose(plan.knot_thrusts[:, 2], -2.0)
     assert plan.thrust_bounds is not None and result.bounds is not None

@@ -6,7 +6,9 @@ unknown), the delivered-thrust model ``gain * command + bias`` with standard dev
 bounds the thruster can deliver now, and the vehicle times of detection and first evidence. This
 module turns that message into a :class:`ThrusterFault` (every field checked: the link is hostile)
 and the faults into the per-thruster delivered-thrust bounds a replan uses
-(:func:`delivered_bounds`): dead [0, 0], stuck at s [s, s], weak g x Table II.
+(:func:`delivered_bounds`): dead [0, 0], stuck at s [s, s], weak g x Table II. The replan's
+failed set holds only the thrusters at 0 N (dead, silent, unknown); a stuck or weak one is planned
+at its delivered thrust (:data:`MODELLED_KINDS`).
 """
 
 from __future__ import annotations
@@ -27,6 +29,10 @@ KIND_NAMES = {0: "healthy", 1: "dead", 2: "stuck", 3: "weak", 4: "silent", 5: "p
 EVIDENCE_NAMES = {1: "esc-flags", 2: "stuck", 4: "thrust", 8: "current", 16: "silent", 32: "model"}
 #: Kinds whose delivered thrust is not known: planned at 0 N (not usable), whatever the bounds say.
 _UNUSABLE_KINDS = ("dead", "silent", "unknown")
+#: Kinds with a known delivery: planned within their bounds and *not* in the plan's failed set (the
+#: flight controller's contract, odin_fc/executor/faults.plan_conflict: a stuck thruster's knots are
+#: its thrust; failed means "held at 0 N").
+MODELLED_KINDS = ("stuck", "weak", "phantom")
 
 
 @dataclass(frozen=True)

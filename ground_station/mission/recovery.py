@@ -31,7 +31,7 @@ import numpy as np
 from ground_station.link.connection import GroundConnection
 from ground_station.link.operations import resume
 from ground_station.link.transfer import PlanRejectedError, upload_plan
-from ground_station.mission.faults import ThrusterFault, delivered_bounds
+from ground_station.mission.faults import MODELLED_KINDS, ThrusterFault, delivered_bounds
 from ground_station.mission.monitor import TelemetryMonitor
 from ground_station.mission.replan import Bounds, Replan, ReplanError, Replanner, replan
 from odin_fc.model import VehicleParams, default_params
@@ -105,7 +105,11 @@ class Recovery:
         self.clock = clock  # the mission's clock (vehicle s in lockstep)
 
     def _failed_now(self) -> tuple[int, ...]:
-        return tuple(sorted(set(self.monitor.unusable) | set(self.monitor.faults) | set(self.plan_failed)))
+        """The thrusters the replan leaves at 0 N: reported unusable or failed in the plan, except those
+        identified as delivering something known (stuck, weak, phantom: planned within their bounds)."""
+        candidates = set(self.monitor.unusable) | set(self.monitor.faults) | set(self.plan_failed)
+        modelled = {i for i, f in self.monitor.faults.items() if f.kind in MODELLED_KINDS}
+        return tuple(sorted(candidates - modelled))
 
     def _faults_now(self) -> tuple[ThrusterFault, ...]:
         return tuple(self.monitor.faults[i] for i in sorted(self.monitor.faults))

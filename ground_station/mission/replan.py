@@ -127,8 +127,8 @@ class RolloutReplanner:
         from ground_station.mission.rollout import RolloutError
 
         try:
-            return self._planner.plan(x0, xT, failed, note=replan_note("rollout", failed, bounds),
-                                      bounds=bounds)
+            note = replan_note("rollout", failed, bounds, self._planner.params)
+            return self._planner.plan(x0, xT, failed, note=note, bounds=bounds)
         except RolloutError as exc:
             raise ReplanError(f"rollout replanner: {exc}") from None
 
@@ -180,7 +180,8 @@ class StppReplanner:
             raise ReplanError(f"stpp replanner: no verified plan ({result.status})")
         try:
             # No recorded command: `odin-gs plan` has no shooting grid or iteration budgets.
-            return plan_from_result(result, self.params, note=replan_note("stpp", failed, bounds))
+            note = replan_note("stpp", failed, bounds, self.params)
+            return plan_from_result(result, self.params, note=note)
         except PlanError as exc:
             raise ReplanError(f"stpp replanner: {exc}") from None
 
@@ -227,13 +228,18 @@ def make_replanner(name: str, params: VehicleParams | None = None) -> Replanner:
     raise ValueError(f"replanner: '{name}' is not one of {', '.join(REPLANNERS)}")
 
 
-def replan_note(method: str, failed: tuple[int, ...], bounds: Bounds | None) -> str:
-    """The plan's note: which replanner, which thrusters, with which delivered-thrust bounds."""
+def replan_note(method: str, failed: tuple[int, ...], bounds: Bounds | None,
+                params: VehicleParams | None = None) -> str:
+    """The plan's note: which replanner, which thrusters failed, which have other delivered-thrust bounds."""
     text = f"replan ({method}) without {list(failed)}"
     if bounds is None:
         return text
-    parts = [f"{i}: [{bounds[0][i - 1]:+.3f}, {bounds[1][i - 1]:+.3f}] N" for i in failed]
-    return f"replan ({method}) with thrusters {list(failed)} at delivered-thrust bounds " + ", ".join(parts)
+    params = params or default_params()
+    tmin, tmax = np.asarray(params.thrust_min, float), np.asarray(params.thrust_max, float)
+    odd = [i for i in range(1, 9) if i not in failed
+           and (abs(bounds[0][i - 1] - tmin[i - 1]) > 1e-9 or abs(bounds[1][i - 1] - tmax[i - 1]) > 1e-9)]
+    parts = [f"{i}: [{bounds[0][i - 1]:+.3f}, {bounds[1][i - 1]:+.3f}] N" for i in odd]
+    return f"{text}, delivered-thrust bounds " + (", ".join(parts) if parts else "Table II")
 
 
 def replan(replanner: Replanner, state: FloatArray, target: FloatArray, failed: tuple[int, ...],

@@ -199,6 +199,12 @@ def validate(request: PlanRequest, params: VehicleParams) -> tuple[np.ndarray, n
     if request.criterion.endswith("min-consumption"):
         duration = float(request.c_t) * params.tmin_reference  # type: ignore[arg-type]
     bounds = request_bounds(request, params)
+    if bounds is not None:
+        loose = [i for i in failed if bounds[0][i - 1] != 0.0 or bounds[1][i - 1] != 0.0]
+        if loose:
+            raise PlanningError(f"thrust_bounds: failed thruster(s) {loose} must have bounds [0, 0] (failed "
+                                "means held at 0 N; a stuck or weak thruster is not failed, its bounds say "
+                                "what it delivers)")
     reason = unreachable(params, x0, xT, failed, duration, bounds)
     if reason is None and bounds is not None:
         reason = uncancelled(params, bounds)

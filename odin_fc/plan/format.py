@@ -173,7 +173,7 @@ def validate_plan(plan: Plan, params: VehicleParams | None = None, check_params_
     for f in plan.failed:
         if not 1 <= f <= N_THRUSTERS:
             raise PlanError(f"failed_thrusters: {f} is not a thruster number 1..{N_THRUSTERS}")
-        if plan.thrust_bounds is None and np.any(np.abs(thrusts[:, f - 1]) > FAILED_TOLERANCE):
+        if np.any(np.abs(thrusts[:, f - 1]) > FAILED_TOLERANCE):
             raise PlanError(f"knots.thrust: failed thruster {f} must be at 0 N throughout")
     if plan.criterion not in CRITERIA:
         raise PlanError(f"criterion: '{plan.criterion}' is not one of {', '.join(CRITERIA)}")
