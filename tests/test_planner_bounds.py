@@ -102,7 +102,7 @@ def test_a_fixed_wrench_is_an_unreachability_certificate_with_the_stuck_thrust_i
     assert np.max(np.abs(high)) > 1.0
     xT = np.zeros(12)
     xT[:3] = (-3.0, 2.0, 1.0)
-    why = unreachable(P, np.zeros(12), xT, tuple(range(1, 9)), 10.0, bounds=(lo, lo))
+    why = unreachable(P, np.zeros(12), xT, (1, 2, 4, 5, 6, 7, 8), 10.0, bounds=(lo, lo))
     assert why is not None and "fixed whatever the plan does" in why
 
 
