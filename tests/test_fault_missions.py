@@ -32,7 +32,7 @@ def _fly(tmp_path: Path, monkeypatch, fault: str):
 @pytest.mark.parametrize(("fault", "thruster", "kind", "truth"), [
     ("3:stuck=2.5@8", 3, "stuck", 2.5),
     ("6:stuck=-2@8", 6, "stuck", -2.0),
-    ("2:weak=0.5@8", 2, "weak", 0.5),
+    ("7:weak=0.5@8", 7, "weak", 0.5),  # thrusters 3, 6, 7 are the ones the plan uses then
 ], ids=["stuck+2.5", "stuck-2", "weak0.5"])
 def test_a_thruster_that_still_delivers_is_replanned_with_what_it_delivers(tmp_path, monkeypatch, fault,
                                                                           thruster, kind, truth):
