@@ -46,6 +46,7 @@ class FakeRequest:
     n_intervals: int = 1000
     p: int = 2
     junction: float | None = None
+    thrust_bounds: Any = None
 
 
 def fake_solve(request: FakeRequest, params: Any = None, progress: Any = None) -> SimpleNamespace:
@@ -314,3 +315,19 @@ def test_real_unreachable_request_is_exit_3(real, tmp_path, capsys):
     assert "infeasible" in err and "unreachable" in err and "Traceback" not in err
     assert not out.exists()
 
+
+
+def test_per_thruster_bounds_reach_the_planner_and_are_recorded(fake, tmp_path):
+    lo, hi = np.array(P.thrust_min, float), np.array(P.thrust_max, float)
+    lo[0], hi[0] = 0.5 * lo[0], 0.5 * hi[0]  # thruster 1 weak at half
+    out = tmp_path / "weak1.json"
+    lo_text, hi_text = [repr(float(v)) for v in lo], [repr(float(v)) for v in hi]
+    rc = main(["plan", "min-time", "--grid", "60", "--out", str(out), "--quiet",
+               "--thrust-min", *lo_text, "--thrust-max", *hi_text])
+    assert rc == 0
+    req = fake.requests[-1]
+    np.testing.assert_array_equal(req.thrust_bounds[0], lo)
+    plan = load_plan(out)
+    np.testing.assert_array_equal(plan.thrust_bounds[1], hi)
+    assert f"--thrust-min {lo_text[0]}" in plan.note and f"--thrust-max {hi_text[0]}" in plan.note
+    assert main(["plan", "min-time", "--grid", "60", "--thrust-min", *lo_text]) == 2  # both or none
