@@ -44,8 +44,11 @@ def test_a_thruster_that_still_delivers_is_replanned_with_what_it_delivers(tmp_p
     assert s["verdict"] == "reached", outcome.outcome
     assert outcome.exit_code == 0 and s["final_position_error_m"] <= TOLERANCE
     (row,) = s["failures"]
-    assert row["thruster"] == thruster and kind in row["identified_as"]
-    assert 0.0 < row["latency_s"] <= 2.0
+    assert row["thruster"] == thruster and 0.0 < row["latency_s"] <= 2.0
+    (ident,) = runner.monitor.faults.values()
+    # A weak thruster at a constant command delivers a constant thrust: the vehicle may call it stuck
+    # at that thrust (one operating point cannot tell the two apart); either is what it delivers.
+    assert ident.kind == kind or (kind == "weak" and ident.kind == "stuck"), ident.describe()
     (rec,) = runner.recoveries
     assert rec.succeeded and rec.replan is not None and rec.bounds is not None
     plan = rec.replan.plan
@@ -53,11 +56,18 @@ def test_a_thruster_that_still_delivers_is_replanned_with_what_it_delivers(tmp_p
     col = plan.knot_thrusts[:, thruster - 1]
     lo, hi = rec.bounds[0][thruster - 1], rec.bounds[1][thruster - 1]
     assert np.all(col >= lo - 1e-6) and np.all(col <= hi + 1e-6)
-    if kind == "stuck":
-        assert abs(row["estimate_bias_N"] - truth) <= 0.2
-        np.testing.assert_allclose(col, rec.faults[0].bias, atol=1e-6)
+    if ident.kind == "stuck":
+        from sim_bridge.truth import load_truth
+
+        data = load_truth(tmp_path / "run" / "vehicle" / "truth.npz")
+        k = int(np.searchsorted(data["time"], ident.detected))
+        delivered = float(data["thrust"][k, thruster - 1])  # what it truly delivered when identified
+        assert abs(ident.bias - delivered) <= 0.2
+        if kind == "stuck":
+            assert abs(ident.bias - truth) <= 0.2
+        np.testing.assert_allclose(col, ident.bias, atol=1e-6)
     else:
-        assert abs(row["estimate_gain"] - truth) <= 0.1
-        assert np.max(np.abs(col)) > 0.1  # a weak thruster is still used
+        assert abs(ident.gain - truth) <= 0.1
+    assert np.max(np.abs(col)) > 0.1  # it is planned with what it delivers, not as a dead one
     page = (tmp_path / "run" / "report" / "report.html").read_text()
     assert "Verdict: <b>REACHED</b>" in page and f"thruster {thruster} {kind}" in page
