@@ -77,9 +77,28 @@ def test_stpp_replan_is_an_stpp_plan_of_minimum_time_from_the_state():
     assert plan.x0[6] == pytest.approx(moving_state()[6])
 
 
-def test_replan_refuses_an_uncontrollable_set_before_solving():
-    with pytest.raises(ReplanError, match="not controllable"):
-        replan(RolloutReplanner(), moving_state(), TARGET, (1, 3))
+def test_replan_refuses_a_set_that_cannot_hold_before_solving():
+    with pytest.raises(ReplanError, match="cannot hold depth and attitude"):
+        replan(RolloutReplanner(), moving_state(), TARGET, (2, 4))
+
+
+def test_a_missing_pure_direction_is_left_to_the_planner():
+    # {1, 3}: the survivors hold, but give no pure surge: the vehicle can still turn, the planner decides.
+    asked = []
+
+    class Recorder:
+        name = last_method = "recorder"
+
+        def prepare(self) -> None:
+            pass
+
+        def make(self, x0, xT, failed, bounds=None):
+            asked.append(failed)
+            raise ReplanError("recorder: no plan (test)")
+
+    with pytest.raises(ReplanError, match="recorder"):
+        replan(Recorder(), moving_state(), TARGET, (1, 3))
+    assert asked == [(1, 3)]
 
 
 def test_stpp_replanner_reports_a_planner_failure_as_replan_error(monkeypatch):
@@ -190,11 +209,11 @@ def test_mid_mission_single_failure_is_recovered_and_reaches_the_target(tmp_path
 
 
 @pytest.mark.slow
-def test_uncontrollable_failure_set_surfaces(tmp_path, monkeypatch, mission_plan):
-    outcome = _run_mission(tmp_path, monkeypatch, mission_plan, ["1:dead@10", "3:dead@10"])
+def test_a_failure_set_that_cannot_hold_surfaces(tmp_path, monkeypatch, mission_plan):
+    outcome = _run_mission(tmp_path, monkeypatch, mission_plan, ["2:dead@10", "4:dead@10"])
     s = outcome.summary
     assert s["verdict"] == "surfaced", outcome.outcome
-    assert "not controllable" in outcome.outcome
+    assert "cannot hold" in outcome.outcome
     assert s["final_depth_m"] <= 0.25
 
 
@@ -205,8 +224,8 @@ def test_replan_service_answers_from_its_own_process_and_reports_a_dead_worker(t
     try:
         result = replan(service, moving_state(), TARGET, (6,))
         assert result.method == "rollout" and np.all(result.plan.knot_thrusts[:, 5] == 0.0)
-        with pytest.raises(ReplanError, match="not controllable"):  # checked before asking the worker
-            replan(service, moving_state(), TARGET, (1, 3))
+        with pytest.raises(ReplanError, match="cannot hold"):  # checked before asking the worker
+            replan(service, moving_state(), TARGET, (2, 4))
         service._proc.kill()
         service._proc.wait()
         with pytest.raises(ReplanError, match="replanner process ended"):

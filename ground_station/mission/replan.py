@@ -247,14 +247,17 @@ def replan(replanner: Replanner, state: FloatArray, target: FloatArray, failed: 
     """A plan from ``state`` to ``target`` (both mission frame) without ``failed``, or with every
     thruster within ``bounds`` (the faulty ones as identified: a stuck one at its thrust).
 
-    Checks §2.5 controllability first, with the bounds (a stuck thrust is a disturbance the others
-    must cancel): an uncontrollable case gets a :class:`ReplanError` at once.
+    Checks the §2.5 hold test first, with the bounds (a stuck thrust is a disturbance the others
+    must cancel): survivors that cannot hold depth and attitude get a :class:`ReplanError` at once.
+    A missing pure direction is no refusal (the vehicle can turn or combine motions: the planner
+    decides, as the flight controller does when it holds for a replan).
     """
     params = params or default_params()
     ctrl = controllability(params, failed, bounds=bounds)
-    if not ctrl.controllable:
-        raise ReplanError(ctrl.reason() if bounds is None else
-                          f"{ctrl.reason()} (with the identified bounds; hold fraction {ctrl.hold:.0%})")
+    if not ctrl.can_hold:
+        raise ReplanError(f"the survivors cannot hold depth and attitude with thrusters {list(failed)} failed"
+                          + ("" if bounds is None else " and the identified bounds")
+                          + f" (hold capability {ctrl.hold:.0%} of the hold wrench): no plan can help")
     x0, xT = replan_frame(state, target)
     t0 = time.perf_counter()
     plan = replanner.make(x0, xT, tuple(sorted(failed)), bounds)
