@@ -108,7 +108,7 @@ def test_a_fixed_wrench_is_an_unreachability_certificate_with_the_stuck_thrust_i
 
 def test_controllability_sees_the_stuck_thrust_as_a_disturbance():
     dead = controllability(P, (6,))
-    stuck = controllability(P, (6,), bounds=bounds_with(t6=(4.0, 4.0)))
+    stuck = controllability(P, (), bounds=bounds_with(t6=(4.0, 4.0)))  # not failed: it pushes 4 N
     assert dead.can_hold and not stuck.can_hold
     assert stuck.hold < 1.0
 
