@@ -98,6 +98,8 @@ _LEAD = ("verdict", "consumption_total_As", "mission_position_error_m", "target_
          "faults_injected", "playback_start_s", "playback_end_s", "mission_end_s", "fault_time_s",
          "detection_time_s", "position_error_m", "depth_error_m", "attitude_error_deg",
          "consumption_actual_As", "consumption_planned_As")
+#: Labels that differ in a replanned segment's table.
+_SEGMENT_LABELS = {"plan_duration_s": "Replan duration [s]"}
 _FAILURE_COLUMNS = ("thruster", "injected_as", "onset_s", "detected_s", "latency_s", "identified_as",
                     "true_thrust_N", "true_gain")
 
@@ -230,7 +232,8 @@ def _recovery_html(rec: dict[str, Any]) -> str:
     parts = []
     for row in rec.get("replanned_segments", []):
         parts.append(f"<h3>Replan {row['segment']} (plan {html.escape(str(row['plan_id']))})</h3>")
-        parts.append(_table([(label(k), v) for k, v in row.items() if k not in ("segment", "plan_id")]))
+        parts.append(_table([(_SEGMENT_LABELS.get(k) or label(k), v) for k, v in row.items()
+                             if k not in ("segment", "plan_id")]))
     for text in rec.get("recovery_failures", []):
         parts.append(f"<p class=\"bad\">recovery failed: {html.escape(text)}</p>")
     if not parts:
