@@ -18,7 +18,7 @@ WHITELIST = ROOT / "tests" / "vulture_whitelist.py"
 #: Known dead code in files another engineer is rewriting now (issue 11): (file, name). Each must
 #: still be reported (test_pending_dead_code_is_still_there), so an entry goes with its code.
 PENDING = {
-    ("ground_station/report/mission.py", "telemetry_attitude"),  # MissionRecord field never read
+    ("ground_station/report/record.py", "telemetry_attitude"),  # MissionRecord field never read
 }
 _FINDING = re.compile(
     r"^(?P<path>[^:]+):(?P<line>\d+): (?P<what>.+?) '(?P<name>[^']+)' \((?P<conf>\d+)% confidence")

@@ -9,6 +9,7 @@ _ = object()  # vulture reads names only: `_.name` marks attribute `name` used
 # Dispatch by name: getattr(self, f"_on_{message type}") for each MAVLink message the monitor reads.
 _._on_heartbeat
 _._on_attitude
+_._on_odin_thruster_fault
 _._on_local_position_ned
 _._on_named_value_float
 _._on_battery_status

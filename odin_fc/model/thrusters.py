@@ -24,6 +24,8 @@ from scipy.optimize import linprog
 from odin_fc.model.params import N_THRUSTERS, FloatArray, VehicleParams
 
 #: The six test directions of §2.5: pure surge, sway and heave, both senses.
+#: Names of the six wrench axes (force x, y, z; moment x, y, z), for messages.
+AXIS_NAMES = ("surge", "sway", "heave", "roll", "pitch", "yaw")
 TRANSLATION_TESTS = (("+surge", 0, 1.0), ("-surge", 0, -1.0), ("+sway", 1, 1.0),
                      ("-sway", 1, -1.0), ("+heave", 2, 1.0), ("-heave", 2, -1.0))
 
@@ -112,20 +114,21 @@ def pure_directions(params: VehicleParams, failed: Iterable[int] = (), bounds: B
     return margins
 
 
-def wrench_reach(params: VehicleParams, failed: Iterable[int] = ()) -> np.ndarray:
-    """Largest |component| of the body wrench TCM·γ over admissible γ, per axis (6,), by LP.
+def wrench_range(params: VehicleParams, failed: Iterable[int] = (),
+                 bounds: Bounds | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(smallest, largest) component of the body wrench TCM·γ over admissible γ, per axis (6,) each.
 
-    All zeros is a certificate that the survivors produce no force or moment at all.
+    Equal everywhere: the wrench is fixed whatever the plan does (e.g. every thruster dead or stuck).
     """
     tcm = np.asarray(params.tcm)
-    box = _box(params, failed)
-    reach = np.zeros(6)
+    box = _box(params, failed, bounds)
+    low, high = np.zeros(6), np.zeros(6)
     for axis in range(6):
-        for sign in (1.0, -1.0):
+        for sign, out in ((1.0, high), (-1.0, low)):
             res = linprog(-sign * tcm[axis], bounds=box, method="highs")
             if res.status == 0:
-                reach[axis] = max(reach[axis], float(-res.fun))
-    return reach
+                out[axis] = sign * float(-res.fun)
+    return low, high
 
 
 @dataclass(frozen=True)
