@@ -17,7 +17,7 @@ from ground_station.planner import verify
 from ground_station.planner.errors import NoConvergenceError, PlanningError
 from ground_station.planner.solver import Progress
 from ground_station.planner.transcription import PITCH_LIMIT
-from ground_station.planner.types import CRITERIA, TRANSCRIPTIONS, PlanRequest, PlanResult
+from ground_station.planner.types import CRITERIA, TRANSCRIPTIONS, PlanRequest, PlanResult, Solution
 from odin_fc.model import (
     N_STATES,
     N_THRUSTERS,
@@ -123,6 +123,9 @@ def validate(request: PlanRequest, params: VehicleParams) -> tuple[np.ndarray, n
             value = getattr(request, name)
             if value is not None and (not isinstance(value, int | np.integer) or value < 1):
                 raise PlanningError(f"{name} must be an integer ≥ 1, got {value!r}")
+        agree = request.agree_stop
+        if agree is not None and (not isinstance(agree, int | np.integer) or agree < 0):
+            raise PlanningError(f"agree_stop must be an integer ≥ 0, got {agree!r}")
     elif request.transcription != "collocation":
         raise PlanningError(f"transcription {request.transcription!r} exists only for the STPP criteria")
     if request.criterion.endswith("min-consumption"):
@@ -162,6 +165,7 @@ def solve(request: PlanRequest, params: VehicleParams | None = None,
     t0 = time.perf_counter()
     stages: list[dict] = []
     try:
+        plan: Solution
         if request.criterion.startswith("stpp"):
             plan = stpp_mod.solve_request(params, request, x0, xT, lo, hi, progress, stages)
         else:
@@ -170,9 +174,9 @@ def solve(request: PlanRequest, params: VehicleParams | None = None,
         why = hint(params, failed)
         raise type(exc)(f"{exc}; {why}" if why else str(exc)) from None
     model = VehicleModel(params)
-    final = verify.resimulate(model, x0, plan["knot_times"], plan["knot_thrusts"])
+    final = verify.resimulate(model, x0, plan.knot_times, plan.knot_thrusts)
     err = float(np.linalg.norm(final - xT))
-    success, status = plan["success"], plan["status"]
+    success, status = plan.success, plan.status
     if success and err > FEASIBILITY_TOL:
         success = False
         status = f"{status}; re-simulated final-state error {err:.3g} exceeds {FEASIBILITY_TOL}"
@@ -182,15 +186,15 @@ def solve(request: PlanRequest, params: VehicleParams | None = None,
     return PlanResult(
         request=request, success=success, status=status,
         iterations=int(sum(s.get("iterations", 0) for s in stages)),
-        solve_time=time.perf_counter() - t0, n_variables=plan["n_variables"],
-        duration=float(plan["knot_times"][-1]),
-        consumption=verify.consumption(params, plan["knot_times"], plan["knot_thrusts"]),
-        times=plan["times"], states=plan["states"], knot_times=plan["knot_times"],
-        knot_thrusts=plan["knot_thrusts"], final_state_error=err, stages=stages,
+        solve_time=time.perf_counter() - t0, n_variables=plan.n_variables,
+        duration=float(plan.knot_times[-1]),
+        consumption=verify.consumption(params, plan.knot_times, plan.knot_thrusts),
+        times=plan.times, states=plan.states, knot_times=plan.knot_times,
+        knot_thrusts=plan.knot_thrusts, final_state_error=err, stages=stages,
     )
 
 
-def _full(params, request, x0, xT, lo, hi, progress, stages) -> dict:
+def _full(params, request, x0, xT, lo, hi, progress, stages) -> Solution:
     n = int(request.n_intervals)
     if request.criterion == "min-time":
         planner = full_mod.FullPlanner(params, x0, xT, lo, hi, "time", None, progress, stages)
@@ -217,8 +221,8 @@ def _full(params, request, x0, xT, lo, hi, progress, stages) -> dict:
     states, gamma, h = level.lay.unpack(level.outcome.w)
     times = np.concatenate([[0.0], np.cumsum(h)])
     knot_times, knot_thrusts = verify.grid_knots(times, gamma)
-    return {"success": level.outcome.success, "status": level.outcome.status, "n_variables": level.lay.size,
-            "times": times, "states": states, "knot_times": knot_times, "knot_thrusts": knot_thrusts}
+    return Solution(success=level.outcome.success, status=level.outcome.status, n_variables=level.lay.size,
+                    times=times, states=states, knot_times=knot_times, knot_thrusts=knot_thrusts)
 
 
 def _coarse_min_time(params, x0, xT, lo, hi, progress, stages) -> float | None:

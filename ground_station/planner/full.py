@@ -27,7 +27,7 @@ import numpy as np
 from ground_station.planner import initial_guess as ig
 from ground_station.planner.multistart import choose
 from ground_station.planner.solver import COARSE_MAX_ITER, Progress, SolveOutcome, Solver
-from ground_station.planner.transcription import Layout, bounds, full_problem
+from ground_station.planner.transcription import Layout, bounds, full_problem, homotopy_box, reduced_thrusters
 from odin_fc.model import VehicleModel, VehicleParams
 
 COARSE_N = 40
@@ -36,6 +36,11 @@ N_STARTS = 8
 T_RANGE = (0.5, 600.0)
 #: Scale of the failed thrusters' bounds along the homotopy (1 = fully actuated, then down to 0).
 HOMOTOPY = (0.5, 0.25, 0.1, 0.0)
+#: The fallback search (:meth:`FullPlanner.fallback`): grid, duration factors of its plain
+#: starts (× the duration estimate; fixed-T criteria use T), iteration cap of each.
+FALLBACK_N = 100
+FALLBACK_FACTORS = (3.0, 4.0)
+FALLBACK_MAX_ITER = 1500
 
 
 @dataclass
@@ -67,15 +72,12 @@ class FullPlanner:
         h_range = (self.fixed_T / n,) * 2 if self.fixed_T else (T_RANGE[0] / n, T_RANGE[1] / n)
         lo, hi = self.lo, self.hi
         if scale is not None:
-            failed = self.failed_mask()
-            lo = np.where(failed, scale * np.asarray(self.params.thrust_min, float), lo)
-            hi = np.where(failed, scale * np.asarray(self.params.thrust_max, float), hi)
+            lo, hi = homotopy_box(self.params.thrust_min, self.params.thrust_max, lo, hi, scale)
         return bounds(lay, self.x0, self.xT, lo, hi, h_range)
 
     def failed_mask(self) -> np.ndarray:
-        """Thrusters whose bounds here are pinned to zero although the vehicle's are not."""
-        healthy = np.asarray(self.params.thrust_max, float) > np.asarray(self.params.thrust_min, float)
-        return healthy & (self.hi <= self.lo)
+        """Thrusters whose requested box is narrower than the healthy one (failed, stuck, weak)."""
+        return reduced_thrusters(self.params.thrust_min, self.params.thrust_max, self.lo, self.hi)
 
     def _record(self, stage: str, lay: Layout, out: SolveOutcome, extra: dict | None = None) -> None:
         entry = {"stage": stage, "n": lay.n, "status": out.status, "iterations": out.iterations,
@@ -182,17 +184,57 @@ class FullPlanner:
         self._record(stage, lay, res)
         return Level(lay, res)
 
+    def fallback(self, n: int) -> Level | None:
+        """A second search when the coarse one found nothing that survives refinement.
+
+        With several thrusters failed, a direction may only be reachable through slow coupling
+        (e.g. roll and pitch torques that are equal, told apart only by the inertias and the
+        restoring moment): the coarse grid then "solves" it by its own integration error (the
+        {1,2,6} coarse optimum re-simulates 0.5 off χT) and no refinement survives, while the
+        real manoeuvre takes 2–3× the usual time. So: plain path starts of
+        :data:`FALLBACK_FACTORS` × the duration estimate on a grid of :data:`FALLBACK_N`
+        intervals, up to :data:`FALLBACK_MAX_ITER` iterations each; the best converged one.
+        Nothing here depends on the failure set: it runs whenever the first search failed.
+        """
+        lay, nlp = full_problem(self.params, n, self.criterion)
+        lbw, ubw = self._bounds(lay)
+        solver = Solver(nlp, f"fallback_{self.criterion}_{n}", progress=self.progress,
+                        max_iter=FALLBACK_MAX_ITER)
+        factors = (1.0,) if self.fixed_T else FALLBACK_FACTORS
+        outcomes = []
+        for i, factor in enumerate(factors):
+            duration = self.fixed_T or ig.estimate_duration(self.x0, self.xT) * factor
+            states = ig.path_guess(self.x0, self.xT, duration, n)
+            thrust = ig.inverse_dynamics_thrust(self.model, states, duration, self.lo, self.hi)
+            solver.set_stage(f"fallback start {i + 1}/{len(factors)}")
+            out = solver.run(lay.pack(states, thrust, duration / n), lbw, ubw)
+            self._record(f"fallback start {i + 1}/{len(factors)}", lay, out, {"duration_factor": factor})
+            outcomes.append(out)
+        choice = choose(outcomes)
+        self.stages.append(choice.summary() | {"fallback": True})
+        return None if choice.index is None else Level(lay, outcomes[choice.index])
+
     def solve(self, n: int) -> Level | None:
-        """The whole strategy; None when no coarse start converged."""
-        coarse_n = min(COARSE_N, n)
-        best = self.coarse(coarse_n)
-        if best is None:
-            return None
+        """The whole strategy; None when nothing converged (a failed refinement is returned)."""
+        best = self.coarse(min(COARSE_N, n))
+        level = None if best is None else self.carry(best, n)
+        if level is not None and level.outcome.success:
+            return level
+        if n > FALLBACK_N:
+            second = self.fallback(FALLBACK_N)
+            if second is not None:
+                refined = self.carry(second, n)
+                if refined.outcome.success or level is None:
+                    return refined
+        return level
+
+    def carry(self, best: Level, n: int) -> Level:
+        """Refine a converged solution to ``n`` intervals (min consumption via ``MID_N``)."""
         level = best
         # Min consumption (LP-like, bang-off-bang) converges far better through an intermediate
         # grid (measured 403 vs 654 fine iterations); min time does not need it (74 fine
         # iterations direct vs 51 + 259 on N = 200).
-        if self.criterion == "consumption" and n > 1.5 * MID_N and coarse_n < MID_N:
+        if self.criterion == "consumption" and n > 1.5 * MID_N and best.lay.n < MID_N:
             mid = self.refine(level, MID_N)
             if mid.outcome.success:
                 level = mid

@@ -26,8 +26,10 @@ reported consumption is always the exact integral of the executed piecewise-line
 from __future__ import annotations
 
 import multiprocessing as mp
-from dataclasses import dataclass
-from functools import lru_cache
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from functools import lru_cache, partial
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -39,12 +41,22 @@ from ground_station.planner.errors import NoConvergenceError, PlanningError
 from ground_station.planner.full import HOMOTOPY, workers
 from ground_station.planner.multistart import choose
 from ground_station.planner.solver import COARSE_MAX_ITER, Progress, SolveOutcome, Solver
-from ground_station.planner.transcription import PITCH_LIMIT, thrust_box, thrust_regularisation
-from ground_station.planner.types import PlanRequest
+from ground_station.planner.transcription import (
+    PITCH_LIMIT,
+    homotopy_box,
+    reduced_thrusters,
+    thrust_box,
+    thrust_regularisation,
+)
+from ground_station.planner.types import PlanRequest, Solution
 from odin_fc.model import N_STATES, N_THRUSTERS, VehicleModel, VehicleParams, dynamics_function
 
 NX, NU = N_STATES, N_THRUSTERS
 N_STARTS = 4
+#: Starts per batch of a multi-start with ``agree_stop`` (fixed: independent of the workers).
+BATCH = 2
+#: Default ``agree_stop`` of the reference-grid STPP: two agreeing starts end the search.
+AGREE_STOP = 2
 T_MAX = 600.0
 #: Longest integration step of a shooting grid (s): RK4 on ODIN's dynamics is accurate and
 #: stable well beyond it (fastest eigenvalues ≈ −5 s⁻¹ at mission speeds).
@@ -64,6 +76,7 @@ class StppGrid:
     junction_nodes: int = 8
     substeps: int = 1
     method: str = "rk2"  # or "rk4"
+    banded: bool = False  # per-interval copies of levels and durations (StppLayout)
 
     @property
     def shooting(self) -> bool:
@@ -88,7 +101,19 @@ def replan_grid(longest_arc: float, junction: float, substeps: int = 1) -> StppG
 
 
 class StppLayout:
-    """Indices of states, levels and durations in the STPP variable vector."""
+    """Indices of states, arc levels and durations in the STPP variable vector.
+
+    Each interval's constraint reads "its" level and duration through ``copy_level(k)``,
+    ``copy_xi(k)`` (and a junction's next level through ``copy_next(k)``). Plain layout
+    (``grid.banded`` False): those are the p+1 levels and durations themselves, after the node
+    states, so each touches ~60 constraints (dense KKT columns). Banded layout: every interval
+    carries its own copy, an arc interval [x_k | γ_k | ξ_k] and a junction interval
+    [x_k | γ_a | γ_b], tied to its neighbours by equality links (:meth:`links`), so every
+    constraint touches only interval k and node k+1. The *master* copy (an arc's first interval)
+    carries the bounds, the objective and the total-duration constraint. Measured (docs/planner.md):
+    the banded KKT system is 2.5× larger and MUMPS takes longer on it, so the plain layout is the
+    default.
+    """
 
     def __init__(self, p: int, split: bool, grid: StppGrid = REFERENCE_GRID) -> None:
         self.p, self.split, self.grid = p, split, grid
@@ -96,29 +121,91 @@ class StppLayout:
         a, jn = grid.arc_nodes, grid.junction_nodes
         self.n_steps = (p + 1) * a + p * jn
         self.n_nodes = self.n_steps + 1
-        self.size = self.n_nodes * NX + (p + 1) * self.nu + (p + 1)
         # the intervals of each arc and each junction, in time order
         self.arc_steps: list[np.ndarray] = []
         self.junction_steps: list[np.ndarray] = []
+        self._arc_of = np.zeros(self.n_steps, dtype=np.int64)  # arc (or junction) number of each step
+        is_arc = np.zeros(self.n_steps, dtype=bool)
         k = 0
         for j in range(p + 1):
             self.arc_steps.append(np.arange(k, k + a))
+            is_arc[k:k + a] = True
+            self._arc_of[k:k + a] = j
             k += a
             if j < p:
                 self.junction_steps.append(np.arange(k, k + jn))
+                self._arc_of[k:k + jn] = j
                 k += jn
+        self._first = np.array([ks[0] for ks in self.arc_steps])
+        if grid.banded:
+            block = np.where(is_arc, NX + self.nu + 1, NX + 2 * self.nu)
+        else:
+            block = np.full(self.n_steps, NX)
+        self.offset = np.concatenate([[0], np.cumsum(block)]).astype(np.int64)
+        self._tail = int(self.offset[-1]) + NX  # plain layout: levels, then durations, from here
+        self.size = self._tail if grid.banded else self._tail + (p + 1) * (self.nu + 1)
 
     def x(self, k) -> np.ndarray:
-        return (np.asarray(k) * NX)[..., None] + np.arange(NX)
+        return self.offset[np.asarray(k)][..., None] + np.arange(NX)
 
     def level(self, j) -> np.ndarray:
-        return (self.n_nodes * NX + np.asarray(j) * self.nu)[..., None] + np.arange(self.nu)
+        """Arc j's level (its master copy)."""
+        if self.grid.banded:
+            return self.copy_level(self._first[np.asarray(j)])
+        return (self._tail + np.asarray(j) * self.nu)[..., None] + np.arange(self.nu)
 
     def xi(self, j) -> np.ndarray:
-        return self.n_nodes * NX + (self.p + 1) * self.nu + np.asarray(j)
+        """Arc j's duration (its master copy)."""
+        if self.grid.banded:
+            return self.copy_xi(self._first[np.asarray(j)])
+        return self._tail + (self.p + 1) * self.nu + np.asarray(j)
+
+    def copy_level(self, k) -> np.ndarray:
+        """The level that interval k reads (a junction interval: the level before it)."""
+        if not self.grid.banded:
+            return self.level(self._arc_of[np.asarray(k)])
+        return (self.offset[np.asarray(k)] + NX)[..., None] + np.arange(self.nu)
+
+    def copy_xi(self, k) -> np.ndarray:
+        """The duration that arc interval k reads."""
+        if not self.grid.banded:
+            return self.xi(self._arc_of[np.asarray(k)])
+        return self.offset[np.asarray(k)] + NX + self.nu
+
+    def copy_next(self, k) -> np.ndarray:
+        """The level after junction interval k."""
+        if not self.grid.banded:
+            return self.level(self._arc_of[np.asarray(k)] + 1)
+        return (self.offset[np.asarray(k)] + NX + self.nu)[..., None] + np.arange(self.nu)
+
+    def links(self) -> tuple[np.ndarray, np.ndarray]:
+        """Index pairs (M, 2·nu) of level copies and (M, 2) of duration copies that must be equal."""
+        if not self.grid.banded:
+            return np.zeros((0, 2 * self.nu), dtype=np.int64), np.zeros((0, 2), dtype=np.int64)
+        lv, du = [], []
+        for j, ks in enumerate(self.arc_steps):
+            lv.append(np.hstack([self.copy_level(ks[:-1]), self.copy_level(ks[1:])]))
+            du.append(np.stack([self.copy_xi(ks[:-1]), self.copy_xi(ks[1:])], axis=1))
+            if j < self.p:
+                js, nxt = self.junction_steps[j], self.arc_steps[j + 1]
+                lv.append(np.hstack([self.copy_level(ks[-1:]), self.copy_level(js[:1])]))
+                lv.append(np.hstack([self.copy_level(js[:-1]), self.copy_level(js[1:])]))
+                lv.append(np.hstack([self.copy_next(js[:-1]), self.copy_next(js[1:])]))
+                lv.append(np.hstack([self.copy_next(js[-1:]), self.copy_level(nxt[:1])]))
+        return np.vstack(lv), np.vstack(du)
+
+    def fill(self, w: np.ndarray, levels: np.ndarray, xi: np.ndarray) -> None:
+        """Write levels (p+1, nu, split if needed) and durations (p+1,) into every copy of ``w``."""
+        for j, ks in enumerate(self.arc_steps):
+            w[self.copy_level(ks)] = levels[j]
+            w[self.copy_xi(ks)] = xi[j]
+            if j < self.p:
+                js = self.junction_steps[j]
+                w[self.copy_level(js)] = levels[j]
+                w[self.copy_next(js)] = levels[j + 1]
 
     def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(node states, levels γ (p+1, 8), durations ξ (p+1,))."""
+        """(node states, levels γ (p+1, 8), durations ξ (p+1,)) from the master copies."""
         w = np.asarray(w, dtype=float).ravel()
         states = w[self.x(np.arange(self.n_nodes))]
         lv = w[self.level(np.arange(self.p + 1))]
@@ -174,7 +261,7 @@ def stpp_problem(params: VehicleParams, p: int, junction: float, criterion: str,
     rows = []
     for j, ks in enumerate(lay.arc_steps):
         jj = np.full(ks.size, j)
-        rows.append(np.hstack([lay.x(ks), lay.level(jj), lay.xi(jj)[:, None], lay.x(ks + 1)]))
+        rows.append(np.hstack([lay.x(ks), lay.copy_level(ks), lay.copy_xi(ks)[:, None], lay.x(ks + 1)]))
     arc_idx = np.vstack(rows)
     arc_const = np.full((1, arc_idx.shape[0]), 1.0 / (grid.arc_nodes * grid.substeps))
     nlp.add_constraints("arc", arc_expr, arc_idx.shape[1], arc_idx, arc_const)
@@ -196,11 +283,16 @@ def stpp_problem(params: VehicleParams, p: int, junction: float, criterion: str,
         rows, consts = [], []
         for j, ks in enumerate(lay.junction_steps):
             jj = np.full(ks.size, j)
-            rows.append(np.hstack([lay.x(ks), lay.level(jj), lay.level(jj + 1), lay.x(ks + 1)]))
+            rows.append(np.hstack([lay.x(ks), lay.copy_level(ks), lay.copy_next(ks), lay.x(ks + 1)]))
             consts.append((np.arange(n_j) / n_j)[None, :])
         j_idx = np.vstack(rows)
         nlp.add_constraints("junction", junction_expr, j_idx.shape[1], j_idx, np.hstack(consts))
 
+    level_links, xi_links = lay.links()
+    if grid.banded:
+        nlp.add_constraints("link_level", lambda z, c: z[nu:2 * nu] - z[0:nu], 2 * nu, level_links)
+        nlp.add_constraints("link_xi", lambda z, c: z[1] - z[0], 2, xi_links)
+    # last row (plan() sets its bounds: = T − pδ, or in [0, T_MAX] for min time)
     nlp.add_constraints("total", lambda z, c: ca.sum1(z), p + 1, lay.xi(np.arange(p + 1))[None, :])
 
     jj = np.arange(p + 1)
@@ -215,255 +307,401 @@ def stpp_problem(params: VehicleParams, p: int, junction: float, criterion: str,
         nlp.add_objective("arc_amps", lambda z, c: z[nu] * cost(z[0:nu]), nu + 1,
                           np.hstack([lay.level(jj), lay.xi(jj)[:, None]]))
         if p > 0:
-            jk = np.arange(p)
+            first = np.array([js[0] for js in lay.junction_steps])
             nlp.add_objective("junction_amps",
                               lambda z, c: 0.5 * junction * (cost(z[0:nu]) + cost(z[nu:2 * nu])),
-                              2 * nu, np.hstack([lay.level(jk), lay.level(jk + 1)]))
+                              2 * nu, np.hstack([lay.copy_level(first), lay.copy_next(first)]))
     nlp.add_objective("reg", thrust_regularisation(nu, split), nu + 1,
                       np.hstack([lay.level(jj), lay.xi(jj)[:, None]]))
     # everything but the node counts: instance counts do not enter the compiled functions
-    nlp.compile(("stpp", params.sha256, p, junction, criterion, grid.method, grid.substeps,
+    kind = "stpp-banded" if grid.banded else "stpp"
+    nlp.compile((kind, params.sha256, p, junction, criterion, grid.method, grid.substeps,
                  grid.junction_nodes, grid.shooting))
     return lay, nlp
 
 
-def _guess(lay: StppLayout, model: VehicleModel, x0, xT, duration, junction, start, lo, hi) -> np.ndarray:
-    p = lay.p
-    arc_total = max(duration - p * junction, 0.5 * (p + 1))
-    xi = np.full(p + 1, arc_total / (p + 1))
-    total = arc_total + p * junction
-    n_fine = 200
-    path = ig.path_guess(x0, xT, total, n_fine, start)
-    t_fine = np.linspace(0.0, total, n_fine + 1)
-    t_nodes = lay.node_times(xi, junction)
-    states = np.stack([np.interp(t_nodes, t_fine, path[:, i]) for i in range(NX)], axis=1)
-    n_coarse = 40
-    coarse = ig.resample_states(path, n_coarse)
-    thrust = ig.inverse_dynamics_thrust(model, coarse, total, lo, hi)
-    t_mid = (np.arange(n_coarse) + 0.5) * total / n_coarse
-    w = np.zeros(lay.size)
-    w[lay.x(np.arange(lay.n_nodes))] = states
-    start_t = 0.0
-    for j in range(p + 1):
-        sel = (t_mid >= start_t) & (t_mid <= start_t + xi[j])
-        level = thrust[sel].mean(axis=0) if np.any(sel) else np.zeros(NU)
+@dataclass
+class StppSolution(Solution):
+    """An STPP solve: the common solution plus the arcs (durations, levels) and ``hit_bound``.
+
+    ``hit_bound``: an arc reached the grid's longest allowed duration (the caller regrids). A
+    result with ``success`` False and ``hit_bound`` True is a partial iterate to restart from
+    (no knots).
+    """
+
+    durations: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    levels: np.ndarray = field(default_factory=lambda: np.zeros((0, NU)))
+    hit_bound: bool = False
+    objective: float = float("nan")
+
+
+@dataclass(frozen=True)
+class MultistartPolicy:
+    """How an STPP request searches: counts only (starts, iterations), never wall time.
+
+    ``n_starts`` seeded starts (:func:`initial_guess.starts`: the plain path first), each capped
+    at ``start_iterations`` IPOPT iterations; ``enough_converged`` ends the search once that many
+    starts have converged (then the starts run one after the other); ``parallel`` runs them in
+    forked workers otherwise; ``stop_at_bound`` ends it at the first start with an arc at the
+    grid's longest; ``homotopy`` adds the reduced-bounds homotopy candidate.
+    ``agree_stop``: the starts run in batches of :data:`BATCH` (whatever the number of workers,
+    so the plan does not depend on it); after a batch, the search ends once that many converged
+    starts agree (within ``multistart.AGREE_RTOL``) with the best so far. 0 runs every start.
+    """
+
+    n_starts: int = N_STARTS
+    start_iterations: int = COARSE_MAX_ITER
+    enough_converged: int | None = None
+    parallel: bool = True
+    stop_at_bound: bool = False
+    homotopy: bool = False
+    agree_stop: int = 0
+
+    @classmethod
+    def for_request(cls, request: PlanRequest, **overrides: Any) -> MultistartPolicy:
+        """The policy a request asks for (its counts, defaults elsewhere), with ``overrides``."""
+        base = cls(n_starts=int(request.n_starts or N_STARTS),
+                   start_iterations=int(request.start_iterations or COARSE_MAX_ITER),
+                   enough_converged=request.enough_converged)
+        policy = replace(base, **overrides)
+        if request.agree_stop is not None:
+            policy = replace(policy, agree_stop=int(request.agree_stop))
+        return policy
+
+
+@dataclass(frozen=True)
+class StppBounds:
+    """Variable and constraint bounds of one solve (boundary states, thrust box, T)."""
+
+    lbw: np.ndarray
+    ubw: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    fixed_T: float | None  # noqa: N815 (the paper's T)
+
+
+class StppProblem:
+    """One STPP NLP, built (and compiled) once, then solved for any χ0, χT, thrust box and T.
+
+    ``problem(...)`` caches one per (vehicle, p, δ, criterion, grid); IPOPT solvers are cached
+    per (iteration cap, warm) when no progress callback is attached.
+    """
+
+    def __init__(self, params: VehicleParams, p: int, junction: float, criterion: str,
+                 grid: StppGrid = REFERENCE_GRID) -> None:
+        self.params, self.p, self.junction, self.criterion, self.grid = params, p, junction, criterion, grid
+        self.lay, self.nlp = stpp_problem(params, p, junction, criterion, grid)
+        self.model = VehicleModel(params)
+        self.name = f"stpp_{criterion}_{p}" + ("_shooting" if grid.shooting else "")
+        self._solvers: dict[tuple[int, bool], Solver] = {}
+
+    def bounds(self, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+               duration: float | None) -> StppBounds:
+        """Bounds for χ0 → χT with thrust in [lo, hi] per thruster; ``duration`` None = min time.
+
+        The thrust box enters the transcription here only (the master copy of each arc level).
+        """
+        lay, grid, p = self.lay, self.grid, self.p
+        lbw = np.full(lay.size, -np.inf)
+        ubw = np.full(lay.size, np.inf)
+        jj = np.arange(p + 1)
+        lbw[lay.level(jj)], ubw[lay.level(jj)] = thrust_box(lo, hi, lay.split)
+        lbw[lay.xi(jj)] = 0.0
+        ubw[lay.xi(jj)] = grid.max_arc
+        nodes = lay.x(np.arange(lay.n_nodes))
+        lbw[nodes[:, 4]], ubw[nodes[:, 4]] = -PITCH_LIMIT, PITCH_LIMIT
+        if grid.shooting:
+            lbw[nodes[:, 6:9]], ubw[nodes[:, 6:9]] = -SHOOTING_SPEED_LIMIT, SHOOTING_SPEED_LIMIT
+            lbw[nodes[:, 9:12]], ubw[nodes[:, 9:12]] = -SHOOTING_RATE_LIMIT, SHOOTING_RATE_LIMIT
+        lbw[lay.x(0)] = ubw[lay.x(0)] = x0
+        lbw[lay.x(lay.n_nodes - 1)] = ubw[lay.x(lay.n_nodes - 1)] = xT
+        lbg = np.zeros(self.nlp.n_g)
+        ubg = np.zeros(self.nlp.n_g)
+        if duration is None:
+            lbg[-1], ubg[-1] = 0.0, T_MAX
+        else:
+            arcs = duration - p * self.junction
+            lbg[-1] = ubg[-1] = arcs
+            if arcs > (p + 1) * grid.max_arc:
+                raise PlanningError(f"T = {duration:.3f} s is longer than this STPP grid allows "
+                                    f"({p + 1} arcs of at most {grid.max_arc:.1f} s)")
+        return StppBounds(lbw, ubw, lbg, ubg, duration)
+
+    def guess(self, x0: np.ndarray, xT: np.ndarray, duration: float, start: ig.Start,
+              lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """A start: the path guess on the node times, arc levels from inverse dynamics."""
+        lay, p, junction = self.lay, self.p, self.junction
+        arc_total = max(duration - p * junction, 0.5 * (p + 1))
+        xi = np.full(p + 1, arc_total / (p + 1))
+        total = arc_total + p * junction
+        n_fine = 200
+        path = ig.path_guess(x0, xT, total, n_fine, start)
+        t_fine = np.linspace(0.0, total, n_fine + 1)
+        t_nodes = lay.node_times(xi, junction)
+        states = np.stack([np.interp(t_nodes, t_fine, path[:, i]) for i in range(NX)], axis=1)
+        n_coarse = 40
+        coarse = ig.resample_states(path, n_coarse)
+        thrust = ig.inverse_dynamics_thrust(self.model, coarse, total, lo, hi)
+        t_mid = (np.arange(n_coarse) + 0.5) * total / n_coarse
+        w = np.zeros(lay.size)
+        w[lay.x(np.arange(lay.n_nodes))] = states
+        levels = np.zeros((p + 1, lay.nu))
+        start_t = 0.0
+        for j in range(p + 1):
+            sel = (t_mid >= start_t) & (t_mid <= start_t + xi[j])
+            level = np.clip(thrust[sel].mean(axis=0), lo, hi) if np.any(sel) else np.zeros(NU)
+            levels[j] = np.concatenate([np.minimum(level, 0), np.maximum(level, 0)]) if lay.split else level
+            start_t += xi[j] + junction
+        lay.fill(w, levels, xi)
+        return w
+
+    def warm_guess(self, earlier: StppSolution) -> np.ndarray:
+        """A variable vector from an earlier solution (levels, durations; states interpolated)."""
+        lay = self.lay
+        xi = np.asarray(earlier.durations, dtype=float)
+        w = np.zeros(lay.size)
+        t_nodes = lay.node_times(xi, self.junction)
+        old_t, old_x = np.asarray(earlier.times), np.asarray(earlier.states)
+        w[lay.x(np.arange(lay.n_nodes))] = np.stack([np.interp(t_nodes, old_t, old_x[:, i])
+                                                     for i in range(NX)], axis=1)
+        levels = np.asarray(earlier.levels, dtype=float)
         if lay.split:
-            level = np.concatenate([np.minimum(level, 0), np.maximum(level, 0)])
-        w[lay.level(j)] = level
-        w[lay.xi(j)] = xi[j]
-        start_t += xi[j] + junction
-    return w
+            levels = np.hstack([np.minimum(levels, 0), np.maximum(levels, 0)])
+        lay.fill(w, levels, xi)
+        return w
+
+    def solver(self, max_iter: int, warm: bool = False, progress: Progress | None = None,
+               bounds: StppBounds | None = None) -> Solver:
+        """An IPOPT solver of this NLP (cached when no ``progress`` callback is attached)."""
+        if progress is not None:
+            return Solver(self.nlp, self.name + ("_warm" if warm else ""), warm=warm, progress=progress,
+                          max_iter=max_iter, lbg=None if bounds is None else bounds.lbg,
+                          ubg=None if bounds is None else bounds.ubg)
+        key = (max_iter, warm)
+        if key not in self._solvers:
+            self._solvers[key] = Solver(self.nlp, self.name + ("_warm" if warm else ""), warm=warm,
+                                        max_iter=max_iter)
+        return self._solvers[key]
+
+    def run(self, solver: Solver, w0: np.ndarray, b: StppBounds, lbw: np.ndarray | None = None,
+            ubw: np.ndarray | None = None, warm_from: SolveOutcome | None = None) -> SolveOutcome:
+        """One IPOPT solve from ``w0`` (optionally other variable bounds, warm multipliers)."""
+        lam = {} if warm_from is None else {"lam_w0": warm_from.lam_w, "lam_g0": warm_from.lam_g}
+        return solver.run(w0, b.lbw if lbw is None else lbw, b.ubw if ubw is None else ubw, b.lbg, b.ubg,
+                          **lam)
+
+    def solution(self, out: SolveOutcome) -> StppSolution:
+        """The plan of a converged outcome: knots (two per arc, straight junctions), states, arcs."""
+        lay, p, junction = self.lay, self.p, self.junction
+        states, gamma, xi = lay.unpack(out.w)
+        # IPOPT may end a hair outside a bound (bound_relax_factor): an arc of −1e-8 s is 0 s
+        xi = np.maximum(xi, 0.0)
+        kt, kg = [], []
+        t = 0.0
+        for j in range(p + 1):
+            kt += [t, t + xi[j]]
+            kg += [gamma[j], gamma[j]]
+            t += xi[j] + junction
+        return StppSolution(success=out.success, status=out.status, n_variables=lay.size,
+                            times=lay.node_times(xi, junction), states=states, knot_times=np.array(kt),
+                            knot_thrusts=np.array(kg), durations=xi, levels=gamma,
+                            hit_bound=bool(np.max(xi) >= 0.99 * self.grid.max_arc), objective=out.objective)
+
+    def partial(self, out: SolveOutcome) -> StppSolution:
+        """A not-converged iterate as a start for a regridded solve (no knots)."""
+        states, gamma, xi = self.lay.unpack(out.w)
+        xi = np.maximum(xi, 0.0)
+        return StppSolution(success=False, status=out.status, n_variables=self.lay.size,
+                            times=self.lay.node_times(xi, self.junction), states=states,
+                            knot_times=np.zeros(0), knot_thrusts=np.zeros((0, NU)), durations=xi,
+                            levels=gamma, hit_bound=True, objective=out.objective)
 
 
-def _from_result(lay: StppLayout, result: dict, junction: float) -> np.ndarray:
-    """A variable vector on ``lay`` from an earlier solution (levels, durations, states interpolated)."""
-    xi = np.asarray(result["durations"], dtype=float)
-    w = np.zeros(lay.size)
-    t_nodes = lay.node_times(xi, junction)
-    old_t, old_x = np.asarray(result["times"]), np.asarray(result["states"])
-    w[lay.x(np.arange(lay.n_nodes))] = np.stack([np.interp(t_nodes, old_t, old_x[:, i]) for i in range(NX)],
-                                                axis=1)
-    for j in range(lay.p + 1):
-        level = np.asarray(result["levels"][j], dtype=float)
-        w[lay.level(j)] = np.concatenate([np.minimum(level, 0), np.maximum(level, 0)]) if lay.split else level
-        w[lay.xi(j)] = xi[j]
-    return w
+@lru_cache(maxsize=16)
+def problem(params: VehicleParams, p: int, junction: float, criterion: str,
+            grid: StppGrid = REFERENCE_GRID) -> StppProblem:
+    """The (cached) STPP problem: build once, solve many times."""
+    return StppProblem(params, p, junction, criterion, grid)
 
 
-_JOB = None
-_WORKER_SOLVER: list = []
+# Forked multi-start workers get their job through the pool initializer (fork: nothing is pickled)
+_WORKER: dict[str, Any] = {}
 
 
-def _stpp_worker(i: int) -> SolveOutcome:
-    assert _JOB is not None
-    run_start, make_solver = _JOB
-    if not _WORKER_SOLVER:
-        _WORKER_SOLVER.append(make_solver())
-    return run_start(i, _WORKER_SOLVER[0])
+def _init_worker(job: Callable[[int, Solver], SolveOutcome], make_solver: Callable[[], Solver]) -> None:
+    _WORKER.clear()
+    _WORKER.update(job=job, make_solver=make_solver)
 
 
-def solve_request(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi,
-                  progress: Progress | None, stages: list[dict]) -> dict:
-    """An STPP request on the grid its ``transcription`` names; returns the pieces of a PlanResult.
+def _run_in_worker(i: int) -> SolveOutcome:
+    if "solver" not in _WORKER:
+        _WORKER["solver"] = _WORKER["make_solver"]()
+    return _WORKER["job"](i, _WORKER["solver"])
 
-    Shooting: the arcs' longest allowed duration comes from a duration estimate; as soon as a
-    start converges with an arc at that bound (the estimate was short), the multi-start goes on
-    on a grid with room for 1.6× longer arcs, from that plan. Every budget is a count (starts,
-    IPOPT iterations), never a wall time, so the plan does not depend on the machine's load.
+
+def _stage(name: str, out: SolveOutcome, **extra: Any) -> dict:
+    return {"stage": name, "status": out.status, "iterations": out.iterations,
+            "seconds": round(out.seconds, 3), "objective": out.objective} | extra
+
+
+def homotopy_candidate(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray,
+                       hi: np.ndarray, b: StppBounds, t_guess: float, max_iter: int,
+                       progress: Progress | None, stages: list[dict]) -> SolveOutcome | None:
+    """The healthy-box plain start, then the request's box restored over ``HOMOTOPY`` (warm).
+
+    None when the request's thrust box is the healthy one (the seeded starts cover that case).
     """
-    n_starts = int(request.n_starts or N_STARTS)
-    if request.transcription == "collocation":
-        return plan(params, request, x0, xT, lo, hi, progress, stages, REFERENCE_GRID, n_starts,
-                    homotopy=True)
-    p = int(request.p)
-    junction = float(request.junction if request.junction is not None else params.junction_duration)
-    if request.criterion == "stpp-min-time":
-        longest = max(3.0, 0.8 * ig.estimate_duration(x0, xT) * 1.3)
-    else:
-        longest = max(3.0, float(request.c_t or 0.0) * params.tmin_reference - p * junction)
-    grid = replan_grid(longest, junction)
-    out = plan(params, request, x0, xT, lo, hi, progress, stages, grid, n_starts, parallel=False,
-               stop_at_bound=True)
-    if not out["hit_bound"]:
-        return out
-    stages.append({"stage": "stpp regrid", "reason": f"an arc reached the grid's {grid.max_arc:.2f} s: "
-                   "going on with room for 1.6× longer arcs, from that plan"})
-    return plan(params, request, x0, xT, lo, hi, progress, stages, replan_grid(1.6 * longest, junction),
-                n_starts, parallel=False, initial=out)
+    full_lo, full_hi = np.asarray(prob.params.thrust_min, float), np.asarray(prob.params.thrust_max, float)
+    if not np.any(reduced_thrusters(full_lo, full_hi, lo, hi)):
+        return None
+    lay, jj = prob.lay, np.arange(prob.p + 1)
+    lb, ub = b.lbw.copy(), b.ubw.copy()
+    lb[lay.level(jj)], ub[lay.level(jj)] = thrust_box(full_lo, full_hi, lay.split)
+    cold = prob.solver(max_iter, progress=progress, bounds=b)
+    cold.set_stage("stpp homotopy scale 1")
+    w0 = prob.guess(x0, xT, b.fixed_T or t_guess, ig.starts(1)[0], full_lo, full_hi)
+    chained = prob.run(cold, w0, b, lb, ub)
+    stages.append(_stage("stpp homotopy scale 1", chained))
+    warm = prob.solver(max_iter, warm=True, progress=progress, bounds=b)
+    for scale in HOMOTOPY:
+        if not chained.success:
+            break
+        lo_s, hi_s = homotopy_box(full_lo, full_hi, lo, hi, scale)
+        lb[lay.level(jj)], ub[lay.level(jj)] = thrust_box(lo_s, hi_s, lay.split)
+        warm.set_stage(f"stpp homotopy scale {scale:g}")
+        chained = prob.run(warm, chained.w, b, lb, ub, warm_from=chained)
+        stages.append(_stage(f"stpp homotopy scale {scale:g}", chained))
+    return chained
 
 
-def plan(params: VehicleParams, request: PlanRequest, x0, xT, lo, hi, progress: Progress | None,
-         stages: list[dict], grid: StppGrid = REFERENCE_GRID, n_starts: int = N_STARTS,
-         parallel: bool = True, initial: dict | None = None, stop_at_bound: bool = False,
-         homotopy: bool = False) -> dict:
-    """Solve an STPP request on ``grid``; returns the pieces of a PlanResult.
+def multistart(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray,
+               hi: np.ndarray, duration: float | None, policy: MultistartPolicy,
+               progress: Progress | None, stages: list[dict],
+               initial: StppSolution | None = None) -> StppSolution:
+    """Solve ``prob`` for one request by ``policy``; raises NoConvergenceError if nothing converged.
 
-    ``n_starts`` starts (the plain path first, then perturbed ones), in worker processes when
-    ``parallel`` and more than one core is free, else one after the other in this process. Each
-    start may take ``request.start_iterations`` IPOPT iterations (default COARSE_MAX_ITER);
-    ``request.enough_converged`` ends the multi-start early once that many starts have converged.
     Outcomes stay in start order and the choice is :func:`multistart.choose`, so the plan is the
-    same whatever the load or the number of workers.
-    ``initial``, an earlier result of this function, replaces the first start's guess.
-    ``stop_at_bound``: stop the (sequential) multi-start at the first converged start with an
-    arc at the grid's longest; the result then says ``hit_bound``.
-    ``homotopy``: with failed thrusters, one more candidate: the fully actuated plain start, then
-    the failed thrusters' bounds shrunk to zero over ``full.HOMOTOPY`` warm-started solves.
+    same whatever the load or the number of workers. ``initial`` (an earlier solution, e.g. on a
+    shorter grid) replaces the first start's guess. With ``policy.stop_at_bound`` a search that
+    stopped at the grid's bound without a converged start returns a partial solution (hit_bound).
     """
-    p = int(request.p)
-    junction = float(request.junction if request.junction is not None else params.junction_duration)
-    criterion = "time" if request.criterion == "stpp-min-time" else "consumption"
-    fixed_T = None if criterion == "time" else float(request.c_t or 0.0) * params.tmin_reference
-    lay, nlp = stpp_problem(params, p, junction, criterion, grid)
-    model = VehicleModel(params)
-
-    lbw = np.full(lay.size, -np.inf)
-    ubw = np.full(lay.size, np.inf)
-    jj = np.arange(p + 1)
-    lbw[lay.level(jj)], ubw[lay.level(jj)] = thrust_box(lo, hi, lay.split)
-    lbw[lay.xi(jj)] = 0.0
-    ubw[lay.xi(jj)] = grid.max_arc
-    nodes = lay.x(np.arange(lay.n_nodes))
-    lbw[nodes[:, 4]], ubw[nodes[:, 4]] = -PITCH_LIMIT, PITCH_LIMIT
-    if grid.shooting:
-        lbw[nodes[:, 6:9]], ubw[nodes[:, 6:9]] = -SHOOTING_SPEED_LIMIT, SHOOTING_SPEED_LIMIT
-        lbw[nodes[:, 9:12]], ubw[nodes[:, 9:12]] = -SHOOTING_RATE_LIMIT, SHOOTING_RATE_LIMIT
-    lbw[lay.x(0)] = ubw[lay.x(0)] = x0
-    lbw[lay.x(lay.n_nodes - 1)] = ubw[lay.x(lay.n_nodes - 1)] = xT
-    lbg = np.zeros(nlp.n_g)
-    ubg = np.zeros(nlp.n_g)
-    if fixed_T is None:
-        lbg[-1], ubg[-1] = 0.0, T_MAX
-    else:
-        lbg[-1] = ubg[-1] = fixed_T - p * junction
-        if fixed_T - p * junction > (p + 1) * grid.max_arc:
-            raise PlanningError(f"T = {fixed_T:.3f} s is longer than this STPP grid allows "
-                                f"({p + 1} arcs of at most {grid.max_arc:.1f} s)")
-
-    t_guess = fixed_T or ig.estimate_duration(x0, xT) * 1.1 + p * junction
+    b = prob.bounds(x0, xT, lo, hi, duration)
+    lay, p, grid = prob.lay, prob.p, prob.grid
+    t_guess = duration or ig.estimate_duration(x0, xT) * 1.1 + p * prob.junction
+    n = policy.n_starts
 
     def run_start(i: int, solver: Solver) -> SolveOutcome:
-        start = ig.starts(n_starts)[i]
-        duration = fixed_T or t_guess * start.duration_factor
+        start = ig.starts(n)[i]
         if i == 0 and initial is not None:
-            w0 = _from_result(lay, initial, junction)
+            w0 = prob.warm_guess(initial)
         else:
-            w0 = _guess(lay, model, x0, xT, duration, junction, start, lo, hi)
-        solver.set_stage(f"stpp start {i + 1}/{n_starts}")
-        return solver.run(w0, lbw, ubw, lbg, ubg)
+            w0 = prob.guess(x0, xT, duration or t_guess * start.duration_factor, start, lo, hi)
+        solver.set_stage(f"stpp start {i + 1}/{n}")
+        return prob.run(solver, w0, b)
 
-    name = f"stpp_{criterion}_{p}" + ("_shooting" if grid.shooting else "")
-    max_iter = int(request.start_iterations or COARSE_MAX_ITER)
-    n_workers = min(workers(), n_starts) if parallel and request.enough_converged is None else 1
+    n_workers = min(workers(), n) if policy.parallel and policy.enough_converged is None else 1
     hit_bound = False
+    outcomes: list[SolveOutcome] = []
+    batches = [range(i, min(i + BATCH, n)) for i in range(0, n, BATCH)] if policy.agree_stop else [range(n)]
+
+    stopped: list[bool] = []
+
+    def agreed() -> bool:
+        if policy.agree_stop > 0 and choose(outcomes).agreeing >= policy.agree_stop and len(outcomes) < n:
+            stopped.append(True)
+        return bool(stopped)
+
     if n_workers > 1:
-        global _JOB
-        _JOB = (run_start, lambda: Solver(nlp, name, max_iter=max_iter))
-        with mp.get_context("fork").Pool(n_workers) as pool:
-            outcomes = []
-            for i, out in enumerate(pool.imap(_stpp_worker, range(n_starts))):
-                outcomes.append(out)
-                if progress is not None:
-                    progress({"stage": f"stpp start {i + 1}/{n_starts}", "iteration": out.iterations,
-                              "objective": out.objective, "inf_pr": 0.0, "status": out.status})
-        _JOB = None
+        make = partial(Solver, prob.nlp, prob.name, max_iter=policy.start_iterations)
+        ctx = mp.get_context("fork")
+        with ctx.Pool(n_workers, initializer=_init_worker, initargs=(run_start, make)) as pool:
+            for batch in batches:
+                for i, out in zip(batch, pool.imap(_run_in_worker, batch), strict=True):
+                    outcomes.append(out)
+                    if progress is not None:
+                        progress({"stage": f"stpp start {i + 1}/{n}", "iteration": out.iterations,
+                                  "objective": out.objective, "inf_pr": 0.0, "status": out.status})
+                if agreed():
+                    break
     else:
-        solver = Solver(nlp, name, progress=progress, max_iter=max_iter, lbg=lbg, ubg=ubg)
-        outcomes = []
-        for i in range(n_starts):
+        solver = prob.solver(policy.start_iterations, progress=progress, bounds=b)
+        for i in range(n):
             outcomes.append(run_start(i, solver))
             # converged or not: an iterate pressed against the grid's longest arc says the grid
             # is too short for this manoeuvre (a failed start here is usually just that)
-            if stop_at_bound and np.max(lay.unpack(outcomes[-1].w)[2]) >= 0.99 * grid.max_arc:
+            if policy.stop_at_bound and np.max(lay.unpack(outcomes[-1].w)[2]) >= 0.99 * grid.max_arc:
                 hit_bound = True
                 break
-            enough = request.enough_converged
+            enough = policy.enough_converged
             if enough is not None and choose(outcomes).converged >= enough:
                 stages.append({"stage": "stpp early stop",
                                "reason": f"{enough} starts converged after {i + 1} starts"})
                 break
-    for i, out in enumerate(outcomes):
-        stages.append({"stage": f"stpp start {i + 1}/{n_starts}", "status": out.status,
-                       "iterations": out.iterations, "seconds": round(out.seconds, 3),
-                       "objective": out.objective, "compiled": nlp.compile_note, "workers": n_workers,
-                       "grid": f"{grid.method}: {grid.arc_nodes} nodes an arc × {grid.substeps} steps"})
-    healthy = np.asarray(params.thrust_max, float) > np.asarray(params.thrust_min, float)
-    failed_mask = healthy & (hi <= lo)
-    if homotopy and np.any(failed_mask) and not hit_bound:
-        full_lo, full_hi = np.asarray(params.thrust_min, float), np.asarray(params.thrust_max, float)
-        lb_h, ub_h = lbw.copy(), ubw.copy()
-        lb_h[lay.level(jj)], ub_h[lay.level(jj)] = thrust_box(full_lo, full_hi, lay.split)
-        cold = Solver(nlp, name, progress=progress, max_iter=max_iter, lbg=lbg, ubg=ubg)
-        cold.set_stage("stpp homotopy scale 1")
-        w0 = _guess(lay, model, x0, xT, fixed_T or t_guess, junction, ig.starts(1)[0], full_lo, full_hi)
-        chained = cold.run(w0, lb_h, ub_h, lbg, ubg)
-        stages.append({"stage": "stpp homotopy scale 1", "status": chained.status,
-                       "iterations": chained.iterations, "seconds": round(chained.seconds, 3),
-                       "objective": chained.objective})
-        warm = Solver(nlp, name + "_homotopy", warm=True, progress=progress, max_iter=max_iter,
-                      lbg=lbg, ubg=ubg)
-        for scale in HOMOTOPY:
-            if not chained.success:
+            if (i + 1) % BATCH == 0 and agreed():
                 break
-            lb_h[lay.level(jj)], ub_h[lay.level(jj)] = thrust_box(np.where(failed_mask, scale * full_lo, lo),
-                                                                np.where(failed_mask, scale * full_hi, hi),
-                                                                lay.split)
-            warm.set_stage(f"stpp homotopy scale {scale:g}")
-            chained = warm.run(chained.w, lb_h, ub_h, lbg, ubg, lam_w0=chained.lam_w, lam_g0=chained.lam_g)
-            stages.append({"stage": f"stpp homotopy scale {scale:g}", "status": chained.status,
-                           "iterations": chained.iterations, "seconds": round(chained.seconds, 3),
-                           "objective": chained.objective})
-        outcomes.append(chained)
+    if stopped:
+        stages.append({"stage": "stpp early stop", "reason": f"{policy.agree_stop} starts agreed after "
+                       f"{len(outcomes)} of {n} starts"})
+    grid_note = (f"{grid.method}: {grid.arc_nodes} nodes an arc × {grid.substeps} steps"
+                 + (" (banded)" if grid.banded else ""))
+    for i, out in enumerate(outcomes):
+        stages.append(_stage(f"stpp start {i + 1}/{n}", out, compiled=prob.nlp.compile_note,
+                             workers=n_workers, grid=grid_note))
+    chained = None
+    if policy.homotopy and not hit_bound:
+        chained = homotopy_candidate(prob, x0, xT, lo, hi, b, t_guess, policy.start_iterations,
+                                     progress, stages)
+        if chained is not None:
+            outcomes.append(chained)
     choice = choose(outcomes)
-    stages.append(choice.summary() | {"homotopy": homotopy and bool(np.any(failed_mask))})
-    best = None if choice.index is None else outcomes[choice.index]
-    if best is None and hit_bound:
-        # the caller regrids; hand it the last iterate to start from
-        _, gamma, xi = lay.unpack(outcomes[-1].w)
-        return {"hit_bound": True, "durations": np.maximum(xi, 0.0), "levels": gamma,
-                "times": lay.node_times(np.maximum(xi, 0.0), junction),
-                "states": lay.unpack(outcomes[-1].w)[0]}
-    if best is None:
-        what = f"T = {fixed_T:.3f} s" if fixed_T else "any T"
+    stages.append(choice.summary() | {"homotopy": chained is not None})
+    if choice.index is None and hit_bound:
+        return prob.partial(outcomes[-1])  # the caller regrids from this iterate
+    if choice.index is None:
+        what = f"T = {duration:.3f} s" if duration else "any T"
         raise NoConvergenceError(
-            f"STPP_{p}: no plan with {p} switching times and {junction} s junctions reaches χT in {what} "
-            f"(none of {len(outcomes)} candidates converged; statuses: "
+            f"STPP_{p}: no plan with {p} switching times and {prob.junction} s junctions reaches χT in "
+            f"{what} (none of {len(outcomes)} candidates converged; statuses: "
             + ", ".join(sorted({s['status'] for s in stages if 'status' in s})) + ")")
-    states, gamma, xi = lay.unpack(best.w)
-    # IPOPT may end a hair outside a bound (bound_relax_factor): an arc of −1e-8 s is an arc of 0 s
-    xi = np.maximum(xi, 0.0)
-    times = lay.node_times(xi, junction)
-    kt, kg = [], []
-    t = 0.0
-    for j in range(p + 1):
-        kt += [t, t + xi[j]]
-        kg += [gamma[j], gamma[j]]
-        t += xi[j] + junction
-    knot_times = np.array(kt)
-    knot_thrusts = np.array(kg)
-    stages.append({"stage": "stpp solution", "durations": xi.tolist(), "levels": gamma.tolist(),
-                   "consumption_exact": verify.consumption(params, knot_times, knot_thrusts),
-                   "objective_nlp": best.objective})
-    return {"success": best.success, "status": best.status, "n_variables": lay.size, "times": times,
-            "states": states, "knot_times": knot_times, "knot_thrusts": knot_thrusts, "durations": xi,
-            "levels": gamma, "hit_bound": hit_bound or bool(np.max(xi) >= 0.99 * grid.max_arc)}
+    sol = prob.solution(outcomes[choice.index])
+    sol.hit_bound = sol.hit_bound or hit_bound
+    stages.append({"stage": "stpp solution", "durations": sol.durations.tolist(),
+                   "levels": sol.levels.tolist(),
+                   "consumption_exact": verify.consumption(prob.params, sol.knot_times, sol.knot_thrusts),
+                   "objective_nlp": sol.objective})
+    return sol
+
+
+def solve_request(params: VehicleParams, request: PlanRequest, x0: np.ndarray, xT: np.ndarray,
+                  lo: np.ndarray, hi: np.ndarray, progress: Progress | None,
+                  stages: list[dict]) -> StppSolution:
+    """An STPP request on the grid its ``transcription`` names.
+
+    Collocation: the reference grid, starts in parallel, with the homotopy candidate. Shooting:
+    the arcs' longest allowed duration comes from a duration estimate; as soon as a start
+    converges with an arc at that bound (the estimate was short), the multi-start goes on on a
+    grid with room for 1.6× longer arcs, from that plan.
+    """
+    p = int(request.p)
+    junction = float(request.junction if request.junction is not None else params.junction_duration)
+    criterion = "time" if request.criterion == "stpp-min-time" else "consumption"
+    duration = None if criterion == "time" else float(request.c_t or 0.0) * params.tmin_reference
+    if request.transcription == "collocation":
+        policy = MultistartPolicy.for_request(request, homotopy=True, agree_stop=AGREE_STOP)
+        return multistart(problem(params, p, junction, criterion), x0, xT, lo, hi, duration, policy,
+                          progress, stages)
+    if criterion == "time":
+        longest = max(3.0, 0.8 * ig.estimate_duration(x0, xT) * 1.3)
+    else:
+        longest = max(3.0, float(request.c_t or 0.0) * params.tmin_reference - p * junction)
+    policy = MultistartPolicy.for_request(request, parallel=False)
+    out = multistart(problem(params, p, junction, criterion, replan_grid(longest, junction)), x0, xT, lo, hi,
+                     duration, replace(policy, stop_at_bound=True), progress, stages)
+    if not out.hit_bound:
+        return out
+    grid = replan_grid(1.6 * longest, junction)
+    stages.append({"stage": "stpp regrid", "reason": f"an arc reached the grid's "
+                   f"{replan_grid(longest, junction).max_arc:.2f} s: going on with room for 1.6× longer "
+                   "arcs, from that plan"})
+    return multistart(problem(params, p, junction, criterion, grid), x0, xT, lo, hi, duration, policy,
+                      progress, stages, initial=out)

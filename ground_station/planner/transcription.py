@@ -150,6 +150,23 @@ def thrust_box(lo: np.ndarray, hi: np.ndarray, split: bool) -> tuple[np.ndarray,
     return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
 
 
+def reduced_thrusters(full_lo: np.ndarray, full_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Mask of thrusters whose requested box [lo, hi] is narrower than the healthy one."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    return (lo > np.asarray(full_lo, float)) | (hi < np.asarray(full_hi, float))
+
+
+def homotopy_box(full_lo: np.ndarray, full_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                 scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """The thrust box ``scale`` of the way from the requested box back to the healthy one.
+
+    1 = healthy, 0 = as requested. A failed thruster ([0, 0]) gets ``scale`` × its healthy range,
+    a stuck or weakened one moves linearly from its healthy range to its requested one.
+    """
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    return lo + scale * (np.asarray(full_lo, float) - lo), hi + scale * (np.asarray(full_hi, float) - hi)
+
+
 def bounds(lay: Layout, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray, hi: np.ndarray,
            h_range: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
     """Variable bounds: boundary states, thrust box (failed thrusters at 0), step size, pitch."""

@@ -28,6 +28,7 @@ class PlanRequest:
     n_starts: int | None = None  # STPP only: multi-start size (None: stpp.N_STARTS)
     start_iterations: int | None = None  # STPP only: IPOPT iteration cap of one start (None: default)
     enough_converged: int | None = None  # STPP only: end the multi-start once this many starts converged
+    agree_stop: int | None = None  # STPP only: end it once this many starts agree (None: default, 0: never)
 
 
 @dataclass
@@ -55,3 +56,16 @@ class PlanResult:
     knot_thrusts: np.ndarray
     final_state_error: float
     stages: list[dict] = field(default_factory=list)
+
+
+@dataclass
+class Solution:
+    """What a strategy (full.py, stpp.py) hands back to :func:`api.solve` before verification."""
+
+    success: bool
+    status: str
+    n_variables: int
+    times: np.ndarray
+    states: np.ndarray
+    knot_times: np.ndarray
+    knot_thrusts: np.ndarray
