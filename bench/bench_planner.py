@@ -2,6 +2,7 @@
 
     python bench/bench_planner.py [--repeat 3] [--out bench/results/planner.json] [--cases a,b]
     python bench/bench_planner.py --solvers ipopt,fatrop,sqp-hpipm --solver-grid 100
+    python bench/bench_planner.py --stpp-layouts
 
 Cases: min-time at N = 250, 500, 1000, 2000 (fully actuated, rest to (5, 4, 1)), minimum
 consumption at c_T = 2, N = 1000, and STPP_2 min-consumption at c_T = 2. Reports medians (wall and
@@ -180,6 +181,36 @@ def compare_solvers(n: int, names: list[str]) -> list[dict[str, Any]]:
     return rows
 
 
+def compare_stpp_layouts(starts: int = 2) -> list[dict[str, Any]]:
+    """STPP_2 C2 (fully actuated, reference grid) on the plain and the banded layout, same starts."""
+    from dataclasses import replace
+
+    from ground_station.planner import stpp
+    from odin_fc.model import default_params, thrust_bounds
+
+    params = default_params()
+    lo, hi = thrust_bounds(params, ())
+    rows: list[dict[str, Any]] = []
+    for banded in (False, True):
+        grid = replace(stpp.REFERENCE_GRID, banded=banded)
+        prob = stpp.problem(params, 2, params.junction_duration, "consumption", grid)
+        policy = stpp.MultistartPolicy(n_starts=starts, parallel=False)
+        stages: list[dict] = []
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        duration = 2.0 * params.tmin_reference
+        sol = stpp.multistart(prob, np.zeros(12), XT, lo, hi, duration, policy, None, stages)
+        cpu = time.process_time() - cpu0
+        iters = sum(s.get("iterations", 0) for s in stages)
+        rows.append({"layout": "banded" if banded else "plain", "n_variables": prob.lay.size,
+                     "n_constraints": prob.nlp.n_g, "iterations": iters, "objective": sol.objective,
+                     "wall_s": time.perf_counter() - wall0, "cpu_s": cpu,
+                     "cpu_ms_per_iteration": 1e3 * cpu / iters,
+                     "load": os.getloadavg()[0]})
+    for r in rows:
+        r["cpu_ratio_to_plain"] = r["cpu_s"] / rows[0]["cpu_s"]
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
@@ -187,7 +218,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of " + ", ".join(CASES))
     ap.add_argument("--solvers", default=None, help="compare NLP solvers instead: e.g. " + ",".join(SOLVERS))
     ap.add_argument("--solver-grid", type=int, default=100, help="N of the solver comparison (default 100)")
+    ap.add_argument("--stpp-layouts", action="store_true",
+                    help="compare the plain and banded STPP layouts instead (same starts, CPU per iteration)")
     args = ap.parse_args(argv)
+    if args.stpp_layouts:
+        layouts = compare_stpp_layouts()
+        print(f"{'layout':8} {'vars':>6} {'cons':>6} {'iters':>6} {'C A·s':>9} {'cpu s':>7} {'ms/iter':>8} "
+              f"{'cpu/plain':>9} load")
+        for r in layouts:
+            print(f"{r['layout']:8} {r['n_variables']:6d} {r['n_constraints']:6d} {r['iterations']:6d} "
+                  f"{r['objective']:9.3f} {r['cpu_s']:7.2f} {r['cpu_ms_per_iteration']:8.1f} "
+                  f"{r['cpu_ratio_to_plain']:9.2f} {r['load']:.1f}")
+        path = Path(args.out).with_name("planner-stpp-layouts.json")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"machine": machine(), "rows": layouts}, indent=2))
+        print(f"wrote {path}")
+        return 0
     if args.solvers:
         compared = compare_solvers(args.solver_grid, [s for s in args.solvers.split(",") if s])
         print(f"{'solver':10} {'N':>5} {'status':28} {'iters':>6} {'T s':>9} {'wall s':>8} {'cpu s':>7} "

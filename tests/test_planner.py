@@ -185,3 +185,14 @@ def test_stpp2_min_time_quick():
     np.testing.assert_allclose(res.knot_thrusts[0::2], res.knot_thrusts[1::2])
     np.testing.assert_allclose(res.knot_times[2::2] - res.knot_times[1:-1:2], P.junction_duration)
     assert 17.3 < res.duration < 30.0
+
+
+def test_grid_that_passes_scales_with_the_rk2_error_order():
+    from ground_station.planner.api import FEASIBILITY_TOL, grid_that_passes
+
+    # error 8× the tolerance at N = 100: h² scaling needs N·√16 = 400 for half the tolerance
+    assert grid_that_passes(100, 8 * FEASIBILITY_TOL) == 400
+    # barely failing: at least the next multiple of 50 above N·√2
+    assert grid_that_passes(100, 1.01 * FEASIBILITY_TOL) == 150
+    # a passing error never asks for a coarser grid than the one used
+    assert grid_that_passes(1000, 0.0) == 1000

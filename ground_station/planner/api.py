@@ -68,6 +68,17 @@ def unreachable(params: VehicleParams, x0: np.ndarray, xT: np.ndarray, failed: t
             f"{gap:.3g} from χT {when} (tolerance {FEASIBILITY_TOL})")
 
 
+def grid_that_passes(n_intervals: int, error: float, tol: float = FEASIBILITY_TOL) -> int:
+    """The grid N at which a full-problem plan should pass the re-simulation check (an estimate).
+
+    The transcription is RK2, whose global error scales as h² ∝ 1/N², so the error ``error`` at
+    ``n_intervals`` would be ``tol``/2 at N · √(2 · error / tol) (rounded up to a multiple of 50;
+    the half leaves room for the re-optimised plan using the finer grid differently).
+    """
+    factor = float(np.sqrt(max(2.0 * error / tol, 1.0)))
+    return int(np.ceil(n_intervals * factor / 50.0) * 50)
+
+
 def hint(params: VehicleParams, failed: tuple[int, ...]) -> str:
     """Why a solve with ``failed`` may be hard: what the §2.5 test says (not a refusal)."""
     if not failed:
@@ -180,6 +191,9 @@ def solve(request: PlanRequest, params: VehicleParams | None = None,
     if success and err > FEASIBILITY_TOL:
         success = False
         status = f"{status}; re-simulated final-state error {err:.3g} exceeds {FEASIBILITY_TOL}"
+        if not request.criterion.startswith("stpp"):
+            status += (f" (the RK2 grid is too coarse: --grid {grid_that_passes(request.n_intervals, err)} "
+                       "or finer should pass, estimated from the error's h² scaling)")
     if not success and failed:
         status = f"{status}; {hint(params, failed)}"
     stages.append({"stage": "verify", "final_state_error": err, "fine_dt": verify.FINE_DT})
