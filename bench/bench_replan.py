@@ -36,6 +36,8 @@ from ground_station.planner import PlanRequest, solve  # noqa: E402
 from odin_fc.plan import load_plan  # noqa: E402
 
 TARGET_S = 5.0
+#: The planner issue's targets for the mid-mission replan alone: median and max (s).
+REPLAN_MEDIAN_S, REPLAN_MAX_S = 1.0, 2.0
 FRACTIONS = (0.25, 0.5, 0.75)
 
 
@@ -58,13 +60,13 @@ def run_shooting(target: np.ndarray) -> list[dict[str, Any]]:
     replanner = StppReplanner()
     rows = []
     for frac, k, state in cases():
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             result = replan(replanner, state, target, (k,))
             row = {"duration_s": result.plan.duration, "ok": True}
         except ReplanError as exc:
             row = {"ok": False, "error": str(exc)}
-        row.update(fraction=frac, failed=k, wall_s=time.perf_counter() - t0)
+        row.update(fraction=frac, failed=k, wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0)
         rows.append(row)
         print(f"  {frac:.2f} T{k}: {row['wall_s']:.2f} s {'' if row['ok'] else row['error']}", flush=True)
     return rows
@@ -77,9 +79,10 @@ def run_collocation(target: np.ndarray) -> list[dict[str, Any]]:
     rows = []
     for frac, k, state in cases():
         x0, xT = replan_frame(state, target)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = solve(PlanRequest(criterion="stpp-min-time", x0=x0, xT=xT, failed=(k,), p=2))
         rows.append({"fraction": frac, "failed": k, "wall_s": time.perf_counter() - t0,
+                     "cpu_s": time.process_time() - c0,
                      "ok": result.success, "duration_s": result.duration})
         print(f"  {frac:.2f} T{k}: {rows[-1]['wall_s']:.2f} s", flush=True)
     return rows
@@ -88,9 +91,14 @@ def run_collocation(target: np.ndarray) -> list[dict[str, Any]]:
 def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Median, quartiles and max of the wall times; how many cases met the target."""
     walls = sorted(r["wall_s"] for r in rows)
+    cpus = sorted(r["cpu_s"] for r in rows)
     q = statistics.quantiles(walls, n=4)
-    return {"n": len(rows), "ok": sum(r["ok"] for r in rows), "median_s": statistics.median(walls),
+    median = statistics.median(walls)
+    return {"n": len(rows), "ok": sum(r["ok"] for r in rows), "median_s": median,
             "q1_s": q[0], "q3_s": q[2], "max_s": walls[-1],
+            "cpu_median_s": statistics.median(cpus), "cpu_max_s": cpus[-1],
+            "replan_targets_met": all(r["ok"] for r in rows) and median <= REPLAN_MEDIAN_S
+            and walls[-1] <= REPLAN_MAX_S,
             "within_target": sum(w <= TARGET_S for w in walls), "rows": rows}
 
 
@@ -118,7 +126,9 @@ def main() -> int:
     for name, r in results.items():
         print(f"{name:<12} {r['ok']}/{r['n']} solved; wall median {r['median_s']:.2f} s "
               f"(q1 {r['q1_s']:.2f}, q3 {r['q3_s']:.2f}, max {r['max_s']:.2f}); "
-              f"{r['within_target']}/{r['n']} within {TARGET_S:g} s")
+              f"{r['within_target']}/{r['n']} within {TARGET_S:g} s; CPU median {r['cpu_median_s']:.2f} s, "
+              f"max {r['cpu_max_s']:.2f} s; "
+              f"ok (median ≤ {REPLAN_MEDIAN_S:g} s, max ≤ {REPLAN_MAX_S:g} s wall) {r['replan_targets_met']}")
     print(f"-> {args.out}")
     shoot = results["shooting"]
     return 0 if shoot["ok"] == shoot["n"] and shoot["within_target"] == shoot["n"] else 1
