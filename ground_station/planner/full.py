@@ -36,11 +36,6 @@ N_STARTS = 8
 T_RANGE = (0.5, 600.0)
 #: Scale of the failed thrusters' bounds along the homotopy (1 = fully actuated, then down to 0).
 HOMOTOPY = (0.5, 0.25, 0.1, 0.0)
-#: The fallback search (:meth:`FullPlanner.fallback`): grid, duration factors of its plain
-#: starts (× the duration estimate; fixed-T criteria use T), iteration cap of each.
-FALLBACK_N = 100
-FALLBACK_FACTORS = (3.0, 4.0)
-FALLBACK_MAX_ITER = 1500
 
 
 @dataclass
@@ -184,49 +179,10 @@ class FullPlanner:
         self._record(stage, lay, res)
         return Level(lay, res)
 
-    def fallback(self, n: int) -> Level | None:
-        """A second search when the coarse one found nothing that survives refinement.
-
-        With several thrusters failed, a direction may only be reachable through slow coupling
-        (e.g. roll and pitch torques that are equal, told apart only by the inertias and the
-        restoring moment): the coarse grid then "solves" it by its own integration error (the
-        {1,2,6} coarse optimum re-simulates 0.5 off χT) and no refinement survives, while the
-        real manoeuvre takes 2–3× the usual time. So: plain path starts of
-        :data:`FALLBACK_FACTORS` × the duration estimate on a grid of :data:`FALLBACK_N`
-        intervals, up to :data:`FALLBACK_MAX_ITER` iterations each; the best converged one.
-        Nothing here depends on the failure set: it runs whenever the first search failed.
-        """
-        lay, nlp = full_problem(self.params, n, self.criterion)
-        lbw, ubw = self._bounds(lay)
-        solver = Solver(nlp, f"fallback_{self.criterion}_{n}", progress=self.progress,
-                        max_iter=FALLBACK_MAX_ITER)
-        factors = (1.0,) if self.fixed_T else FALLBACK_FACTORS
-        outcomes = []
-        for i, factor in enumerate(factors):
-            duration = self.fixed_T or ig.estimate_duration(self.x0, self.xT) * factor
-            states = ig.path_guess(self.x0, self.xT, duration, n)
-            thrust = ig.inverse_dynamics_thrust(self.model, states, duration, self.lo, self.hi)
-            solver.set_stage(f"fallback start {i + 1}/{len(factors)}")
-            out = solver.run(lay.pack(states, thrust, duration / n), lbw, ubw)
-            self._record(f"fallback start {i + 1}/{len(factors)}", lay, out, {"duration_factor": factor})
-            outcomes.append(out)
-        choice = choose(outcomes)
-        self.stages.append(choice.summary() | {"fallback": True})
-        return None if choice.index is None else Level(lay, outcomes[choice.index])
-
     def solve(self, n: int) -> Level | None:
-        """The whole strategy; None when nothing converged (a failed refinement is returned)."""
+        """The whole strategy; None when no coarse start converged (a failed refinement is returned)."""
         best = self.coarse(min(COARSE_N, n))
-        level = None if best is None else self.carry(best, n)
-        if level is not None and level.outcome.success:
-            return level
-        if n > FALLBACK_N:
-            second = self.fallback(FALLBACK_N)
-            if second is not None:
-                refined = self.carry(second, n)
-                if refined.outcome.success or level is None:
-                    return refined
-        return level
+        return None if best is None else self.carry(best, n)
 
     def carry(self, best: Level, n: int) -> Level:
         """Refine a converged solution to ``n`` intervals (min consumption via ``MID_N``)."""
