@@ -23,6 +23,7 @@ import glob
 import json
 import os
 import platform
+import resource
 import statistics
 import sys
 import time
@@ -69,26 +70,34 @@ def machine() -> dict:
             "linear_solver": "mumps", "numpy": np.__version__}
 
 
+def _children_cpu() -> float:
+    """User + system CPU seconds of this process's finished (waited-for) children."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def run_case(name: str, request: PlanRequest, repeat: int) -> dict:
     runs = []
     for _ in range(repeat):
         load_before = os.getloadavg()
-        cpu0 = time.process_time()
+        cpu0, kids0 = time.process_time(), _children_cpu()
         res = solve(request)
-        cpu = time.process_time() - cpu0  # this process only (the coarse multi-start workers add to it)
+        cpu = time.process_time() - cpu0  # this process only
+        cpu_all = cpu + _children_cpu() - kids0  # + the multi-start worker processes (reaped at pool exit)
         coarse = sum(s.get("seconds", 0.0) for s in res.stages if "start" in s["stage"])
         refine = sum(s.get("seconds", 0.0) for s in res.stages if s["stage"].startswith("refine"))
         runs.append({
             "success": res.success, "status": res.status, "solve_time": res.solve_time,
             "iterations": res.iterations, "n_variables": res.n_variables, "duration": res.duration,
             "consumption": res.consumption, "final_state_error": res.final_state_error, "cpu_seconds": cpu,
+            "cpu_seconds_with_workers": cpu_all,
             "coarse_seconds": coarse, "refine_seconds": refine,
             "refine_iterations": [s["iterations"] for s in res.stages if s["stage"].startswith("refine")],
             "load_before": load_before, "load_after": os.getloadavg(),
         })
     med = {k: statistics.median(r[k] for r in runs)
            for k in ("solve_time", "iterations", "duration", "consumption", "final_state_error",
-                     "coarse_seconds", "refine_seconds", "cpu_seconds")}
+                     "coarse_seconds", "refine_seconds", "cpu_seconds", "cpu_seconds_with_workers")}
     target = TARGETS.get(name)
     solved = all(r["success"] for r in runs)
     return {"case": name, "criterion": request.criterion, "n_intervals": request.n_intervals,
@@ -257,15 +266,16 @@ def main(argv: list[str] | None = None) -> int:
     solve(PlanRequest("stpp-min-consumption", np.zeros(12), XT, c_t=2.0, p=2))
     warmup = time.perf_counter() - t0
     results = []
-    print(f"{'case':24} {'N':>5} {'vars':>7} {'median s':>9} {'cpu s':>7} {'iters':>6} {'T s':>8} "
-          f"{'C A·s':>8} {'err':>8} {'target':>7} ok")
+    print(f"{'case':24} {'N':>5} {'vars':>7} {'median s':>9} {'cpu s':>7} {'cpu+w':>7} {'iters':>6} "
+          f"{'T s':>8} {'C A·s':>8} {'err':>8} {'target':>7} ok")
     for name in names:
         r = run_case(name, CASES[name], args.repeat)
         results.append(r)
         m = r["median"]
         tgt = r["target_seconds"]
         print(f"{name:24} {r['n_intervals']:5d} {r['n_variables']:7d} {m['solve_time']:9.2f} "
-              f"{m['cpu_seconds']:7.2f} {m['iterations']:6.0f} {m['duration']:8.4f} {m['consumption']:8.2f} "
+              f"{m['cpu_seconds']:7.2f} {m['cpu_seconds_with_workers']:7.2f} {m['iterations']:6.0f} "
+              f"{m['duration']:8.4f} {m['consumption']:8.2f} "
               f"{m['final_state_error']:8.1e} {(f'{tgt:.0f} s') if tgt else '-':>7} {r['ok']}",
               flush=True)
     out = {"benchmark": "planner", "repeat": args.repeat, "machine": machine(), "warmup_seconds": warmup,
