@@ -196,3 +196,18 @@ def test_grid_that_passes_scales_with_the_rk2_error_order():
     assert grid_that_passes(100, 1.01 * FEASIBILITY_TOL) == 150
     # a passing error never asks for a coarser grid than the one used
     assert grid_that_passes(1000, 0.0) == 1000
+
+
+def test_homotopy_box_moves_every_reduced_thruster_from_healthy_to_requested():
+    from ground_station.planner.transcription import homotopy_box, reduced_thrusters
+
+    full_lo, full_hi = np.array([-10.0, -10.0, -10.0]), np.array([5.0, 5.0, 5.0])
+    lo = np.array([0.0, 2.0, -10.0])  # failed, stuck at 2 N, healthy
+    hi = np.array([0.0, 2.0, 5.0])
+    assert reduced_thrusters(full_lo, full_hi, lo, hi).tolist() == [True, True, False]
+    l1, h1 = homotopy_box(full_lo, full_hi, lo, hi, 1.0)
+    assert l1.tolist() == full_lo.tolist() and h1.tolist() == full_hi.tolist()
+    l0, h0 = homotopy_box(full_lo, full_hi, lo, hi, 0.0)
+    assert l0.tolist() == lo.tolist() and h0.tolist() == hi.tolist()
+    lh, hh = homotopy_box(full_lo, full_hi, lo, hi, 0.5)
+    assert lh.tolist() == [-5.0, -4.0, -10.0] and hh.tolist() == [2.5, 3.5, 5.0]
