@@ -2,6 +2,7 @@
 
     python bench/bench_planner.py [--repeat 3] [--out bench/results/planner.json] [--cases a,b]
     python bench/bench_planner.py --solvers ipopt,fatrop,sqp-hpipm --solver-grid 100
+    python bench/bench_planner.py --stpp-layouts
 
 Cases: min-time at N = 250, 500, 1000, 2000 (fully actuated, rest to (5, 4, 1)), minimum
 consumption at c_T = 2, N = 1000, and STPP_2 min-consumption at c_T = 2. Reports medians (wall and
@@ -22,6 +23,7 @@ import glob
 import json
 import os
 import platform
+import resource
 import statistics
 import sys
 import time
@@ -68,26 +70,34 @@ def machine() -> dict:
             "linear_solver": "mumps", "numpy": np.__version__}
 
 
+def _children_cpu() -> float:
+    """User + system CPU seconds of this process's finished (waited-for) children."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def run_case(name: str, request: PlanRequest, repeat: int) -> dict:
     runs = []
     for _ in range(repeat):
         load_before = os.getloadavg()
-        cpu0 = time.process_time()
+        cpu0, kids0 = time.process_time(), _children_cpu()
         res = solve(request)
-        cpu = time.process_time() - cpu0  # this process only (the coarse multi-start workers add to it)
+        cpu = time.process_time() - cpu0  # this process only
+        cpu_all = cpu + _children_cpu() - kids0  # + the multi-start worker processes (reaped at pool exit)
         coarse = sum(s.get("seconds", 0.0) for s in res.stages if "start" in s["stage"])
         refine = sum(s.get("seconds", 0.0) for s in res.stages if s["stage"].startswith("refine"))
         runs.append({
             "success": res.success, "status": res.status, "solve_time": res.solve_time,
             "iterations": res.iterations, "n_variables": res.n_variables, "duration": res.duration,
             "consumption": res.consumption, "final_state_error": res.final_state_error, "cpu_seconds": cpu,
+            "cpu_seconds_with_workers": cpu_all,
             "coarse_seconds": coarse, "refine_seconds": refine,
             "refine_iterations": [s["iterations"] for s in res.stages if s["stage"].startswith("refine")],
             "load_before": load_before, "load_after": os.getloadavg(),
         })
     med = {k: statistics.median(r[k] for r in runs)
            for k in ("solve_time", "iterations", "duration", "consumption", "final_state_error",
-                     "coarse_seconds", "refine_seconds", "cpu_seconds")}
+                     "coarse_seconds", "refine_seconds", "cpu_seconds", "cpu_seconds_with_workers")}
     target = TARGETS.get(name)
     solved = all(r["success"] for r in runs)
     return {"case": name, "criterion": request.criterion, "n_intervals": request.n_intervals,
@@ -180,6 +190,36 @@ def compare_solvers(n: int, names: list[str]) -> list[dict[str, Any]]:
     return rows
 
 
+def compare_stpp_layouts(starts: int = 2) -> list[dict[str, Any]]:
+    """STPP_2 C2 (fully actuated, reference grid) on the plain and the banded layout, same starts."""
+    from dataclasses import replace
+
+    from ground_station.planner import stpp
+    from odin_fc.model import default_params, thrust_bounds
+
+    params = default_params()
+    lo, hi = thrust_bounds(params, ())
+    rows: list[dict[str, Any]] = []
+    for banded in (False, True):
+        grid = replace(stpp.REFERENCE_GRID, banded=banded)
+        prob = stpp.problem(params, 2, params.junction_duration, "consumption", grid)
+        policy = stpp.MultistartPolicy(n_starts=starts, parallel=False)
+        stages: list[dict] = []
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        duration = 2.0 * params.tmin_reference
+        sol = stpp.multistart(prob, np.zeros(12), XT, lo, hi, duration, policy, None, stages)
+        cpu = time.process_time() - cpu0
+        iters = sum(s.get("iterations", 0) for s in stages)
+        rows.append({"layout": "banded" if banded else "plain", "n_variables": prob.lay.size,
+                     "n_constraints": prob.nlp.n_g, "iterations": iters, "objective": sol.objective,
+                     "wall_s": time.perf_counter() - wall0, "cpu_s": cpu,
+                     "cpu_ms_per_iteration": 1e3 * cpu / iters,
+                     "load": os.getloadavg()[0]})
+    for r in rows:
+        r["cpu_ratio_to_plain"] = r["cpu_s"] / rows[0]["cpu_s"]
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
@@ -187,7 +227,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of " + ", ".join(CASES))
     ap.add_argument("--solvers", default=None, help="compare NLP solvers instead: e.g. " + ",".join(SOLVERS))
     ap.add_argument("--solver-grid", type=int, default=100, help="N of the solver comparison (default 100)")
+    ap.add_argument("--stpp-layouts", action="store_true",
+                    help="compare the plain and banded STPP layouts instead (same starts, CPU per iteration)")
     args = ap.parse_args(argv)
+    if args.stpp_layouts:
+        layouts = compare_stpp_layouts()
+        print(f"{'layout':8} {'vars':>6} {'cons':>6} {'iters':>6} {'C A·s':>9} {'cpu s':>7} {'ms/iter':>8} "
+              f"{'cpu/plain':>9} load")
+        for r in layouts:
+            print(f"{r['layout']:8} {r['n_variables']:6d} {r['n_constraints']:6d} {r['iterations']:6d} "
+                  f"{r['objective']:9.3f} {r['cpu_s']:7.2f} {r['cpu_ms_per_iteration']:8.1f} "
+                  f"{r['cpu_ratio_to_plain']:9.2f} {r['load']:.1f}")
+        path = Path(args.out).with_name("planner-stpp-layouts.json")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"machine": machine(), "rows": layouts}, indent=2))
+        print(f"wrote {path}")
+        return 0
     if args.solvers:
         compared = compare_solvers(args.solver_grid, [s for s in args.solvers.split(",") if s])
         print(f"{'solver':10} {'N':>5} {'status':28} {'iters':>6} {'T s':>9} {'wall s':>8} {'cpu s':>7} "
@@ -211,15 +266,16 @@ def main(argv: list[str] | None = None) -> int:
     solve(PlanRequest("stpp-min-consumption", np.zeros(12), XT, c_t=2.0, p=2))
     warmup = time.perf_counter() - t0
     results = []
-    print(f"{'case':24} {'N':>5} {'vars':>7} {'median s':>9} {'cpu s':>7} {'iters':>6} {'T s':>8} "
-          f"{'C A·s':>8} {'err':>8} {'target':>7} ok")
+    print(f"{'case':24} {'N':>5} {'vars':>7} {'median s':>9} {'cpu s':>7} {'cpu+w':>7} {'iters':>6} "
+          f"{'T s':>8} {'C A·s':>8} {'err':>8} {'target':>7} ok")
     for name in names:
         r = run_case(name, CASES[name], args.repeat)
         results.append(r)
         m = r["median"]
         tgt = r["target_seconds"]
         print(f"{name:24} {r['n_intervals']:5d} {r['n_variables']:7d} {m['solve_time']:9.2f} "
-              f"{m['cpu_seconds']:7.2f} {m['iterations']:6.0f} {m['duration']:8.4f} {m['consumption']:8.2f} "
+              f"{m['cpu_seconds']:7.2f} {m['cpu_seconds_with_workers']:7.2f} {m['iterations']:6.0f} "
+              f"{m['duration']:8.4f} {m['consumption']:8.2f} "
               f"{m['final_state_error']:8.1e} {(f'{tgt:.0f} s') if tgt else '-':>7} {r['ok']}",
               flush=True)
     out = {"benchmark": "planner", "repeat": args.repeat, "machine": machine(), "warmup_seconds": warmup,

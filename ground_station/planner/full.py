@@ -27,7 +27,7 @@ import numpy as np
 from ground_station.planner import initial_guess as ig
 from ground_station.planner.multistart import choose
 from ground_station.planner.solver import COARSE_MAX_ITER, Progress, SolveOutcome, Solver
-from ground_station.planner.transcription import Layout, bounds, full_problem, relaxed_bounds
+from ground_station.planner.transcription import Layout, bounds, full_problem, homotopy_box, reduced_thrusters
 from odin_fc.model import VehicleModel, VehicleParams
 
 COARSE_N = 40
@@ -67,15 +67,12 @@ class FullPlanner:
         h_range = (self.fixed_T / n,) * 2 if self.fixed_T else (T_RANGE[0] / n, T_RANGE[1] / n)
         lo, hi = self.lo, self.hi
         if scale is not None:
-            full_lo = np.asarray(self.params.thrust_min, float)
-            full_hi = np.asarray(self.params.thrust_max, float)
-            lo, hi = relaxed_bounds(full_lo, full_hi, lo, hi, self.failed_mask(), scale)
+            lo, hi = homotopy_box(self.params.thrust_min, self.params.thrust_max, lo, hi, scale)
         return bounds(lay, self.x0, self.xT, lo, hi, h_range)
 
     def failed_mask(self) -> np.ndarray:
-        """Thrusters whose bounds here are pinned to zero although the vehicle's are not."""
-        healthy = np.asarray(self.params.thrust_max, float) > np.asarray(self.params.thrust_min, float)
-        return healthy & (self.hi <= self.lo)
+        """Thrusters whose requested box is narrower than the healthy one (failed, stuck, weak)."""
+        return reduced_thrusters(self.params.thrust_min, self.params.thrust_max, self.lo, self.hi)
 
     def _record(self, stage: str, lay: Layout, out: SolveOutcome, extra: dict | None = None) -> None:
         entry = {"stage": stage, "n": lay.n, "status": out.status, "iterations": out.iterations,
@@ -183,16 +180,17 @@ class FullPlanner:
         return Level(lay, res)
 
     def solve(self, n: int) -> Level | None:
-        """The whole strategy; None when no coarse start converged."""
-        coarse_n = min(COARSE_N, n)
-        best = self.coarse(coarse_n)
-        if best is None:
-            return None
+        """The whole strategy; None when no coarse start converged (a failed refinement is returned)."""
+        best = self.coarse(min(COARSE_N, n))
+        return None if best is None else self.carry(best, n)
+
+    def carry(self, best: Level, n: int) -> Level:
+        """Refine a converged solution to ``n`` intervals (min consumption via ``MID_N``)."""
         level = best
         # Min consumption (LP-like, bang-off-bang) converges far better through an intermediate
         # grid (measured 403 vs 654 fine iterations); min time does not need it (74 fine
         # iterations direct vs 51 + 259 on N = 200).
-        if self.criterion == "consumption" and n > 1.5 * MID_N and coarse_n < MID_N:
+        if self.criterion == "consumption" and n > 1.5 * MID_N and best.lay.n < MID_N:
             mid = self.refine(level, MID_N)
             if mid.outcome.success:
                 level = mid

@@ -156,11 +156,21 @@ def thrust_box(lo: np.ndarray, hi: np.ndarray, split: bool) -> tuple[np.ndarray,
     return lo, hi
 
 
-def relaxed_bounds(full_lo: np.ndarray, full_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                   mask: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
-    """Homotopy bounds: the ``mask``-ed thrusters get [lo, hi] widened by ``scale`` toward their full
-    range (scale 1: full range, 0: [lo, hi], e.g. 0 N for a dead one, s for one stuck at s)."""
-    return (np.where(mask, lo + scale * (full_lo - lo), lo), np.where(mask, hi + scale * (full_hi - hi), hi))
+def reduced_thrusters(full_lo: np.ndarray, full_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Mask of thrusters whose requested box [lo, hi] is narrower than the healthy one."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    return (lo > np.asarray(full_lo, float)) | (hi < np.asarray(full_hi, float))
+
+
+def homotopy_box(full_lo: np.ndarray, full_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                 scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """The thrust box ``scale`` of the way from the requested box back to the healthy one.
+
+    1 = healthy, 0 = as requested. A failed thruster ([0, 0]) gets ``scale`` × its healthy range,
+    a stuck or weakened one moves linearly from its healthy range to its requested one.
+    """
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    return lo + scale * (np.asarray(full_lo, float) - lo), hi + scale * (np.asarray(full_hi, float) - hi)
 
 
 def bounds(lay: Layout, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray, hi: np.ndarray,

@@ -35,6 +35,7 @@ class PlanRequest:
     #: Per-thruster delivered-thrust bounds (min (8,), max (8,)) N from a fault identification
     #: (dead [0, 0], stuck at s [s, s], weak g x Table II); None: Table II with ``failed`` at 0 N.
     thrust_bounds: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+    agree_stop: int | None = None  # STPP only: end it once this many starts agree (None: default, 0: never)
 
 
 @dataclass
@@ -62,3 +63,16 @@ class PlanResult:
     knot_thrusts: np.ndarray
     final_state_error: float
     stages: list[dict] = field(default_factory=list)
+
+
+@dataclass
+class Solution:
+    """What a strategy (full.py, stpp.py) hands back to :func:`api.solve` before verification."""
+
+    success: bool
+    status: str
+    n_variables: int
+    times: np.ndarray
+    states: np.ndarray
+    knot_times: np.ndarray
+    knot_thrusts: np.ndarray
