@@ -18,11 +18,11 @@ from ground_station.mission.replan import (
     relative_to,
     replan,
     replan_frame,
-    to_mission_frame,
 )
 from odin_fc.executor.playback import relative_state
 from odin_fc.link.telemetry import euler_to_quaternion
 from odin_fc.model import VehicleModel, default_params
+from odin_fc.model.frames import from_plan_frame
 
 TARGET = np.array([5.0, 4.0, 1.0] + [0.0] * 9)
 
@@ -37,7 +37,7 @@ def moving_state() -> np.ndarray:
 def test_relative_to_is_the_vehicles_plan_frame_and_inverts():
     anchor, state = moving_state(), TARGET.copy()
     np.testing.assert_allclose(relative_to(anchor, state), relative_state(anchor, state))
-    back = to_mission_frame(anchor, relative_to(anchor, state)[None, :])[0]
+    back = from_plan_frame(anchor, relative_to(anchor, state)[None, :])[0]
     np.testing.assert_allclose(back, state, atol=1e-12)
 
 
@@ -58,7 +58,7 @@ def test_replan_from_a_moving_state_reaches_the_target_without_the_failed_thrust
     assert plan.failed == (6,) and np.all(plan.knot_thrusts[:, 5] == 0.0)
     # Independent check: re-simulate the plan (finer step) from its x0, then map into the mission frame.
     _, states = VehicleModel().simulate(plan.x0, plan.thrust_at, plan.duration, 0.01)
-    end = to_mission_frame(moving_state(), states[-1:])[0]
+    end = from_plan_frame(moving_state(), states[-1:])[0]
     assert np.linalg.norm(end[0:3] - TARGET[0:3]) < 0.1
     assert abs(math.remainder(end[5], 2 * math.pi)) < math.radians(2.0)
 

@@ -27,7 +27,6 @@ delivered thrust to commands.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Protocol
@@ -64,18 +63,6 @@ def replan_frame(current: FloatArray, target: FloatArray) -> tuple[FloatArray, F
     current = np.asarray(current, dtype=float).reshape(N_STATES)
     return relative_to(current, current), relative_to(current, np.asarray(target, dtype=float))
 
-
-def to_mission_frame(anchor: FloatArray, states: FloatArray) -> FloatArray:
-    """Inverse of :func:`relative_to` for rows of ``states`` (plan frame at ``anchor`` → mission frame)."""
-    anchor = np.asarray(anchor, dtype=float)
-    out = np.array(states, dtype=float, copy=True).reshape(-1, N_STATES)
-    c, s = math.cos(anchor[5]), math.sin(anchor[5])
-    x, y = out[:, 0].copy(), out[:, 1].copy()
-    out[:, 0] = anchor[0] + c * x - s * y
-    out[:, 1] = anchor[1] + s * x + c * y
-    out[:, 2] = anchor[2] + out[:, 2]
-    out[:, 5] = np.angle(np.exp(1j * (out[:, 5] + anchor[5])))
-    return out
 
 
 @dataclass(frozen=True)

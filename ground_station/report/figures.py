@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from ground_station.report.record import MissionRecord, PlaybackComparison, from_plan_frame, to_plan_frame
+from ground_station.report.record import MissionRecord, PlaybackComparison, to_plan_frame
+from odin_fc.model.frames import from_plan_frame
 from odin_fc.model.params import N_THRUSTERS, FloatArray, VehicleParams, default_params
 from odin_fc.plan import Plan
 

@@ -56,19 +56,6 @@ def to_plan_frame(states: FloatArray, start: FloatArray) -> FloatArray:
     return np.array([relative_state(start, row) for row in np.asarray(states, dtype=float)])
 
 
-def from_plan_frame(anchor: FloatArray, states: FloatArray) -> FloatArray:
-    """Inverse of :func:`to_plan_frame` for rows of ``states``: from the plan frame anchored at
-    ``anchor`` (a pose in the outer frame) to the outer frame (a replan's prediction, mission frame)."""
-    anchor = np.asarray(anchor, dtype=float)
-    out = np.array(states, dtype=float, copy=True).reshape(-1, 12)
-    c, s = np.cos(anchor[5]), np.sin(anchor[5])
-    x, y = out[:, 0].copy(), out[:, 1].copy()
-    out[:, 0] = anchor[0] + c * x - s * y
-    out[:, 1] = anchor[1] + s * x + c * y
-    out[:, 2] = anchor[2] + out[:, 2]
-    out[:, 5] = np.angle(np.exp(1j * (out[:, 5] + anchor[5])))
-    return out
-
 
 def planned_consumption_curve(plan: Plan, times: FloatArray, params: VehicleParams) -> FloatArray:
     """Cumulative A·s the plan predicts at each of ``times`` (fine trapezoidal quadrature)."""

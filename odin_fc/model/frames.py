@@ -107,3 +107,17 @@ def relative_state(start: FloatArray, now: FloatArray) -> FloatArray:
     out[2] = d[2]
     out[5] = wrap_angle(float(now[5] - start[5]))
     return out
+
+
+def from_plan_frame(anchor: FloatArray, states: FloatArray) -> FloatArray:
+    """Inverse of :func:`relative_state` for rows of ``states`` (12-state): from the plan frame
+    anchored at ``anchor`` back to the outer (earth or mission) frame."""
+    anchor = np.asarray(anchor, dtype=float)
+    out = np.array(states, dtype=float, copy=True).reshape(-1, 12)
+    c, s = math.cos(anchor[5]), math.sin(anchor[5])
+    x, y = out[:, 0].copy(), out[:, 1].copy()
+    out[:, 0] = anchor[0] + c * x - s * y
+    out[:, 1] = anchor[1] + s * x + c * y
+    out[:, 2] = anchor[2] + out[:, 2]
+    out[:, 5] = np.angle(np.exp(1j * (out[:, 5] + anchor[5])))  # wrapped, row by row
+    return out
