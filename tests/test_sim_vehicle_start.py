@@ -44,7 +44,7 @@ def test_banner_names_endpoints_bus_state_plan_and_what_to_type():
                        out=Path("runs/x"))
     text = banner(cfg, 1.0)
     for words in ("real time", "until Ctrl-C", "udpout:127.0.0.1:14550", "tcpin:127.0.0.1:5760",
-                  "udpin:127.0.0.1:14560", "virtual:odin", "runs/sitl-state", "plan",
+                  "udpin:127.0.0.1:14560", cfg.can, "runs/sitl-state", "plan",
                   "odin-gs console", "mavproxy.py", "QGroundControl"):
         assert words in text, words
     assert "odin-gs console --url" not in text  # the default port: no option needed

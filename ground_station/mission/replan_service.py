@@ -41,7 +41,7 @@ class ReplanService:
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "ground_station.mission.replan_worker", name],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-            stderr=self._log if self._log is not None else subprocess.DEVNULL)
+            stderr=self._log)  # no log file: the worker's errors reach our stderr (a CLI user sees them)
 
     def prepare(self) -> None:
         """Nothing to do here: the worker prepares itself as soon as it starts."""
