@@ -17,9 +17,7 @@ PACKAGES = ("odin_fc", "ground_station", "sim_bridge")
 WHITELIST = ROOT / "tests" / "vulture_whitelist.py"
 #: Known dead code in files another engineer is rewriting now (issue 11): (file, name). Each must
 #: still be reported (test_pending_dead_code_is_still_there), so an entry goes with its code.
-PENDING = {
-    ("ground_station/report/record.py", "telemetry_attitude"),  # MissionRecord field never read
-}
+PENDING: set[tuple[str, str]] = set()
 _FINDING = re.compile(
     r"^(?P<path>[^:]+):(?P<line>\d+): (?P<what>.+?) '(?P<name>[^']+)' \((?P<conf>\d+)% confidence")
 

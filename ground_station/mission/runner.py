@@ -322,7 +322,7 @@ class MissionRunner:
         summary: dict[str, Any] = {"outcome": outcome, "plan": str(opts.plan_path)}
         if truth_path.exists():
             truth = load_truth(truth_path)
-            t_tel, depth_tel, att_tel = mon.series()
+            t_tel, depth_tel, _ = mon.series()
             play_start = mon.first_time_in(Mode.PLAYBACK)
             info = self._recovery_info()
             onsets = fault_onsets(truth["time"], truth["fault"]) if "fault" in truth else []
@@ -335,7 +335,7 @@ class MissionRunner:
                 playback_start=play_start,
                 playback_end=self._first_playback_end(play_start),
                 phases=mon.phases, events=mon.events, faults=faults,
-                telemetry_time=t_tel, telemetry_depth=depth_tel, telemetry_attitude=att_tel,
+                telemetry_time=t_tel, telemetry_depth=depth_tel,
                 outcome=outcome, recovery=info, truth_fault=truth.get("fault"),
                 truth_setpoint=truth.get("setpoint"),
                 identifications=[f.to_dict() for f in mon.fault_reports],

@@ -33,7 +33,6 @@ class MissionRecord:
     faults: list[tuple[float, int, str]] = field(default_factory=list)  # injected (time, thruster, kind)
     telemetry_time: FloatArray = field(default_factory=lambda: np.zeros(0))
     telemetry_depth: FloatArray = field(default_factory=lambda: np.zeros(0))
-    telemetry_attitude: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))  # rad
     outcome: str = ""
     # Fault recovery (ground_station/report/recovery.py): a RecoveryInfo, and the simulator's
     # per-tick fault codes (truth "fault" column) to find the true fault onsets.

@@ -18,6 +18,7 @@ from ground_station.report.figures import figure_pose, figure_thrusts
 from ground_station.report.record import MissionRecord, compare_playback, to_plan_frame
 from odin_fc.model.params import FloatArray, VehicleParams
 from odin_fc.plan import Plan
+from odin_fc.protocol.faults import FAULT_CODES
 
 
 @dataclass
@@ -81,8 +82,8 @@ def detection_latencies(onsets: list[tuple[float, int, int]],
     return rows
 
 
-#: The simulator's truth fault codes (sim_bridge/truth.py "fault" column).
-FAULT_NAMES = {1: "dead", 2: "stuck", 3: "weak", 4: "phantom", 5: "silent"}
+#: Names of the truth.npz fault codes (odin_fc.protocol.faults.FAULT_CODES, 0 = healthy).
+FAULT_NAMES = {code: kind.value for kind, code in FAULT_CODES.items() if kind is not None}
 
 
 def failure_rows(record: MissionRecord) -> list[dict[str, Any]]:
