@@ -82,6 +82,10 @@ class FcConfig:
     lockstep: bool = True  # clocked by SITL_SYNC (simulator) instead of a timer
     state_dir: Path | None = None  # plan store (plan.json) and tuned parameters (params.json)
     log_dir: Path | None = None  # candump log of every frame (can.log)
+    # UNIX time of the log's clock zero: lockstep stamps are log_epoch + vehicle time (a simulator
+    # passes its run's start, so both logs agree); None: the FC's start (lockstep) or the wall clock
+    # (free-running, whose clock is time.monotonic()).
+    log_epoch: float | None = None
     params_file: Path | None = None  # overrides state_dir/params.json
     plan_file: Path | None = None  # a plan to load into the store at start (instead of an upload)
     # MAVLink 2 signing key (32 bytes); None: the key stored in state_dir (signing.key), if any.
@@ -164,7 +168,8 @@ class FlightController:
         self.driver = ThrusterDriver(self.params, self.vehicle)
         self.node_status = NodeStatusPublisher()
         self.health = HealthMonitor(self.params, self.vehicle)
-        self.can_log = CandumpLogger(cfg.log_dir / "can.log") if cfg.log_dir else None
+        self.can_log = (CandumpLogger(cfg.log_dir / "can.log", epoch=self._log_epoch())
+                        if cfg.log_dir else None)
         self.cost = TickCost()  # CPU µs per tick (frames decoded + pipeline)
         self.latency = TickCost()  # wall µs per tick of the pipeline (SITL_SYNC to commands sent)
         self.now = 0.0
@@ -188,6 +193,14 @@ class FlightController:
         self._sensor_health: tuple[SensorStatus, ...] = ()
         self._rx_time = 0.0  # s spent decoding frames since the last tick (part of the tick's cost)
         self.stage_time = dict.fromkeys(("rx", "estimator", "executor", "allocator", "driver", "link"), 0.0)
+
+    def _log_epoch(self) -> float:
+        """UNIX time that the log's stamps count from (FcConfig.log_epoch)."""
+        if self.config.log_epoch is not None:
+            return self.config.log_epoch
+        if self.config.lockstep:
+            return time.time()  # vehicle time 0 is (about) now
+        return time.time() - time.monotonic()  # free-running: self.now is time.monotonic()
 
     def _open_link(self) -> GroundLink | None:
         if not self.config.mavlink:
@@ -240,7 +253,8 @@ class FlightController:
                                   f"bytes{' (extended id)' if msg.is_extended_id else ''}"
                                   f"{' (remote frame)' if msg.is_remote_frame else ''}")
             else:
-                self.unknown_frames += 1  # not in odin.dbc: counted, never fatal
+                self.unknown_frames += 1  # not in odin.dbc: counted (and reported), never fatal
+                self._frame_error("unknown", f"id 0x{msg.arbitration_id:X} is not in odin.dbc")
             return
         name, signals = decoded
         if name == "SENSOR_DEPTH" and "Temperature" in signals:
@@ -429,6 +443,7 @@ class FlightController:
             sensor_seen=dict(self.sensors.health.last_seen),
             sensor_timeout=self.params.get("SENSOR_TIMEOUT_S"),
             water_temperature=self.water_temperature,
+            can_errors=sum(self.frame_errors.values()),
         )
 
     def _drain_events(self) -> list[VehicleEvent]:
@@ -509,6 +524,12 @@ class FlightController:
                 next_t = time.monotonic()
         return ticks
 
+    def frame_report(self) -> str:
+        """One line: frames refused or not understood, by kind (what SYS_STATUS errors_comm sums)."""
+        kinds = ", ".join(f"{k} {n}" for k, n in sorted(self.frame_errors.items())) or "none"
+        return (f"CAN frames refused: {sum(self.frame_errors.values())} ({kinds}); "
+                f"unknown ids {self.unknown_frames}; sync repeats {self.sync_repeats}")
+
     def close(self) -> None:
         """Zero the thrusters, release the bus, the link and the log."""
         with self._lock:
@@ -518,6 +539,7 @@ class FlightController:
                          s["ticks"], s["mean_us"], s["p50_us"], s["p99_us"], s["max_us"])
                 log.info("FC cost per stage (mean µs/tick): %s",
                          ", ".join(f"{k} {v:.0f}" for k, v in self.stage_cost().items()))
+            log.info("%s", self.frame_report())
             try:
                 for frame in self.driver.frames(ThrustCommand(self.now, np.zeros(N_THRUSTERS), False)):
                     self._send(frame)

@@ -50,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--state-dir", type=Path, default=None,
                      help="folder for the plan store and tuned parameters (kept across restarts)")
     run.add_argument("--log-dir", type=Path, default=None, help="folder for the candump log can.log")
+    run.add_argument("--log-epoch", type=float, default=None,
+                     help="UNIX time of vehicle time 0 in can.log's stamps (default: now; --free: the "
+                          "wall clock)")
     run.add_argument("--params", type=Path, default=None,
                      help="parameter file (default STATE_DIR/params.json)")
     run.add_argument("--plan", type=Path, default=None, help="plan file to load into the store at start")
@@ -68,7 +71,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         key = key_from_options(args.signing_key_file, args.signing_passphrase, args.state_dir)
         config = FcConfig(can=args.can, mavlink=args.mavlink, rate_hz=args.rate, lockstep=args.lockstep,
-                          state_dir=args.state_dir, log_dir=args.log_dir, params_file=args.params,
+                          state_dir=args.state_dir, log_dir=args.log_dir, log_epoch=args.log_epoch,
+                          params_file=args.params,
                           plan_file=args.plan, signing_key=key)
         fc = FlightController(config)
     except (BusSpecError, PlanError, ParameterValueError, ValueError, OSError) as exc:

@@ -52,6 +52,9 @@ class VehicleTelemetry:
     sensor_seen: dict[str, float] = field(default_factory=dict)
     sensor_timeout: float = 0.5
     water_temperature: float | None = None  # °C, from the depth sensor's frame
+    # CAN frames refused or not understood so far (unknown id, bad DLC, foreign, refused SITL_SYNC,
+    # stale or implausible ESC status, ...): SYS_STATUS errors_comm adds them to the link's errors.
+    can_errors: int = 0
 
 
 class PlanSource(Protocol):

@@ -100,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the FC's plan store and parameters (default: none, nothing kept)")
     v.add_argument("--fault-endpoint", default=None, metavar="HOST:PORT",
                    help="serve MAV_CMD_INJECT_FAILURE on this UDP address (e.g. 127.0.0.1:14560)")
+    v.add_argument("--log-epoch", type=float, default=None, metavar="UNIX_S",
+                   help="UNIX time of vehicle time 0 in the candump logs (default: the run's start)")
     v.add_argument("--sync-timeout", type=_positive, default=10.0,
                    help="wall s to wait for the FC each tick before giving up (default 10)")
     v.add_argument("--clock", choices=CLOCK_MODES, default="free",
@@ -140,7 +142,8 @@ def _vehicle(args: argparse.Namespace) -> int:
         config = LaunchConfig(sim=sim, can=args.can, fc=args.fc, out=out, faults=args.fault,
                               mavlink=args.mavlink, plan=args.plan, state_dir=args.state_dir,
                               fault_endpoint=args.fault_endpoint, clock=args.clock,
-                              gate_timeout=args.gate_timeout, fc_start_timeout=args.fc_start_timeout)
+                              gate_timeout=args.gate_timeout, fc_start_timeout=args.fc_start_timeout,
+                              log_epoch=args.log_epoch)
         vehicle = SitlVehicle(config)
     except (ValueError, BusSpecError, FaultError) as exc:
         print(f"odin-sim: {exc}", file=sys.stderr)

@@ -9,9 +9,11 @@ The flight controller runs
   with ``socketcan:`` or ``remote:`` the given bus is used as it is;
 - ``fc="none"``: not at all (an external flight controller joins the bus, e.g. on vcan0).
 
-Every run writes into its output folder: ``can.log`` (candump -L, vehicle clock),
-``truth.npz`` + ``truth.csv`` (ground truth), ``summary.json``; in process mode also ``fc.log``
-(the flight controller's output) and ``can_server.log``.
+Every run writes into its output folder: ``can.log`` (candump -L: the simulator's view, T = sent
+by the simulator, R = received; stamped run start + vehicle clock), ``truth.npz`` + ``truth.csv``
+(ground truth), ``summary.json``; in process mode also ``fc.log`` (the flight controller's output),
+``fc/can.log`` (the flight controller's own candump log, same time base, T = sent by the FC) and,
+on an in-process bus, ``can_server.log``.
 """
 
 from __future__ import annotations
@@ -71,6 +73,9 @@ class LaunchConfig:
     fc_start_timeout: float = 30.0  # wall s for a separate FC process to answer the first tick
     clock: str = "free"  # "gated": lockstep with the ground station over the fault endpoint
     gate_timeout: float = 600.0  # wall s without a grant before a gated run gives up
+    # UNIX time of vehicle time 0 in the candump logs' stamps; None: the run's start (time.time()).
+    # Give one to make two runs' logs byte-identical.
+    log_epoch: float | None = None
 
     def __post_init__(self) -> None:
         if self.fc not in FC_MODES:
@@ -111,6 +116,7 @@ class SitlVehicle:
         self.summary: dict[str, Any] | None = None
         self.error: BaseException | None = None
         self.fc: LockstepFC | None = None
+        self.log_epoch = 0.0  # set by run(): UNIX time of vehicle time 0 in the candump logs
         self._thread: threading.Thread | None = None
 
     # -- background use ------------------------------------------------------------------------
@@ -154,7 +160,9 @@ class SitlVehicle:
         if cfg.fc == "process" and kind in ("virtual", "local"):
             server = RemoteCanServer(log_path=(out / "can_server.log") if out else None).start()
             spec = server.spec
-        log = CandumpLogger(out / "can.log") if out is not None else None
+        epoch = cfg.log_epoch if cfg.log_epoch is not None else time.time()
+        self.log_epoch = epoch
+        log = CandumpLogger(out / "can.log", epoch=epoch) if out is not None else None
         bus = open_bus(spec)
         fc_stop = threading.Event()
         fc_thread: threading.Thread | None = None
@@ -205,6 +213,8 @@ class SitlVehicle:
                     cmd += ["--plan", str(cfg.plan)]
                 if cfg.state_dir:
                     cmd += ["--state-dir", str(cfg.state_dir)]
+                if out is not None:  # the FC's own candump log, on the simulator's time base
+                    cmd += ["--log-dir", str(out / "fc"), "--log-epoch", repr(epoch)]
                 cmd += list(cfg.fc_args)
                 fc_log = open(out / "fc.log", "wb") if out else None  # noqa: SIM115 - closed below
                 sink = fc_log if fc_log is not None else subprocess.DEVNULL
@@ -252,6 +262,7 @@ class SitlVehicle:
             "sim_config": _jsonable(asdict(cfg.sim)),
             "scheduled_faults": [e.describe() for e in cfg.faults],
             "clock": cfg.clock,
+            "can_log_epoch": self.log_epoch,  # UNIX time of vehicle time 0 in the candump logs
             **result.summary,
         }
         cost = getattr(getattr(self.fc, "cost", None), "summary", None)
@@ -261,6 +272,8 @@ class SitlVehicle:
         if cfg.out is not None:
             result.truth.save(cfg.out)
             summary["files"] = {"can_log": "can.log", "truth": ["truth.npz", "truth.csv"]}
+            if (cfg.out / "fc" / "can.log").exists():
+                summary["files"]["fc_can_log"] = "fc/can.log"
             (cfg.out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n",
                                                   encoding="utf-8")
         return summary

@@ -245,7 +245,7 @@ def test_real_flight_controller_runs_bit_for_bit_reproducibly(tmp_path):
         spec = f"local:real-fc-{n}"
         out = tmp_path / f"run{n}"
         config = LaunchConfig(sim=SimConfig(duration=2.0, seed=11), can=spec, out=out,
-                              faults=[parse_fault("5:phantom=0.7,0.2@0.5")])
+                              faults=[parse_fault("5:phantom=0.7,0.2@0.5")], log_epoch=1.8e9)
         summary = run_sitl(config, fc_factory=_diving_real_fc())
         runs.append((load_truth(out / "truth.npz"), (out / "can.log").read_bytes(), summary))
     (ta, la, sa), (tb, lb, sb) = runs
@@ -255,7 +255,7 @@ def test_real_flight_controller_runs_bit_for_bit_reproducibly(tmp_path):
     assert ta["state"][:, 2].max() > 0.0  # and leaves the surface
     for key in ta:
         assert np.array_equal(ta[key], tb[key]), key
-    assert la == lb  # even the candump log, stamped with the vehicle clock
+    assert la == lb  # even the candump log, stamped with the (given) epoch + the vehicle clock
 
 
 def test_external_fc_that_joins_late_gets_tick_zero_again(tmp_path):

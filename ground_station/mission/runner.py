@@ -335,7 +335,7 @@ class MissionRunner:
             summary.update(self._classify(outcome, summary, truth))
         else:
             summary["report"] = "no ground truth was written by the vehicle: no report"
-        for name in ("can.log", "summary.json"):
+        for name in ("can.log", "fc/can.log", "summary.json"):
             if (vehicle_dir / name).exists():
                 summary.setdefault("files", []).append(f"vehicle/{name}")
         summary["consumed_As_telemetry"] = mon.consumed

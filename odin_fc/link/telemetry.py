@@ -115,7 +115,7 @@ def stamped(time: float, text: str) -> str:
 
 @dataclass
 class LinkCounters:
-    """What the link counts; SYS_STATUS carries them (errors_comm, errors_count1..3)."""
+    """What the link counts; SYS_STATUS carries them (errors_comm, plus CAN errors; errors_count1..4)."""
 
     malformed: int = 0  # datagrams/packets that did not parse (CRC, length, garbage)
     rejected_unsigned: int = 0  # signing on: packets without a signature
@@ -287,7 +287,7 @@ class TelemetryStreamer:
         self._mav.sys_status_send(
             present, present, healthy, 0,
             65535, max(min(current_ca, 32767), -1), -1,
-            0, min(c.malformed, 65535),
+            0, min(c.malformed + t.can_errors, 65535),  # errors_comm: "UART, I2C, SPI, CAN" errors
             min(c.rejected_unsigned, 65535), min(c.rejected_bad_signature, 65535),
             min(c.uploads_failed, 65535), min(c.rejected_replay, 65535),
         )
