@@ -135,7 +135,32 @@ def check_tools() -> None:
         raise VmError(f"missing {', '.join(missing)} (install: {INSTALL_HINT})")
 
 
-def guest_script(results: Path, extra: Sequence[str]) -> str:
+#: 9p mount options of the read-only trees the guest's Python reads (interpreter, packages, this
+#: checkout): ``cache=loose`` keeps what was read in the guest's page and dentry caches. vng mounts
+#: its root without a cache, so every import re-reads every file and re-stats every sys.path entry
+#: through 9p, which in software emulation cost minutes per Python start (odin_fc: 180 s).
+CACHE_OPTIONS = "trans=virtio,version=9p2000.L,cache=loose,msize=524288,ro"
+#: The guest's socket receive buffers: an emulated CPU is ~20x slower than the real one, so at a
+#: flood's rate a reader falls behind for seconds; the default 208 KiB (~300 frames) would drop.
+RMEM_BYTES = 32 << 20
+
+
+def cached_trees() -> list[Path]:
+    """Directories to export with a cache: the Python prefix(es) and this checkout (nested ones once)."""
+    trees: list[Path] = []
+    for path in sorted({Path(sys.base_prefix).resolve(), Path(sys.prefix).resolve(), REPO}):
+        if not any(path.is_relative_to(t) for t in trees):
+            trees.append(path)
+    return trees
+
+
+def cache_qemu_options(trees: Sequence[Path]) -> str:
+    """QEMU ``-virtfs`` exports of ``trees`` (tags odin0, odin1, ...), read-only."""
+    return " ".join(f"-virtfs local,path={t},mount_tag=odin{k},security_model=none,readonly=on,"
+                    "multidevs=remap" for k, t in enumerate(trees))
+
+
+def guest_script(results: Path, extra: Sequence[str], cached: Sequence[Path] = ()) -> str:
     """The shell script the guest runs: interfaces up, then pytest, its exit code into ``results``."""
     env = {
         "PYTHONPATH": _pythonpath(),
@@ -150,6 +175,9 @@ def guest_script(results: Path, extra: Sequence[str]) -> str:
         if name in os.environ:
             env[name] = os.environ[name]
     exports = "\n".join(f"export {k}={shlex.quote(v)}" for k, v in env.items())
+    mounts = "\n".join(f"mount -t 9p -o {CACHE_OPTIONS} odin{k} {shlex.quote(str(t))} "
+                       f"|| echo 'ODIN-VCAN-VM: no cached mount of {t} (uncached 9p: slower)'"
+                       for k, t in enumerate(cached))
     links = "\n".join(f"ip link add dev {i} type vcan && ip link set up {i} || fail 'cannot create {i}'"
                       for i in INTERFACES)
     return f"""#!/bin/sh
@@ -158,6 +186,8 @@ echo
 echo "{BOOT_MARK} after $(cut -d' ' -f1 /proc/uptime) s guest uptime, kernel $(uname -r), $(nproc) CPUs"
 {exports}
 mkdir -p "$HOME"
+{mounts}
+sysctl -q -w net.core.rmem_max={2 * RMEM_BYTES} net.core.rmem_default={RMEM_BYTES} || echo 'no rmem sysctl'
 {links}
 ip -brief link show type vcan
 cd {shlex.quote(str(REPO))} || fail 'no checkout at {REPO}'
@@ -169,7 +199,7 @@ exit $rc
 """
 
 
-def run_vm(extra: Sequence[str], *, memory: str, cpus: int, timeout: float) -> int:
+def run_vm(extra: Sequence[str], *, memory: str, cpus: int, timeout: float, cache: bool = True) -> int:
     """Boot the guest, run the vcan tests inside, stream its output; returns pytest's exit code."""
     check_tools()
     image, version = find_kernel()
@@ -177,10 +207,13 @@ def run_vm(extra: Sequence[str], *, memory: str, cpus: int, timeout: float) -> i
     with tempfile.TemporaryDirectory(prefix="odin-vcan-vm-") as tmp:
         results = Path(tmp)
         script = results / "guest.sh"
-        script.write_text(guest_script(results, extra), encoding="utf-8")
+        cached = cached_trees() if cache else []
+        script.write_text(guest_script(results, extra, cached), encoding="utf-8")
         script.chmod(0o755)
         cmd = [vng, "--run", str(image), "--disable-kvm", "--force-9p", "--memory", memory,
                "--cpus", str(cpus), "--rwdir", str(results), "--exec", str(script)]
+        if cached:  # "=": the value starts with a dash
+            cmd.append(f"--qemu-opts={cache_qemu_options(cached)}")
         say(f"no SocketCAN here: booting a guest (kernel {version}, software emulation, {cpus} CPUs, "
             f"{memory}) to run the vcan tests")
         say("  " + shlex.join(cmd))
@@ -246,6 +279,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--cpus", type=int, default=2, help="guest CPUs (default 2)")
     parser.add_argument("--timeout", type=float, default=2400.0,
                         help="wall s for the whole guest run (default 2400)")
+    parser.add_argument("--no-cache", action="store_true",
+                        help="read Python and the checkout through vng's uncached 9p root (slower)")
     parser.add_argument("pytest_args", nargs="*", help="extra pytest arguments (after --)")
     args = parser.parse_args(argv)
     # SIGTERM (a CI time limit) unwinds like Ctrl-C, so the guest is killed on the way out
@@ -254,7 +289,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.direct or (not args.vm and has_vcan_here()):
             rc = run_direct(args.pytest_args)
         else:
-            rc = run_vm(args.pytest_args, memory=args.memory, cpus=args.cpus, timeout=args.timeout)
+            rc = run_vm(args.pytest_args, memory=args.memory, cpus=args.cpus, timeout=args.timeout,
+                        cache=not args.no_cache)
     except VmError as exc:
         say(f"FAILED: {exc}")
         return 1
