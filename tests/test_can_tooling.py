@@ -97,11 +97,12 @@ def test_the_fc_log_is_the_simulator_log_frame_for_frame(process_run, tmp_path):
     fc = cantools_decode(out / "fc" / "can.log", tmp_path)
     assert all(f.decoded and not f.decoded.startswith("Unknown") for f in sim + fc)
     # the FC process joins while tick 0 is being repeated (the repeats before it listens are only in
-    # the simulator's log) and leaves with one zero-thrust frame per thruster the simulator, done,
-    # no longer reads
-    match = match_per_id(sim, fc, key="decoded", max_missing=60, max_extra=1)
+    # the simulator's log: at most one frame per repeat and id) and leaves with one zero-thrust
+    # frame per thruster the simulator, done, no longer reads
+    repeats = sum(1 for f in sim if f.decoded.startswith("SITL_SYNC(Tick: 0,"))
+    match = match_per_id(sim, fc, key="decoded", max_missing=repeats, max_extra=1)
     assert not match.problems, match.problems
-    assert match.matched >= 0.95 * len(sim)
+    assert set(match.extra) <= {0x100 + i for i in range(1, 9)}
 
 
 @pytest.mark.skipif(shutil.which("log2asc") is None, reason="can-utils' log2asc not installed "

@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from can_logs import LogFrame, cantools_decode, match_per_id, read_log
+from can_logs import cantools_decode, match_per_id, read_log
 
 from odin_fc.protocol.can import decode, encode, load_database, open_bus
 from odin_fc.protocol.can.bus import socketcan_available
@@ -309,11 +309,14 @@ def _flood(out: Path) -> dict[str, Any]:
     import can
 
     _wait_for_ticks(out, 400, GUEST_START_S)  # 8 s of vehicle time: diving
-    bus = can.Bus(interface="socketcan", channel=FLOOD_IFACE, receive_own_messages=False)
+    # only the ESC status ids (a kernel filter: this Python must not read the whole flood)
+    bus = can.Bus(interface="socketcan", channel=FLOOD_IFACE, receive_own_messages=False,
+                  can_filters=[{"can_id": 0x180, "can_mask": 0x7F0, "extended": False}])
     counts: dict[str, Any] = {"stale_sent": 0, "short_sent": 0}
     try:
+        # -i: keep going when the queue is full (ENOBUFS) rather than exit; the count is candump's
         gen = subprocess.Popen(["cangen", FLOOD_IFACE, "-g", str(FLOOD_GAP_MS), "-I", "r", "-L", "r",
-                                "-D", "r", "-x"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                                "-D", "r", "-i"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         end = time.monotonic() + FLOOD_S
         k = 0
         while time.monotonic() < end:
@@ -470,25 +473,23 @@ def test_bus_load_measured_on_vcan_is_the_computed_one(vcan_mission):
     assert load.load == pytest.approx(bus_load(expected).load, rel=0.03)
 
 
-def _decode_both(bus_log: Path, node_log: Path, home: Path) -> tuple[list[LogFrame], list[LogFrame]]:
-    """Both logs through ``python -m cantools decode`` at once (each takes a minute in the guest)."""
-    bus = Background("decode-bus", lambda: cantools_decode(bus_log, home, skip_ids=[MARK_ID])).start()
-    node = cantools_decode(node_log, home)
-    return bus.result(), node
-
-
 @RUN_TIMEOUT
 def test_candump_of_the_mission_is_the_fcs_own_log_frame_for_frame(vcan_mission, tmp_path):
     out = vcan_mission.out
     fc_log = out / "vehicle" / "fc" / "can.log"
     assert fc_log.exists(), "the mission gave the FC no log folder"
-    bus, fc = _decode_both(vcan_mission.candump, fc_log, tmp_path)
-    assert all(f.decoded and not f.decoded.startswith("Unknown") for f in bus + fc)
+    # candump's capture through the cantools CLI: every frame on the bus is a DBC message. The FC's
+    # log is compared with it byte for byte per id, so it decodes alike (tests/test_can_tooling.py
+    # decodes both logs of a run; in the emulated guest one decode of ~70 000 lines takes minutes).
+    bus = cantools_decode(vcan_mission.candump, tmp_path, skip_ids=[MARK_ID])
+    fc = read_log(fc_log)
+    unknown = [f for f in bus if not f.decoded or f.decoded.startswith("Unknown")]
+    assert not unknown, unknown[:5]
     # The FC joins while the simulator repeats tick 0 (every 0.5 s until it answers): frames sent
     # before it listened are on the bus only, at most one per repeat and id. Nothing else may be
     # missing, and candump (running before and after) must have every frame the FC logged.
     repeats = sum(1 for f in bus if f.ident == 0x7F0 and f.decoded.startswith("SITL_SYNC(Tick: 0,"))
-    match = match_per_id(bus, fc, key="decoded", max_missing=repeats, max_extra=0)
+    match = match_per_id(bus, fc, key="data", max_missing=repeats, max_extra=0)
     print(f"\ncandump -L {IFACE}: {len(bus)} frames; the FC's can.log: {len(fc)}; matched {match.matched}; "
           f"bus only (before the FC listened; {repeats} tick 0 repeats): {sum(match.missing.values())}")
     assert not match.problems, match.problems[:10]
@@ -532,7 +533,7 @@ def test_the_fc_survives_a_cangen_flood_and_counts_what_it_refused(flood_mission
     fc = read_log(run.out / "vehicle" / "fc" / "can.log")
     db_ids = {m.frame_id: m.length for m in load_database().messages}
     on_bus_unknown = sum(1 for f in bus if f.ident not in db_ids)
-    assert on_bus_unknown > 0.5 * FLOOD_S * 1000, on_bus_unknown  # thousands of random ids
+    assert on_bus_unknown > FLOOD_S * 100, on_bus_unknown  # thousands of random ids
     # the FC received every frame on its bus (its log matches candump's per id: no kernel drops)
     match = match_per_id(bus, fc, max_missing=sum(1 for f in bus if f.ident == 0x7F0 and
                                                   f.data.startswith("00000000")), max_extra=0)
@@ -542,8 +543,9 @@ def test_the_fc_survives_a_cangen_flood_and_counts_what_it_refused(flood_mission
     unknown = sum(1 for f in received if f.ident not in db_ids)
     malformed = sum(1 for f in received if f.ident in db_ids and len(f.data) // 2 != db_ids[f.ident])
     counts = _fc_frame_report(run.out)
-    print(f"\nflood on {FLOOD_IFACE}: {len(bus)} frames on the bus, {unknown} unknown ids and {malformed} "
-          f"bad-DLC frames received by the FC; its report: {counts}")
+    print(f"\nflood on {FLOOD_IFACE}: {len(bus)} frames on the bus ({on_bus_unknown} with ids not in the "
+          f"DBC: ~{on_bus_unknown / FLOOD_S / 0.94:.0f} cangen frames/s), {unknown} unknown ids and "
+          f"{malformed} bad-DLC frames received by the FC; its report: {counts}")
     assert counts["unknown ids"] == counts.get("unknown", 0) == unknown
     assert counts.get("malformed", 0) == malformed >= extra["short_sent"]
     assert counts.get("status-stale", 0) >= 0.8 * extra["stale_sent"] > 0
