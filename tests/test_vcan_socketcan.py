@@ -262,6 +262,7 @@ def _fly(plan_path: Path, spec: str, out: Path) -> tuple[int, dict[str, Any], di
 def _mission(plan_path: Path, iface: str, base: Path,
              during: Callable[[Path], dict[str, Any]] | None = None) -> MissionRun:
     """Fly ``plan_path`` on ``iface`` under candump; ``during(out)`` runs alongside (the flood)."""
+    base.mkdir(parents=True, exist_ok=True)
     out = base / "run"
     start = time.monotonic()
     extra: dict[str, Any] = {}
