@@ -332,6 +332,7 @@ def _flood(out: Path) -> dict[str, Any]:
                 bus.send(can.Message(arbitration_id=msg.arbitration_id, data=msg.data[:5],
                                      is_extended_id=False))
                 counts["short_sent"] += 1
+        counts["cangen_ran_until_stopped"] = gen.poll() is None  # it did not die early
         gen.send_signal(signal.SIGINT)
         try:
             _, err = gen.communicate(timeout=30)
@@ -400,9 +401,17 @@ def _two_boxes(base: Path) -> dict[str, Any]:
 # --- the runs, started together ----------------------------------------------------------------------
 
 
+#: Which run each fixture or test needs (only the selected tests' runs are started: ``-k flood``).
+RUN_OF = {"vcan_mission": "pool", "flood_mission": "flood",
+          "test_two_boxes_the_simulator_and_the_fc_in_network_namespaces_joined_by_vxcan": "two_box"}
+
+
 @pytest.fixture(scope="module")
-def runs(vcan0, tmp_path_factory) -> Iterator[dict[str, Background]]:
-    """The pool mission (vcan0), the flood mission (vcan1) and the two-box run, all at once."""
+def runs(vcan0, tmp_path_factory, request) -> Iterator[dict[str, Background]]:
+    """The pool mission (vcan0), the flood mission (vcan1) and the two-box run, all at once (those
+    the selected tests need)."""
+    wanted = {RUN_OF[n] for item in request.session.items
+              for n in (*getattr(item, "fixturenames", ()), item.name) if n in RUN_OF}
     base = tmp_path_factory.mktemp("vcan-runs")
     home = base / "home"
     home.mkdir()
@@ -416,6 +425,7 @@ def runs(vcan0, tmp_path_factory) -> Iterator[dict[str, Background]]:
         }
         if os.geteuid() == 0 and shutil.which("ip"):
             started["two_box"] = Background("two-box", lambda: _two_boxes(base / "two-box"))
+        started = {name: run for name, run in started.items() if name in wanted}
         for run in started.values():
             run.start()
         yield started
@@ -528,8 +538,8 @@ def test_the_fc_survives_a_cangen_flood_and_counts_what_it_refused(flood_mission
     texts = [e["text"] for e in mission["events"]]
     assert not [t for t in texts if "unusable" in t or "FAULT_HOLD" in t], texts
     assert report["position_error_m"] < 0.5  # it still got where it was going (target tolerance)
-    # the flood happened: cangen ran until stopped, and its frames are on the bus
-    assert extra["cangen_exit"] in (0, -signal.SIGINT, 130), extra
+    # the flood happened: cangen ran until stopped (it exits 1 on SIGINT), and its frames are on the bus
+    assert extra["cangen_ran_until_stopped"], extra
     bus = read_log(run.candump, skip_ids=[MARK_ID])
     fc = read_log(run.out / "vehicle" / "fc" / "can.log")
     db_ids = {m.frame_id: m.length for m in load_database().messages}
