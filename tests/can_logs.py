@@ -101,6 +101,19 @@ def match_per_id(bus: Sequence[LogFrame], node: Sequence[LogFrame], *, key: str 
     for ident in sorted(set(by_id_bus) | set(by_id_node)):
         theirs = [getattr(f, key) for f in by_id_bus.get(ident, [])]
         ours = [getattr(f, key) for f in by_id_node.get(ident, [])]
+        sent = [getattr(f, key) for f in by_id_node.get(ident, []) if f.direction == "T"]
+        if sent and len(sent) < len(ours):
+            # Two senders on one id (the node and another, e.g. a flood): the node logs its own
+            # frames when it sends them and the other's when it reads them, so the two interleave
+            # differently. Its own must appear on the bus in order; the rest of the bus's frames
+            # of that id are what it received, in bus order.
+            theirs, unsent = _without_subsequence(theirs, sent)
+            ours = [getattr(f, key) for f in by_id_node[ident] if f.direction != "T"]
+            if unsent:
+                result.extra[ident] = unsent
+                if unsent > max_extra:
+                    result.problems.append(f"0x{ident:X}: {unsent} of the node's own frames not on the bus")
+            result.matched += len(sent) - unsent
         if not ours or not theirs:
             result.problems.append(f"0x{ident:X}: {len(theirs)} frames in the bus log, {len(ours)} in "
                                    "the node's")
@@ -122,6 +135,18 @@ def match_per_id(bus: Sequence[LogFrame], node: Sequence[LogFrame], *, key: str 
             result.problems.append(f"0x{ident:X}: {missing} bus frames not in the node's log, {extra} "
                                    f"node frames not in the bus log (allowed {max_missing}, {max_extra})")
     return result
+
+
+def _without_subsequence(seq: Sequence[str], sub: Sequence[str]) -> tuple[list[str], int]:
+    """``seq`` with ``sub``'s items removed where they occur in order (greedy), and how many of
+    ``sub`` were not found."""
+    rest, k = [], 0
+    for v in seq:
+        if k < len(sub) and v == sub[k]:
+            k += 1
+        else:
+            rest.append(v)
+    return rest, len(sub) - k
 
 
 def _overlap(theirs: Sequence[str], ours: Sequence[str]) -> int | None:
