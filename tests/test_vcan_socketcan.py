@@ -547,8 +547,8 @@ def test_the_fc_survives_a_cangen_flood_and_counts_what_it_refused(flood_mission
     assert on_bus_unknown > FLOOD_S * 100, on_bus_unknown  # thousands of random ids
     # the FC received every frame on its bus (its log matches candump's per id: no kernel drops);
     # candump's markers share 0x7FF with whatever cangen sent there: that id is left out of both
-    match = match_per_id(bus, [f for f in fc if f.ident != MARK_ID], max_missing=sum(1 for f in bus if f.ident == 0x7F0 and
-                                                  f.data.startswith("00000000")), max_extra=0)
+    repeats = sum(1 for f in bus if f.ident == 0x7F0 and f.data.startswith("00000000"))
+    match = match_per_id(bus, [f for f in fc if f.ident != MARK_ID], max_missing=repeats, max_extra=0)
     assert not match.problems, match.problems[:10]
     # ... and counted each refused one: unknown ids, and known ids with a wrong length
     received = [f for f in fc if f.direction == "R"]
