@@ -54,6 +54,9 @@ class VehicleTelemetry:
     thruster_faults: tuple[ThrusterFault, ...] = ()
     # ... and the news of this tick, sent at once: new, re-identified, cleared (kind HEALTHY).
     fault_reports: tuple[ThrusterFault, ...] = ()
+    # CAN frames refused or not understood so far (unknown id, bad DLC, foreign, refused SITL_SYNC,
+    # stale or implausible ESC status, ...): SYS_STATUS errors_comm adds them to the link's errors.
+    can_errors: int = 0
 
 
 class PlanSource(Protocol):

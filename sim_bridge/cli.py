@@ -138,6 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "nothing kept)")
     v.add_argument("--fault-endpoint", default=DEFAULT_FAULT_ENDPOINT, metavar="HOST:PORT",
                    help="serve MAV_CMD_INJECT_FAILURE (odin-gs fault) on this UDP address ('none': off)")
+    v.add_argument("--log-epoch", type=float, default=None, metavar="UNIX_S",
+                   help="UNIX time of vehicle time 0 in the candump logs (default: the run's start)")
     v.add_argument("--sync-timeout", type=_positive, default=10.0,
                    help="wall s to wait for the FC each tick before giving up")
     v.add_argument("--clock", choices=CLOCK_MODES, default="free",
@@ -255,7 +257,8 @@ def _vehicle(args: argparse.Namespace) -> int:
         config = LaunchConfig(sim=sim, can=args.can, fc=args.fc, out=out, faults=args.fault,
                               mavlink=_mavlink(args), plan=args.plan, state_dir=args.state_dir,
                               fault_endpoint=fault_endpoint, clock=args.clock,
-                              gate_timeout=args.gate_timeout, fc_start_timeout=args.fc_start_timeout)
+                              gate_timeout=args.gate_timeout, fc_start_timeout=args.fc_start_timeout,
+                              log_epoch=args.log_epoch)
         vehicle = SitlVehicle(config)
     except (ValueError, BusSpecError, FaultError, OSError) as exc:
         print(f"odin-sim: {exc}", file=sys.stderr)

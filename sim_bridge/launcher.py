@@ -15,9 +15,11 @@ The flight controller runs
   with ``socketcan:`` or ``remote:`` the given bus is used as it is;
 - ``fc="none"``: not at all (an external flight controller joins the bus, e.g. on vcan0).
 
-Every run writes into its output folder: ``can.log`` (candump -L, vehicle clock),
-``truth.npz`` + ``truth.csv`` (ground truth), ``summary.json``; in process mode also ``fc.log``
-(the flight controller's output) and ``can_server.log``.
+Every run writes into its output folder: ``can.log`` (candump -L: the simulator's view, T = sent
+by the simulator, R = received; stamped run start + vehicle clock), ``truth.npz`` + ``truth.csv``
+(ground truth), ``summary.json``; in process mode also ``fc.log`` (the flight controller's output),
+``fc/can.log`` (the flight controller's own candump log, same time base, T = sent by the FC) and,
+on an in-process bus, ``can_server.log``.
 """
 
 from __future__ import annotations
@@ -81,6 +83,9 @@ class LaunchConfig:
     fc_start_timeout: float = 30.0  # wall s for a separate FC process to answer the first tick
     clock: str = "free"  # "gated": lockstep with the ground station over the fault endpoint
     gate_timeout: float = 600.0  # wall s without a grant before a gated run gives up
+    # UNIX time of vehicle time 0 in the candump logs' stamps; None: the run's start (time.time()).
+    # Give one to make two runs' logs byte-identical.
+    log_epoch: float | None = None
 
     def __post_init__(self) -> None:
         if self.fc not in FC_MODES:
@@ -124,6 +129,7 @@ class SitlVehicle:
         self.summary: dict[str, Any] | None = None
         self.error: BaseException | None = None
         self.fc: LockstepFC | None = None
+        self.log_epoch = 0.0  # set by run(): UNIX time of vehicle time 0 in the candump logs
         self._thread: threading.Thread | None = None
         #: Called once everything is started (the FC's link open, in thread mode), just before the
         #: simulation runs: ``odin-sim vehicle`` prints its banner then.
@@ -172,7 +178,9 @@ class SitlVehicle:
                 server = RemoteCanServer(log_path=(out / "can_server.log") if out else None).start()
                 stack.callback(server.stop)
                 spec = server.spec
-            log = CandumpLogger(out / "can.log") if out is not None else None
+            epoch = cfg.log_epoch if cfg.log_epoch is not None else time.time()
+            self.log_epoch = epoch
+            log = CandumpLogger(out / "can.log", epoch=epoch) if out is not None else None
             if log is not None:
                 stack.callback(log.close)
             bus = open_bus(spec)
@@ -218,6 +226,7 @@ class SitlVehicle:
             "sim_config": _jsonable(asdict(cfg.sim)),
             "scheduled_faults": [e.describe() for e in cfg.faults],
             "clock": cfg.clock,
+            "can_log_epoch": self.log_epoch,  # UNIX time of vehicle time 0 in the candump logs
             **result.summary,
         }
         cost = getattr(getattr(self.fc, "cost", None), "summary", None)
@@ -227,6 +236,8 @@ class SitlVehicle:
         if cfg.out is not None:
             result.truth.save(cfg.out)
             summary["files"] = {"can_log": "can.log", "truth": ["truth.npz", "truth.csv"]}
+            if (cfg.out / "fc" / "can.log").exists():
+                summary["files"]["fc_can_log"] = "fc/can.log"
             (cfg.out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n",
                                                   encoding="utf-8")
         return summary
@@ -324,9 +335,10 @@ class _InlineFc(_ThreadFc):
 class _ProcessFc(_FcRunner):
     """A separate OS process, ``python -m odin_fc.cli run --can SPEC``; its output goes to ``fc.log``."""
 
-    def __init__(self, config: LaunchConfig) -> None:
+    def __init__(self, vehicle: SitlVehicle) -> None:
         super().__init__()
-        self.config = config
+        self.vehicle = vehicle
+        self.config = vehicle.config
         self._proc: subprocess.Popen[bytes] | None = None
         self._log: IO[bytes] | None = None
 
@@ -339,6 +351,8 @@ class _ProcessFc(_FcRunner):
             cmd += ["--plan", str(cfg.plan)]
         if cfg.state_dir:
             cmd += ["--state-dir", str(cfg.state_dir)]
+        if cfg.out is not None:  # the FC's own candump log, on the simulator's time base
+            cmd += ["--log-dir", str(cfg.out / "fc"), "--log-epoch", repr(self.vehicle.log_epoch)]
         cmd += list(cfg.fc_args)
         self._log = open(cfg.out / "fc.log", "wb") if cfg.out else None  # noqa: SIM115 - closed in stop()
         sink = self._log if self._log is not None else subprocess.DEVNULL
@@ -359,7 +373,7 @@ def _fc_runner(vehicle: SitlVehicle, sim: Simulator) -> _FcRunner:
     if vehicle.config.fc == "thread":
         return _ThreadFc(vehicle)
     if vehicle.config.fc == "process":
-        return _ProcessFc(vehicle.config)
+        return _ProcessFc(vehicle)
     return _FcRunner()
 
 

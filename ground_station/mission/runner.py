@@ -347,7 +347,7 @@ class MissionRunner:
         else:
             summary["report"] = "no ground truth was written by the vehicle: no report"
             summary["verdict"] = "failed"
-        for name in ("can.log", "summary.json"):
+        for name in ("can.log", "fc/can.log", "summary.json"):
             if (vehicle_dir / name).exists():
                 summary.setdefault("files", []).append(f"vehicle/{name}")
         summary["consumed_As_telemetry"] = mon.consumed
