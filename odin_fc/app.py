@@ -379,7 +379,7 @@ class FlightController:
         key = tuple(sorted((f.thruster, int(f.kind)) for f in faults))
         if key != self._fault_key:  # a new ESC-side fault: the phantom window saw it unexplained
             self._fault_key = key
-            self.phantom.restart()
+            self.phantom.restart(now)
         if self.phantom.fault is not None and self.phantom.fault.thruster not in found:
             faults = (*faults, self.phantom.fault)
         self._current_faults = faults

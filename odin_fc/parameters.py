@@ -162,6 +162,7 @@ DEFINITIONS: tuple[ParamDef, ...] = (
     _p("PHAN_GLR", 15.0, 1.0, 1e6, "Phantom detection: likelihood ratio of the best thruster to raise it"),
     _p("PHAN_CONFIRM_S", 0.3, 0.0, 10.0, "Phantom detection: time (s) the same thruster stays over PHAN_GLR"),
     _p("PHAN_MIN_N", 0.3, 0.0, 10.0, "Phantom detection: least fitted thrust error (N) to raise it"),
+    _p("PHAN_HOLDOFF_S", 2.0, 0.0, 30.0, "Phantom detection: s without samples after a fault model changed"),
     _p("PHAN_MIN_DEPTH", 0.3, 0.0, 100.0, "Phantom detection: only deeper than this (m; the surface floors)"),
     _p("PLAN_END_TOL_Z", 0.1, 0.005, 10.0, "Plan end: depth error (m, own estimate) that raises a warning"),
     _p("PLAN_END_TOL_ANG", 10.0, 0.1, 180.0, "Plan end: roll/pitch/yaw error (deg, own estimate) that warns"),

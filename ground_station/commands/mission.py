@@ -153,7 +153,7 @@ def _run(args: argparse.Namespace) -> int:
                        ("attitude_error_deg", "final attitude error [deg]"),
                        ("consumption_planned_As", "consumption planned [A·s]"),
                        ("consumption_actual_As", "consumption actual [A·s]")):
-        if key in summary:
+        if summary.get(key) is not None:  # None: not measured in this mission (e.g. no playback)
             out.add_row(label, f"{summary[key]:.3f}")
     for row in summary.get("failures", []):
         out.add_row(f"thruster {row['thruster']}", f"{row['injected_as'] or row['injected']}: onset "

@@ -5,7 +5,7 @@ recovery (ground_station/mission/recovery.py), on a vehicle started separately:
 
 1. the state: the newest ODOMETRY (mission frame), once the hold has nearly stopped the vehicle
    (or after ``settle_time``), as the recovery takes it;
-2. the failed set: what the vehicle reported (STATUSTEXT "thruster N unusable", ESC_INFO failure
+2. the failed set and bounds: what the vehicle reported (ODIN_THRUSTER_FAULT identifications, ESC_INFO failure
    flags), the target plan's own, and any the operator adds;
 3. the solve, in the replanner's own process (:class:`ReplanService`) while this process keeps
    reading telemetry and sending the heartbeat, so the vehicle's FS_LINK_S never sees silence;
@@ -25,8 +25,10 @@ import numpy as np
 
 from ground_station.link.connection import GroundConnection, LinkError
 from ground_station.link.transfer import UploadResult, upload_plan
+from ground_station.mission.faults import replan_constraints
 from ground_station.mission.monitor import TelemetryMonitor
-from ground_station.mission.replan import Replan, Replanner, replan
+from ground_station.mission.replan import Bounds, Replan, Replanner, replan
+from odin_fc.model import default_params
 from odin_fc.plan import Plan
 from odin_fc.protocol.modes import Mode
 
@@ -42,9 +44,12 @@ class VehicleReplan:
     state_time: float  # vehicle s of the ODOMETRY the replan starts from
 
 
-def failed_set(monitor: TelemetryMonitor, target: Plan, extra: tuple[int, ...] = ()) -> tuple[int, ...]:
-    """Thrusters to leave out: reported by the vehicle, failed in the target plan, or given."""
-    return tuple(sorted(set(monitor.unusable) | set(target.failed) | set(extra)))
+def constraints(monitor: TelemetryMonitor, target: Plan, extra: tuple[int, ...] = ()
+                ) -> tuple[tuple[int, ...], Bounds | None]:
+    """(thrusters left at 0 N, per-thruster bounds): the vehicle's identifications (a stuck, weak
+    or phantom thruster is planned at what it delivers), failed in the target plan, or given."""
+    return replan_constraints(default_params(), monitor.faults.values(), monitor.unusable,
+                              set(target.failed) | set(extra))
 
 
 def settled_state(monitor: TelemetryMonitor, pump: Callable[[float], None],
@@ -73,13 +78,15 @@ def replan_vehicle(gc: GroundConnection, monitor: TelemetryMonitor, target: Plan
                    status: Callable[[str], None] = lambda _s: None) -> VehicleReplan:
     """Replan from the vehicle's state to ``target.xT`` and upload; ReplanError/LinkError say why not."""
     state_time, state = settled_state(monitor, pump, settle_time)
-    failed = failed_set(monitor, target, extra_failed)
-    status(f"replanning from t = {state_time:.2f} s without thrusters {list(failed)} ({replanner.name})")
+    failed, bounds = constraints(monitor, target, extra_failed)
+    kept = sorted(set(monitor.faults) - set(failed))
+    status(f"replanning from t = {state_time:.2f} s without thrusters {list(failed)}"
+           + (f", with {kept} at their identified thrust" if kept else "") + f" ({replanner.name})")
     box: dict[str, Any] = {}
 
     def work() -> None:
         try:
-            box["result"] = replan(replanner, state, target.xT, failed)
+            box["result"] = replan(replanner, state, target.xT, failed, bounds=bounds)
         except Exception as exc:  # handed back below
             box["error"] = exc
 

@@ -156,3 +156,22 @@ def delivered_bounds(params: VehicleParams, faults: Iterable[ThrusterFault],
     for fault in faults:
         lo[fault.thruster - 1], hi[fault.thruster - 1] = thruster_bounds(params, fault)
     return lo, hi
+
+
+def replan_constraints(params: VehicleParams, faults: Iterable[ThrusterFault], unusable: Iterable[int],
+                       plan_failed: Iterable[int] = ()) -> tuple[tuple[int, ...],
+                                                                 tuple[FloatArray, FloatArray] | None]:
+    """What a replan must respect: (failed set at 0 N, per-thruster bounds or None).
+
+    Failed: thrusters reported unusable, faulty, or failed in the plan, except those identified as
+    delivering something known (stuck, weak, phantom), which are planned within their bounds
+    instead. Bounds: None when nothing is identified (Table II with the failed at 0 N). One rule
+    for the mission's recovery and the operator's console.
+    """
+    faults = sorted(faults, key=lambda f: f.thruster)
+    candidates = set(unusable) | {f.thruster for f in faults} | set(plan_failed)
+    modelled = {f.thruster for f in faults if f.kind in MODELLED_KINDS}
+    failed = tuple(sorted(candidates - modelled))
+    if not faults:
+        return failed, None
+    return failed, delivered_bounds(params, faults, failed)

@@ -31,7 +31,7 @@ import numpy as np
 from ground_station.link.connection import GroundConnection
 from ground_station.link.operations import resume
 from ground_station.link.transfer import PlanRejectedError, upload_plan
-from ground_station.mission.faults import MODELLED_KINDS, ThrusterFault, delivered_bounds
+from ground_station.mission.faults import ThrusterFault, replan_constraints
 from ground_station.mission.monitor import TelemetryMonitor
 from ground_station.mission.replan import Bounds, Replan, ReplanError, Replanner, replan
 from odin_fc.model import VehicleParams, default_params
@@ -104,22 +104,19 @@ class Recovery:
         self.latency = latency  # lockstep: solve wall s -> vehicle s the replan takes
         self.clock = clock  # the mission's clock (vehicle s in lockstep)
 
+    def _constraints(self) -> tuple[tuple[int, ...], Bounds | None]:
+        """(failed set, bounds) from the vehicle's reports (mission.faults.replan_constraints)."""
+        return replan_constraints(self.params or default_params(), self.monitor.faults.values(),
+                                  self.monitor.unusable, self.plan_failed)
+
     def _failed_now(self) -> tuple[int, ...]:
-        """The thrusters the replan leaves at 0 N: reported unusable or failed in the plan, except those
-        identified as delivering something known (stuck, weak, phantom: planned within their bounds)."""
-        candidates = set(self.monitor.unusable) | set(self.monitor.faults) | set(self.plan_failed)
-        modelled = {i for i, f in self.monitor.faults.items() if f.kind in MODELLED_KINDS}
-        return tuple(sorted(candidates - modelled))
+        return self._constraints()[0]
 
     def _faults_now(self) -> tuple[ThrusterFault, ...]:
         return tuple(self.monitor.faults[i] for i in sorted(self.monitor.faults))
 
     def _bounds_now(self) -> Bounds | None:
-        """Delivered-thrust bounds from the identifications; None when there are none (failed at 0)."""
-        faults = self._faults_now()
-        if not faults:
-            return None
-        return delivered_bounds(self.params or default_params(), faults, self._failed_now())
+        return self._constraints()[1]
 
     def _situation(self) -> tuple:
         bounds = self._bounds_now()

@@ -70,20 +70,26 @@ class PhantomDetector:
         self._w = 1.0 / SAMPLE_SIGMA**2
         self._window: deque[tuple[FloatArray, FloatArray]] = deque()  # (q 6, nuisance 6x3)
         self._since: float | None = None  # time the current best hypothesis went over the limit
+        self._quiet_until = -math.inf  # no samples before this time (after a fault model changed)
         self.fault: ThrusterFault | None = None
         self.statistic = 0.0  # last GLR of the best thruster (for logs and tests)
         self.peak = 0.0  # the largest statistic since the last reset (the margin to PHAN_GLR)
 
-    def restart(self) -> None:
+    def restart(self, now: float) -> None:
         """Start the window again (keeping a latched detection): the fault models changed, so what
-        the samples so far show is explained by the new ones, or is about to be."""
+        the samples so far show is explained by the new ones, or is about to be. For PHAN_HOLDOFF_S
+        after ``now`` no samples are taken: the estimator is still correcting the state error the
+        fault built up before it was detected, and those corrections look like thrust nobody
+        commanded (seen: a false phantom on thruster 2 0.8 s after thruster 6 died)."""
         self._window.clear()
         self._since = None
+        self._quiet_until = now + self.tunables.get("PHAN_HOLDOFF_S")
 
     def reset(self) -> None:
         """Forget the window and any detection (disarm)."""
         self._window.clear()
         self._since = None
+        self._quiet_until = -math.inf
         self.fault = None
         self.statistic = self.peak = 0.0
 
@@ -97,6 +103,8 @@ class PhantomDetector:
             if not active:
                 self._window.clear()
                 self._since = None
+            return self.fault
+        if est.time < self._quiet_until:
             return self.fault
         self._add(est, inn, thrust)
         self._test(est.time, exclude)
