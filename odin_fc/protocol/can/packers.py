@@ -27,7 +27,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from cantools.database.can import Message as DbcMessage
-from cantools.database.conversion import IdentityConversion, LinearConversion, LinearIntegerConversion
+from cantools.database.conversion import (
+    IdentityConversion,
+    LinearConversion,
+    LinearIntegerConversion,
+    NamedSignalConversion,
+)
 
 
 @dataclass(frozen=True)
@@ -91,6 +96,10 @@ def build_packers(
             if sig.name != name or sig.byte_order != "little_endian" or sig.is_float or sig.is_multiplexer:
                 return None
             conv = sig.conversion
+            if type(conv) is NamedSignalConversion:
+                # A VAL_ table (names for values): the codec works with the numbers (cantools'
+                # decode_choices=False), which this conversion delegates to its numeric one.
+                conv = conv._conversion
             v = f"v{i}"
             to_raw = _to_raw_lines(conv, v, f"r{i}", wrap)
             if to_raw is None:
