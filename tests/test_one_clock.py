@@ -161,7 +161,14 @@ def test_a_second_failure_during_fault_hold_reruns_bit_for_bit(tmp_path, monkeyp
     second, _ = _mission(tmp_path, monkeypatch, "b", *faults)
     process, _ = _mission(tmp_path, monkeypatch, "p", *faults, "--fc", "process")
     for name in ("vehicle/truth.npz", "mission.json"):
-        assert _digest(first / name) == _digest(second / name) == _digest(process / name), name
+        assert _digest(first / name) == _digest(second / name), name
+    # A separate FC process also writes its own candump log (vehicle/fc/can.log): the one
+    # difference allowed, in the file list; everything else of mission.json is the same, and so is
+    # the truth.
+    assert _digest(first / "vehicle/truth.npz") == _digest(process / "vehicle/truth.npz")
+    thread_doc, process_doc = (json.loads((run / "mission.json").read_text()) for run in (first, process))
+    assert set(process_doc.pop("files")) - set(thread_doc.pop("files")) == {"vehicle/fc/can.log"}
+    assert thread_doc == process_doc
     # The second failure landed in the hold, and the one replan left both thrusters out.
     hold = _event_time(doc, "PLAYBACK -> FAULT_HOLD")
     assert hold < _onset(doc, 7) < _event_time(doc, "FAULT_HOLD -> PLAYBACK")
