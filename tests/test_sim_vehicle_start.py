@@ -74,7 +74,7 @@ def test_vehicle_runs_in_real_time_until_sigterm_and_keeps_its_state(tmp_path):
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     # real time: vehicle time close to the wall time it ran (not 10x as fast as possible)
     assert 0.5 < summary["realtime_multiple"] < 1.5, summary["realtime_multiple"]
-    assert summary["vehicle_time_s"] > 3.0
+    assert summary["vehicle_time_s"] > 1.5  # it ran until SIGTERM: at least the 2 s slept, at ~real time
     # restarted on the same state dir, the parameter is still set
     with sitl_vehicle(tmp_path) as v:
         v.wait_for_line("Next, in another terminal")
