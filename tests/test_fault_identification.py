@@ -63,9 +63,9 @@ NO_MISMATCH = ModelMismatch()
 
 
 def fly(duration: float, faults: list[FaultEvent], seed: int = 3, script=None, params=None,
-        mismatch: ModelMismatch = NO_MISMATCH):
+        mismatch: ModelMismatch = NO_MISMATCH, plan=None):
     store = PlanStore()
-    store.replace(manual_plan())
+    store.replace(plan if plan is not None else manual_plan())
     link = MavlinkCaptureLink(script or [(0.5, CommandKind.ARM), (1.0, CommandKind.START_MISSION)])
     holder: dict[str, FlightController] = {}
 
@@ -166,6 +166,19 @@ def test_plan_end_outside_tolerance_by_its_own_estimate_warns():
 
 def test_healthy_playback_ends_without_the_tolerance_warning():
     _fc, link, _, _ = fly(30.0, [])
+    assert Mode.PLAN_END_HOLD in [m for _, m in link.modes]
+    assert not any("outside tolerance" in e for e in link.events)
+
+
+def test_an_uploaded_plan_without_its_prediction_ends_without_a_false_warning():
+    """Over MAVLink only the knots travel (no trajectory, no target): nothing to compare with, so
+    no warning (compared with zeros, every good playback was flagged: seen in the README's mission)."""
+    from odin_fc.model import default_params
+    from odin_fc.protocol.mavlink.plan_items import plan_from_wire, wire_plan
+
+    uploaded = plan_from_wire(wire_plan(manual_plan()), default_params())
+    assert uploaded.predicted_states.shape[0] == 0
+    _fc, link, _, _ = fly(30.0, [], plan=uploaded)
     assert Mode.PLAN_END_HOLD in [m for _, m in link.modes]
     assert not any("outside tolerance" in e for e in link.events)
 

@@ -561,7 +561,9 @@ class Executor:
             text += (f"; plan predicted x {pred[0]:.2f} y {pred[1]:.2f} z {pred[2]:.3f} "
                      f"yaw {math.degrees(pred[5]):.1f}; depth error {rel[2] - pred[2]:+.3f} m")
         self._event(now, SEV_INFO, text)
-        if completed and rel is not None:
+        # Only against a real prediction: an uploaded plan has neither its trajectory nor its target
+        # (they do not travel in ODIN_PLAN_ITEM), and zeros there would flag every good playback.
+        if completed and rel is not None and has_prediction:
             self._check_plan_end(now, rel, predicted_final_state(self.mission.plan))
 
     def _check_plan_end(self, now: float, rel: FloatArray, target: FloatArray) -> None:
