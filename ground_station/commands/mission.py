@@ -10,6 +10,7 @@ from typing import Any
 
 from rich.console import Console
 from rich.live import Live
+from rich.markup import escape
 from rich.table import Table
 
 from ground_station.mission.monitor import TelemetryMonitor, mode_name
@@ -154,7 +155,7 @@ def _run(args: argparse.Namespace) -> int:
                        ("consumption_planned_As", "consumption planned [A·s]"),
                        ("consumption_actual_As", "consumption actual [A·s]")):
         if summary.get(key) is not None:  # None: not measured in this mission (e.g. no playback)
-            out.add_row(label, f"{summary[key]:.3f}")
+            out.add_row(escape(label), f"{summary[key]:.3f}")  # "[m]" is not rich markup
     for row in summary.get("failures", []):
         out.add_row(f"thruster {row['thruster']}", f"{row['injected_as'] or row['injected']}: onset "
                     f"{row['onset_s']:.2f} s, {row['identified_as']}")
