@@ -170,9 +170,10 @@ def test_healthy_playback_ends_without_the_tolerance_warning():
     assert not any("outside tolerance" in e for e in link.events)
 
 
-def test_an_uploaded_plan_without_its_prediction_ends_without_a_false_warning():
-    """Over MAVLink only the knots travel (no trajectory, no target): nothing to compare with, so
-    no warning (compared with zeros, every good playback was flagged: seen in the README's mission)."""
+def test_an_uploaded_plan_is_checked_against_the_end_its_knots_give_in_the_onboard_model():
+    """Over MAVLink only the knots travel (no trajectory, no target): the vehicle flies them through
+    its own model. Compared with zeros instead, every good playback was flagged (the README's
+    mission); a real miss is still flagged."""
     from odin_fc.model import default_params
     from odin_fc.protocol.mavlink.plan_items import plan_from_wire, wire_plan
 
@@ -181,6 +182,9 @@ def test_an_uploaded_plan_without_its_prediction_ends_without_a_false_warning():
     _fc, link, _, _ = fly(30.0, [], plan=uploaded)
     assert Mode.PLAN_END_HOLD in [m for _, m in link.modes]
     assert not any("outside tolerance" in e for e in link.events)
+    _fc, link, _, _ = fly(30.0, [FaultEvent(0.0, 7, FaultSpec.phantom(1.0, 0.8), Anchor.PLAYBACK)],
+                         params={"PHAN_DETECT": 0}, plan=uploaded)
+    assert any("playback ended outside tolerance by the vehicle's estimate" in e for e in link.events)
 
 
 # --- the hold-or-surface decision with a stuck thruster (executor alone) -------------------------

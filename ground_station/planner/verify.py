@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from odin_fc.model import VehicleModel, VehicleParams
+from odin_fc.model.knots import simulate_knots
 
 #: Largest RK4 step of the re-simulation, seconds.
 FINE_DT = 0.005
@@ -30,23 +31,7 @@ def thrust_at(knot_times: np.ndarray, knot_thrusts: np.ndarray, t: float) -> np.
 def resimulate(model: VehicleModel, x0: np.ndarray, knot_times: np.ndarray, knot_thrusts: np.ndarray,
                dt: float = FINE_DT) -> np.ndarray:
     """Final state after applying the knots from x0, integrated with fine RK4."""
-    x = np.asarray(x0, dtype=float)
-    for i in range(len(knot_times) - 1):
-        t0, t1 = float(knot_times[i]), float(knot_times[i + 1])
-        if t1 <= t0:
-            continue
-        a, b = knot_thrusts[i], knot_thrusts[i + 1]
-
-        def thrust(t: float, t0=t0, t1=t1, a=a, b=b) -> np.ndarray:
-            s = (t - t0) / (t1 - t0)
-            return (1 - s) * a + s * b
-
-        def shifted(t: float, th=thrust, t0=t0) -> np.ndarray:
-            return th(t0 + t)
-
-        _, states = model.simulate(x, shifted, t1 - t0, dt)
-        x = states[-1]
-    return x
+    return simulate_knots(model, x0, knot_times, knot_thrusts, dt)
 
 
 def consumption(params: VehicleParams, knot_times: np.ndarray, knot_thrusts: np.ndarray) -> float:

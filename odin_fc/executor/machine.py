@@ -48,7 +48,8 @@ from odin_fc.messages import (
     VehicleEvent,
     WrenchRequest,
 )
-from odin_fc.model import VehicleParams, controllability, default_params
+from odin_fc.model import VehicleModel, VehicleParams, controllability, default_params
+from odin_fc.model.knots import simulate_knots
 from odin_fc.model.params import FloatArray
 from odin_fc.model.thrusters import Controllability
 from odin_fc.parameters import Parameters
@@ -89,6 +90,10 @@ class _Mission:
     records: list[PlaybackRecord] = field(default_factory=list)
 
 
+#: RK4 step (s) of the onboard prediction of an uploaded plan's end.
+PLAN_END_DT = 0.02
+
+
 class Executor:
     """The mode state machine; call :meth:`command` for operator commands, :meth:`step` once a tick."""
 
@@ -96,6 +101,7 @@ class Executor:
         self.tunables = tunables
         self.plans = plans
         self.vehicle = vehicle or default_params()
+        self._model: VehicleModel | None = None  # built at the first plan-end check that needs it
         self.controller = PoseController(tunables, self.vehicle)
         self.mode = Mode.DISARMED
         self.reason = ""
@@ -561,10 +567,18 @@ class Executor:
             text += (f"; plan predicted x {pred[0]:.2f} y {pred[1]:.2f} z {pred[2]:.3f} "
                      f"yaw {math.degrees(pred[5]):.1f}; depth error {rel[2] - pred[2]:+.3f} m")
         self._event(now, SEV_INFO, text)
-        # Only against a real prediction: an uploaded plan has neither its trajectory nor its target
-        # (they do not travel in ODIN_PLAN_ITEM), and zeros there would flag every good playback.
-        if completed and rel is not None and has_prediction:
-            self._check_plan_end(now, rel, predicted_final_state(self.mission.plan))
+        if completed and rel is not None:
+            plan = self.mission.plan
+            # An uploaded plan carries its knots only (no trajectory, no target): the vehicle flies
+            # them through its own model (once, at the end of playback: ~20-90 ms).
+            end = predicted_final_state(plan) if has_prediction else self._modelled_end(plan)
+            self._check_plan_end(now, rel, end)
+
+    def _modelled_end(self, plan: Plan) -> FloatArray:
+        """Where ``plan``'s knots take the vehicle from rest at the plan origin, by the onboard model."""
+        if self._model is None:
+            self._model = VehicleModel(self.vehicle)
+        return simulate_knots(self._model, np.zeros(12), plan.knot_times, plan.knot_thrusts, PLAN_END_DT)
 
     def _check_plan_end(self, now: float, rel: FloatArray, target: FloatArray) -> None:
         """WARNING when the playback ended outside PLAN_END_TOL_Z / _ANG of the plan's end, by the
