@@ -25,6 +25,18 @@ from odin_fc.plan import Plan
 POSE_LABELS = ("x [m]", "y [m]", "z (down) [m]", "φ roll [deg]", "θ pitch [deg]", "ψ yaw [deg]")
 
 
+def _finish(fig: Figure, ax: Any, path: Path, xlabel: str, ylabel: str, title: str,
+            legend: dict[str, Any]) -> Path:
+    """The common end of a one-axes figure: labels, title, grid, legend, layout, saved."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(**legend)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def _save(fig: Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -117,13 +129,8 @@ def figure_consumption(cmp: PlaybackComparison, path: Path, title: str) -> Path:
     ax.plot(cmp.time, cmp.consumption_planned, ls="--", label="planned")
     ax.plot(cmp.time, cmp.consumption_actual, label="actual (ESC currents)")
     ax.set_xlim(*_window(cmp))
-    ax.set_xlabel("time since this segment's playback start [s]")
-    ax.set_ylabel("consumption [A·s]")
-    ax.set_title(title, fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best")
-    fig.tight_layout()
-    return _save(fig, path)
+    return _finish(fig, ax, path, "time since this segment's playback start [s]", "consumption [A·s]", title,
+                   legend={"loc": "best"})
 
 
 def figure_top_view(record: MissionRecord, segments: Sequence[Any], target: FloatArray, path: Path) -> Path:
@@ -163,13 +170,8 @@ def figure_top_view(record: MissionRecord, segments: Sequence[Any], target: Floa
         ax.plot(target[0] + tol * np.cos(circle), target[1] + tol * np.sin(circle), color="0.5", lw=0.8,
                 ls=":", label=f"tolerance {tol:g} m")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m] (mission frame)")
-    ax.set_ylabel("y [m] (mission frame)")
-    ax.set_title("Top view: plans, actual path and target", fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    return _save(fig, path)
+    return _finish(fig, ax, path, "x [m] (mission frame)", "y [m] (mission frame)",
+                   "Top view: plans, actual path and target", legend={"loc": "best", "fontsize": 8})
 
 
 def cumulative_consumption(record: MissionRecord) -> FloatArray:
@@ -206,13 +208,8 @@ def figure_mission_consumption(record: MissionRecord, segments: Sequence[Any], p
         ax.axvline(t_fault, color="tab:red", lw=0.9)
         ax.annotate(f"T{thruster} {kind}", (t_fault, 0.95), xycoords=("data", "axes fraction"), fontsize=7,
                     color="tab:red", xytext=(3, 0), textcoords="offset points")
-    ax.set_xlabel("vehicle time [s]")
-    ax.set_ylabel("consumption [A·s]")
-    ax.set_title("Consumption over the whole mission", fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    return _save(fig, path)
+    return _finish(fig, ax, path, "vehicle time [s]", "consumption [A·s]",
+                   "Consumption over the whole mission", legend={"loc": "upper left", "fontsize": 8})
 
 
 def label_levels(times: Sequence[float], span: float, gap: float = 0.07, levels: int = 4) -> list[int]:
