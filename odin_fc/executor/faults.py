@@ -1,4 +1,4 @@
-"""The executor's view of identified thruster faults: bounds, plan checks, and the best ascent.
+"""The executor's view of identified thruster faults: bounds and plan checks.
 
 One model of a faulty thruster everywhere (odin_fc.messages.ThrusterFault): delivered =
 gain·command + bias in [thrust_min, thrust_max]. Here it becomes
@@ -7,7 +7,7 @@ gain·command + bias in [thrust_min, thrust_max]. Here it becomes
   disturbance the survivors must cancel; weak: scaled; dead, silent, unknown, THR_UNUSABLE: 0);
 - the check that a plan respects them (a replanned plan holds a stuck thruster at its measured
   thrust and a weak one within its scaled bounds);
-- the failsafe's best ascent when the survivors cannot hold against a stuck thrust.
+- (the failsafe's best ascent is vehicle physics: odin_fc.model.ascent).
 """
 
 from __future__ import annotations
@@ -16,18 +16,16 @@ import math
 from collections.abc import Iterable, Mapping
 
 import numpy as np
-from scipy.optimize import linprog
 
 from odin_fc.messages import ThrusterFault, ThrusterFaultKind
-from odin_fc.model.params import N_THRUSTERS, FloatArray, VehicleParams
+from odin_fc.model.ascent import best_ascent, passive_vertical_force
+from odin_fc.model.params import FloatArray, VehicleParams
 from odin_fc.plan import Plan
 
 #: A plan's knot for a stuck thruster must be within this (N, plus 3σ of the estimate) of its thrust.
 STUCK_PLAN_TOL = 0.3
 #: Slack (N) on a weak thruster's scaled bounds for a plan's knots (float32 knots, rounding).
 BOUND_PLAN_TOL = 0.05
-#: Weight of the roll/pitch torque error (per N·m) against upward force (per N) in the best ascent.
-ASCENT_TORQUE_WEIGHT = 10.0
 
 
 def fault_bounds(vehicle: VehicleParams, models: Mapping[int, ThrusterFault], pinned: Iterable[int]
@@ -78,37 +76,4 @@ def plan_conflict(plan: Plan, models: Mapping[int, ThrusterFault], pinned: Itera
     return "; ".join(problems)
 
 
-def passive_vertical_force(vehicle: VehicleParams, lo: FloatArray, hi: FloatArray) -> float:
-    """Net downward force (N, level vehicle) with every thruster commanded 0: buoyancy plus the stuck ones.
-
-    Negative: the vehicle rises by buoyancy alone. A thruster whose bounds are a single value is stuck
-    at it; the others deliver 0.
-    """
-    stuck = np.where(np.isclose(lo, hi), lo, 0.0)
-    return float(vehicle.net_weight + np.asarray(vehicle.tcm)[2] @ stuck)
-
-
-def best_ascent(vehicle: VehicleParams, lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, float]:
-    """Delivered thrusts (8) that push up hardest while keeping the hold's roll/pitch torque, and the
-    net downward force (N, level) they leave (negative: the vehicle rises). An LP:
-    maximise −heave − w·(|roll − roll_hold| + |pitch − pitch_hold|) within ``lo``, ``hi``."""
-    from odin_fc.model import hold_wrench
-
-    tcm = np.asarray(vehicle.tcm, dtype=float)
-    hold = hold_wrench(vehicle)
-    n = N_THRUSTERS
-    # variables [γ (8), e_roll, e_pitch]; e_k >= |torque_k − hold_k|
-    cost = np.concatenate([tcm[2], [ASCENT_TORQUE_WEIGHT, ASCENT_TORQUE_WEIGHT]])
-    rows, rhs = [], []
-    for k, axis in enumerate((3, 4)):
-        e = np.zeros(2)
-        e[k] = -1.0
-        rows.append(np.concatenate([tcm[axis], e]))
-        rhs.append(hold[axis])
-        rows.append(np.concatenate([-tcm[axis], e]))
-        rhs.append(-hold[axis])
-    box = [(float(lo[i]), float(hi[i])) for i in range(n)] + [(0.0, None), (0.0, None)]
-    res = linprog(cost, A_ub=np.array(rows), b_ub=np.array(rhs), bounds=box, method="highs")
-    gamma = np.clip(np.asarray(res.x[:n], dtype=float), lo, hi) if res.status == 0 else np.where(
-        np.isclose(lo, hi), lo, 0.0)
-    return gamma, float(vehicle.net_weight + tcm[2] @ gamma)
+__all__ = ["best_ascent", "fault_bounds", "passive_vertical_force", "plan_conflict"]
