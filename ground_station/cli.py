@@ -29,6 +29,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("replan", "replan", "replan from the vehicle's current state without its failed thrusters, and upload"),
     ("resume", "link", "resume playback after a replan in FAULT_HOLD"),
     ("abort", "link", "abort: thrusters to zero, the vehicle surfaces by buoyancy"),
+    ("surface", "link", "give the mission up: closed-loop ascent (SURFACE mode)"),
     ("disarm", "link", "disarm the vehicle"),
     ("param", "link", "list, get or set vehicle parameters"),
     ("monitor", "link", "print live telemetry and events (Ctrl-C to stop)"),

@@ -155,6 +155,7 @@ class CommandKind(IntEnum):
     START_MISSION = 3  # dive, settle, then play the stored plan
     ABORT = 4  # thrusters to zero from any state: the vehicle surfaces by buoyancy
     RESUME_PLAYBACK = 5  # after a replan upload in FAULT_HOLD
+    SURFACE = 6  # closed-loop ascent, giving the mission up (ArduSub's SURFACE mode)
 
 
 @dataclass(frozen=True)

@@ -228,3 +228,34 @@ def test_interrupted_playback_is_compared_with_the_prediction_at_that_moment():
     # A plan without a trajectory has nothing to compare an interrupted playback with.
     assert predicted_state_at(make_plan(), 1.0) is None
     assert predicted_state_at(make_plan(), 5.0) is not None
+
+
+@pytest.mark.parametrize("phase", ["DIVE", "SETTLE", "PLAYBACK"])
+def test_operator_surface_gives_the_mission_up_with_a_closed_loop_ascent(params, phase):
+    ex = Executor(params, Plans(make_plan()))
+    ex.step(0.0, est_at(0.0))
+    ex.command(cmd(CommandKind.ARM), 0.0)
+    ex.command(cmd(CommandKind.START_MISSION), 0.0)
+    t = 0.0
+    for t in (0.5, 1.0, 2.1, 6.5):
+        if ex.mode.name == phase:
+            break
+        ex.step(t, est_at(t))
+    assert ex.mode.name == phase
+    assert ex.command(cmd(CommandKind.SURFACE), t).accepted
+    out = ex.step(t + 0.02, est_at(t + 0.02))
+    assert ex.mode == Mode.SURFACE and out.armed and out.request is not None
+    assert out.request.wrench[2] < 3.0  # less than the hold's: it goes up, closed loop
+    assert ex.command(cmd(CommandKind.SURFACE), t + 0.04).accepted  # asked again: surfacing already
+    ex.step(t + 20.0, est_at(t + 20.0, depth=0.05))
+    assert ex.mode == Mode.DISARMED
+
+
+def test_operator_surface_is_refused_disarmed_and_after_an_abort(params):
+    ex = Executor(params, Plans(make_plan()))
+    ex.step(0.0, est_at(0.0))
+    assert not ex.command(cmd(CommandKind.SURFACE), 0.0).accepted
+    ex.command(cmd(CommandKind.ARM), 0.0)
+    ex.command(cmd(CommandKind.ABORT), 0.0)
+    result = ex.command(cmd(CommandKind.SURFACE), 0.1)
+    assert not result.accepted and "buoyancy" in result.reason and ex.mode == Mode.ABORT

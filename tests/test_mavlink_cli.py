@@ -119,3 +119,26 @@ def test_user_errors_are_one_line_messages(tmp_path, capsys):
     assert "give a value" in capsys.readouterr().err
     assert main(["param", "set", *nobody]) == 2
     assert "give a parameter name" in capsys.readouterr().err
+
+
+def test_surface_is_asked_like_pymavlink_set_mode_and_no_other_mode_may_be_asked(tmp_path, capsys):
+    """`odin-gs surface` sends MAV_CMD_DO_SET_MODE (custom mode SURFACE, as MAVProxy's `mode`);
+    any other mode, a NaN or an infinite parameter is DENIED and never reaches the executor."""
+    from ground_station.link import GroundConnection
+    from ground_station.link.operations import command_long
+
+    with running_vehicle(tmp_path / "vehicle", parameters=Parameters()) as vehicle:
+        url = ["--url", vehicle_url(vehicle)]
+        save_plan(make_plan(20), tmp_path / "plan.json")
+        assert main(["upload", str(tmp_path / "plan.json"), *url]) == 0
+        assert main(["arm", *url]) == 0 and main(["start", *url]) == 0
+        with GroundConnection(vehicle_url(vehicle)) as gc:
+            gc.wait_heartbeat(timeout=5.0)
+            for p1, p2 in ((1.0, float(Mode.FAULT_HOLD)), (1.0, float("nan")), (0.0, float(Mode.SURFACE)),
+                           (float("inf"), float(Mode.SURFACE)), (1.0, float("inf"))):
+                outcome = command_long(gc, gc.d.MAV_CMD_DO_SET_MODE, (p1, p2))
+                assert outcome.result_name == "MAV_RESULT_DENIED", (p1, p2)
+        assert vehicle.executor.mode == Mode.DIVE
+        assert main(["surface", *url]) == 0
+        assert vehicle.executor.mode == Mode.SURFACE
+        assert vehicle.executor.handled == [CommandKind.ARM, CommandKind.START_MISSION, CommandKind.SURFACE]

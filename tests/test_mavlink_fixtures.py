@@ -83,6 +83,8 @@ class FakeExecutor:
             self.mode = Mode.DIVE
         elif cmd.kind == CommandKind.ABORT:
             self.mode = Mode.ABORT
+        elif cmd.kind == CommandKind.SURFACE:
+            self.mode = Mode.SURFACE
         else:
             return CommandResult(False, "not in FAULT_HOLD")
         return CommandResult(True)

@@ -182,7 +182,7 @@ def mission_plan():
     return Path(__file__).resolve().parents[1] / "plans" / "stpp2-ct2.json"
 
 
-def _run_mission(tmp_path, monkeypatch, plan_path, faults: list[str]):
+def _run_mission(tmp_path, monkeypatch, plan_path, faults: list[str], **options_kw):
     from ground_station.mission.runner import MissionOptions, MissionRunner
     from odin_fc.plan import load_plan
     from sim_bridge.faults import Anchor, parse_fault
@@ -190,7 +190,8 @@ def _run_mission(tmp_path, monkeypatch, plan_path, faults: list[str]):
     monkeypatch.setenv("HOME", str(tmp_path))
     monkeypatch.setenv("MPLBACKEND", "Agg")
     options = MissionOptions(plan_path=plan_path, plan=load_plan(plan_path), out=tmp_path / "run",
-                             faults=[parse_fault(f, Anchor.PLAYBACK) for f in faults], end_hold=2.0, seed=5)
+                             faults=[parse_fault(f, Anchor.PLAYBACK) for f in faults], end_hold=2.0, seed=5,
+                             **options_kw)
     return MissionRunner(options).run()
 
 
@@ -217,6 +218,20 @@ def test_a_failure_set_that_cannot_hold_surfaces(tmp_path, monkeypatch, mission_
     assert s["final_depth_m"] <= 0.25
 
 
+def test_the_ground_station_gives_the_target_up_and_surfaces_the_vehicle_when_out_of_recoveries(
+        tmp_path, monkeypatch, mission_plan):
+    """A recovery that cannot finish (here: no recovery allowed) ends at the surface by the
+    vehicle's closed-loop SURFACE, asked over MAVLink, not under water in FAULT_HOLD."""
+    outcome = _run_mission(tmp_path, monkeypatch, mission_plan, ["6:dead@3"], max_recoveries=0,
+                           replanner="rollout")
+    s = outcome.summary
+    assert s["verdict"] == "surfaced" and outcome.exit_code == 4, outcome.outcome
+    assert "gave the target up" in outcome.outcome and "recoveries did not finish" in outcome.outcome
+    assert any("FAULT_HOLD -> SURFACE" in e["text"] and "requested by the operator" in e["text"]
+               for e in s["events"])
+    assert s["final_depth_m"] <= 0.25 and s["recoveries"] == []
+
+
 def test_replan_service_answers_from_its_own_process_and_reports_a_dead_worker(tmp_path):
     from ground_station.mission.replan_service import ReplanService
 
@@ -232,3 +247,29 @@ def test_replan_service_answers_from_its_own_process_and_reports_a_dead_worker(t
             service.make(np.zeros(12), TARGET, (6,))
     finally:
         service.close()
+
+
+def _fault(thruster: int, kind: str, bias: float, gain: float = 1.0):
+    from ground_station.mission.faults import ThrusterFault
+
+    lo, hi = (bias, bias) if kind == "stuck" else (gain * -13.0 + bias, gain * 6.0 + bias)
+    return ThrusterFault(thruster, kind, gain, 0.01, bias, 0.05, lo, hi, 10.0, 9.9, 11.0)
+
+
+def test_a_refined_estimate_is_no_reason_to_replan_again_but_a_new_kind_or_thruster_is():
+    """A drifting phantom estimate made the recovery replan forever: the vehicle maps delivered
+    thrust with its newest model and refuses RESUME when the plan no longer fits, so only a new
+    failed thruster or a fault's kind change makes a replan in progress stale."""
+    from types import SimpleNamespace
+
+    from ground_station.mission.recovery import Recovery, _differs
+
+    monitor = SimpleNamespace(faults={6: _fault(6, "phantom", 0.6)}, unusable=set())
+    recovery = Recovery(None, monitor, None, np.zeros(12), (), lambda s: None)  # type: ignore[arg-type]
+    before = recovery._situation()
+    monitor.faults = {6: _fault(6, "phantom", 1.04, gain=0.8)}  # the 1 Hz refinement moved 0.4 N
+    assert not _differs(recovery._situation(), before)
+    monitor.faults = {6: _fault(6, "weak", 0.0, gain=0.5)}  # re-identified as another kind
+    assert _differs(recovery._situation(), before)
+    monitor.faults = {6: _fault(6, "phantom", 0.6), 3: _fault(3, "dead", 0.0, gain=0.0)}
+    assert _differs(recovery._situation(), before)

@@ -1,4 +1,4 @@
-"""``odin-gs connect|upload|download|arm|disarm|start|abort|resume|fault|param|monitor``: the MAVLink link.
+"""``odin-gs connect|upload|download|arm|disarm|start|abort|surface|resume|fault|param|monitor``: the MAVLink link.
 
 Each subcommand opens its own connection to a vehicle started separately (default
 ``tcp:127.0.0.1:5760``, ``odin-sim vehicle``'s TCP server), waits for its heartbeat, does one thing
@@ -34,6 +34,7 @@ from ground_station.link import (
     prepare_upload,
     resume,
     start_mission,
+    surface,
     upload_plan,
 )
 from ground_station.link.faults import ALIASES, KINDS, parse_fault_command, send_fault
@@ -80,6 +81,7 @@ def register(subparsers: Any) -> None:
     for name, text in (("arm", "arm the vehicle"), ("disarm", "disarm the vehicle"),
                        ("start", "start the mission: dive, settle, play the stored plan"),
                        ("abort", "abort: thrusters to zero, the vehicle surfaces by buoyancy"),
+                       ("surface", "give the mission up: closed-loop ascent (SURFACE mode)"),
                        ("resume", "resume playback after a replan in FAULT_HOLD")):
         p = subparsers.add_parser(name, help=text)
         add_connection_options(p)
@@ -232,10 +234,10 @@ def run_download(args: argparse.Namespace) -> int:
 
 
 def run_command(args: argparse.Namespace) -> int:
-    """arm / disarm / start / abort / resume."""
+    """arm / disarm / start / abort / surface / resume."""
     actions = {
         "arm": lambda gc: arm(gc, True), "disarm": lambda gc: arm(gc, False), "start": start_mission,
-        "abort": abort, "resume": resume,
+        "abort": abort, "surface": surface, "resume": resume,
     }
 
     def body(gc: GroundConnection) -> int:

@@ -101,6 +101,9 @@ def register(sub: Any) -> None:
     run.add_argument("--replan-timeout", type=positive_number, default=None, metavar="S",
                      help="vehicle FS_REPLAN_S: seconds of vehicle time the vehicle holds for a new plan "
                           "before its failsafe (default: the vehicle's, 120 s)")
+    run.add_argument("--max-recoveries", type=non_negative_int, default=5, metavar="N",
+                     help="replans after thruster failures before the ground station gives the target "
+                          "up and surfaces the vehicle (default 5)")
     run.set_defaults(func=_run)
 
 
@@ -136,6 +139,7 @@ def _run(args: argparse.Namespace) -> int:
         can=args.can, fc=args.fc, end_hold=args.end_hold, replanner=args.replanner,
         frame_drop=args.frame_drop, model_mismatch=args.model_mismatch, target_tolerance=args.tolerance,
         vehicle_params={} if args.replan_timeout is None else {"FS_REPLAN_S": args.replan_timeout},
+        max_recoveries=args.max_recoveries,
     )
     with Live(_table(TelemetryMonitor(), "starting"), console=console, refresh_per_second=4,
               transient=False) as live:

@@ -18,6 +18,7 @@ from ground_station.link.operations import (
     param_set,
     resume,
     start_mission,
+    surface,
 )
 from ground_station.link.tlog import TlogWriter
 from ground_station.link.transfer import (
@@ -51,5 +52,6 @@ __all__ = [
     "prepare_upload",
     "resume",
     "start_mission",
+    "surface",
     "upload_plan",
 ]

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ground_station.link.connection import GroundConnection, LinkError
+from odin_fc.protocol.modes import Mode
 
 #: FAILURE_TYPE_* by the names the CLI accepts.
 FAILURE_TYPES = {
@@ -71,6 +72,13 @@ def start_mission(gc: GroundConnection) -> CommandOutcome:
 def abort(gc: GroundConnection) -> CommandOutcome:
     """Thrusters to zero from any state; the vehicle surfaces by buoyancy."""
     return command_long(gc, gc.d.MAV_CMD_DO_FLIGHTTERMINATION, (1.0,))
+
+
+def surface(gc: GroundConnection) -> CommandOutcome:
+    """Give the mission up: the vehicle's closed-loop ascent (SURFACE, custom mode 9 as ArduSub's),
+    asked the way pymavlink's ``set_mode`` (MAVProxy's ``mode``) asks."""
+    return command_long(gc, gc.d.MAV_CMD_DO_SET_MODE,
+                        (float(gc.d.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(Mode.SURFACE)))
 
 
 def resume(gc: GroundConnection) -> CommandOutcome:

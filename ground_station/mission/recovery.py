@@ -66,18 +66,16 @@ class RecoveryRecord:
         return self.resume_time is not None
 
 
-#: A change of an identified bound (N) that makes a replan in progress stale (the 1 Hz reports
-#: refine the estimate by less than this without invalidating the plan).
-BOUNDS_CHANGE = 0.1
-
-
 def _differs(a: tuple, b: tuple) -> bool:
-    """Whether two (failed, bounds) situations call for different plans."""
-    if a[0] != b[0] or (a[1] is None) != (b[1] is None):
-        return True
-    if a[1] is None:
-        return False
-    return bool(np.max(np.abs(np.asarray(a[1]) - np.asarray(b[1]))) > BOUNDS_CHANGE)
+    """Whether two situations (failed set, fault kind per thruster) call for different plans.
+
+    A refined estimate of a known fault (a bias or gain moving by its noise, the 1 Hz reports) is
+    not one: plans are in delivered thrust, which the vehicle maps to commands with its newest
+    identification, and it refuses RESUME (another attempt follows) when the plan no longer fits
+    the bounds. Replanning on every refinement made a mission with a drifting phantom estimate
+    replan forever (Monte Carlo, 862 vehicle s).
+    """
+    return bool(a != b)
 
 
 class Recovery:
@@ -119,8 +117,9 @@ class Recovery:
         return self._constraints()[1]
 
     def _situation(self) -> tuple:
-        bounds = self._bounds_now()
-        return self._failed_now(), None if bounds is None else (tuple(bounds[0]), tuple(bounds[1]))
+        """What decides which plan is needed: the failed set and each reported fault's kind."""
+        kinds = tuple((f.thruster, f.kind) for f in self._faults_now())
+        return self._failed_now(), kinds
 
     def _fresh_state(self, since: float) -> tuple[float, FloatArray] | None:
         """The newest ODOMETRY once the hold has nearly stopped the vehicle (or after ``settle_time``).
@@ -209,8 +208,7 @@ class Recovery:
             if _differs(self._situation(), situation):
                 grown = sorted(set(self._failed_now()) - set(failed))
                 rec.notes.append(f"thrusters {grown} failed during the replan: replanning again" if grown else
-                                 "the vehicle changed its fault identification during the replan "
-                                 f"(by more than {BOUNDS_CHANGE:g} N): replanning again")
+                                 "the vehicle changed a fault's kind during the replan: replanning again")
                 continue
             outcome = resume(self.gc)
             if outcome.accepted:

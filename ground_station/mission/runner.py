@@ -27,7 +27,7 @@ import numpy as np
 
 from ground_station.link.clock import ClockError, GroundClock, LockstepClock
 from ground_station.link.connection import GroundConnection, LinkError
-from ground_station.link.operations import abort, arm, param_set, start_mission
+from ground_station.link.operations import arm, param_set, start_mission, surface
 from ground_station.link.transfer import PlanRejectedError, upload_plan
 from ground_station.mission.monitor import TelemetryMonitor
 from ground_station.mission.recovery import Recovery, RecoveryRecord
@@ -81,6 +81,9 @@ class MissionOptions:
     frame_drop: float = 0.0  # CAN frame loss probability in the simulator
     model_mismatch: str = ""  # simulator's drag/added-mass scaling, e.g. "drag=1.1,added_mass=0.9"
     target_tolerance: float = 0.5  # m: final position error (truth) within this = target reached
+    # Recoveries (replan + resume) before the ground station gives the target up and surfaces the
+    # vehicle: a fault whose identification keeps changing must not keep it under water for ever.
+    max_recoveries: int = 5
     # Vehicle parameters set over MAVLink before arming (e.g. FS_REPLAN_S for a slow replanner).
     vehicle_params: dict[str, float] = field(default_factory=dict)
 
@@ -230,20 +233,23 @@ class MissionRunner:
             # anchored there, and waits for a replan like any FAULT_HOLD.
             if play_start is None and not mon.mode_is(Mode.FAULT_HOLD):
                 if mon.vehicle_time > opts.dive_timeout:
-                    abort(gc)
-                    return (f"no playback after {opts.dive_timeout:g} s: dive/settle did not converge",
-                            EXIT_FAILED)
+                    return self._give_up(gc, f"no playback after {opts.dive_timeout:g} s: dive/settle "
+                                             "did not converge")
                 self._set_status(f"{_mode(mon)}: diving to depth and settling")
                 continue
             plan_started = play_start if plan_started is None else plan_started
             holds = [t for t, text in mon.events if "-> FAULT_HOLD" in text]
             if mon.mode_is(Mode.FAULT_HOLD) and len(holds) > handled_holds:
                 handled_holds = len(holds)
+                if len(self.recoveries) >= opts.max_recoveries:
+                    return self._give_up(gc, f"{len(self.recoveries)} recoveries did not finish the "
+                                             "mission (--max-recoveries)")
                 rec = self._recover(gc, holds[-1], current_plan)
                 self.recoveries.append(rec)
-                if rec.succeeded and rec.replan is not None:
-                    current_plan = rec.replan.plan
-                    plan_started = rec.resume_time
+                if not rec.succeeded or rec.replan is None:
+                    return self._give_up(gc, f"recovery failed: {rec.error}")
+                current_plan = rec.replan.plan
+                plan_started = rec.resume_time
                 continue
             end = self._plan_end_time()
             if end is not None and mon.vehicle_time < end + opts.end_hold:
@@ -256,8 +262,7 @@ class MissionRunner:
                 return "completed: plan played to the end", EXIT_COMPLETED
             budget = current_plan.duration + opts.dive_timeout
             if plan_started is not None and mon.vehicle_time - plan_started > budget:
-                abort(gc)
-                return "playback never ended", EXIT_FAILED
+                return self._give_up(gc, "playback never ended")
             self._set_status(f"{_mode(mon)}: {mon.vehicle_time - (plan_started or 0.0):6.2f} / "
                              f"{current_plan.duration:.2f} s of the plan")
 
@@ -275,6 +280,21 @@ class MissionRunner:
             if "PLAYBACK -> PLAN_END_HOLD" in text or plan_end_surface:
                 return t
         return None
+
+    def _give_up(self, gc: GroundConnection, why: str) -> tuple[str, int]:
+        """The ground station gives the target up: the vehicle surfaces, by its closed-loop SURFACE
+        or, when it already took one, by its own failsafe. Surfaced is a safe end; a vehicle that
+        refuses or does not reach the surface is a failure."""
+        failsafe = self._failsafe_text()
+        if failsafe:
+            return self._wait_surfaced(gc, f"surfaced (failsafe): {failsafe}")
+        self._set_status(f"giving the target up ({why}): surfacing")
+        result = surface(gc)
+        if not result.accepted:
+            if self.monitor.mode_is(Mode.ABORT):
+                return self._wait_surfaced(gc, f"surfaced (aborted, rising by buoyancy): {why}")
+            return f"{why}; the vehicle refused SURFACE: {gc.last_text()}", EXIT_FAILED
+        return self._wait_surfaced(gc, f"surfaced (the ground station gave the target up): {why}")
 
     def _wait_surfaced(self, gc: GroundConnection, outcome: str, limit: float = 120.0) -> tuple[str, int]:
         """Follow a failsafe ascent until the vehicle is at the surface (depth telemetry) or ``limit``."""

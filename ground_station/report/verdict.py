@@ -11,7 +11,8 @@ from __future__ import annotations
 VERDICTS = {
     "reached": "the last plan played to the end and the vehicle ended within the tolerance of the target",
     "missed": "the last plan played to the end but the vehicle ended outside the tolerance of the target",
-    "surfaced": "a failsafe gave the target up and brought the vehicle to the surface",
+    "surfaced": "a failsafe (the vehicle's, or the ground station giving the target up) brought the "
+                "vehicle to the surface",
     "failed": "anything else: aborted, no playback, a failsafe that did not surface, a link or "
               "vehicle failure",
 }

@@ -178,6 +178,7 @@ class Executor:
             CommandKind.START_MISSION: self._cmd_start,
             CommandKind.ABORT: self._cmd_abort,
             CommandKind.RESUME_PLAYBACK: self._cmd_resume,
+            CommandKind.SURFACE: self._cmd_surface,
         }.get(cmd.kind)
         result = CommandResult(False, f"unknown command {cmd.kind!r}") if handler is None else handler(now)
         log.info("command %s from %s at t=%.2f: %s%s", cmd.kind.name, cmd.source, now,
@@ -450,6 +451,22 @@ class Executor:
         if self.mode == Mode.DISARMED:
             return CommandResult(True, "already disarmed: thrusters are at zero")
         self._abort(now, "aborted by the operator")
+        return CommandResult(True)
+
+    def _cmd_surface(self, now: float) -> CommandResult:
+        """The operator gives the mission up: closed-loop ascent (or the failsafe's best ascent
+        when the survivors cannot hold, which is already under way then)."""
+        if self.mode == Mode.DISARMED:
+            return CommandResult(False, "disarmed: nothing to surface")
+        if self.mode == Mode.ABORT:
+            return CommandResult(False, "ABORT: the thrusters stay off, the vehicle rises by buoyancy")
+        if self.mode == Mode.SURFACE:
+            return CommandResult(True, "surfacing already")
+        if self.faulted and not self.hold_test().can_hold:
+            self._cannot_hold(now, self.hold_test())
+            return CommandResult(True, "the survivors cannot hold: failsafe ascent")
+        self._finish_playback(now, completed=False)
+        self._surface(now, "SURFACE: requested by the operator, the mission is given up")
         return CommandResult(True)
 
     def _cmd_resume(self, now: float) -> CommandResult:

@@ -15,6 +15,7 @@ from typing import Any
 from odin_fc.link.context import Handler, LinkContext
 from odin_fc.link.telemetry import DEFAULT_RATES
 from odin_fc.messages import CommandKind, CommandResult, OperatorCommand
+from odin_fc.protocol.modes import Mode
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +105,16 @@ class CommandHandler:
         elif cmd == d.MAV_CMD_DO_PAUSE_CONTINUE:
             if msg.param1 == 1.0:
                 kind = CommandKind.RESUME_PLAYBACK
+        elif cmd == d.MAV_CMD_DO_SET_MODE:
+            # What pymavlink's set_mode (MAVProxy's "mode") sends: param1 the base-mode flags,
+            # param2 the custom mode. Only SURFACE may be asked for; the vehicle chooses its
+            # other modes itself. Float comparisons: NaN or inf never reach int().
+            custom = msg.param1 == float(d.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) or \
+                msg.param1 == float(d.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | d.MAV_MODE_FLAG_SAFETY_ARMED)
+            if custom and msg.param2 == float(Mode.SURFACE):
+                kind = CommandKind.SURFACE
+            else:
+                result = d.MAV_RESULT_DENIED
         elif cmd in (d.MAV_CMD_REQUEST_MESSAGE, d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             # param1 is a float from anyone: inf/nan must not reach int() (found by the fuzz bench).
             wants_version = cmd == d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES or \
