@@ -1,4 +1,4 @@
-"""``odin-gs connect|upload|download|arm|disarm|start|abort|surface|resume|fault|param|monitor``: the MAVLink link.
+"""``odin-gs connect|upload|download|arm|disarm|start|abort|surface|resume|fault|param|monitor``.
 
 Each subcommand opens its own connection to a vehicle started separately (default
 ``tcp:127.0.0.1:5760``, ``odin-sim vehicle``'s TCP server), waits for its heartbeat, does one thing
