@@ -28,9 +28,11 @@ from typing import Any
 
 from rich.table import Table
 
+from ground_station.mission.outlook import Outlook, outlook
 from ground_station.mission.replan import DEFAULT_REPLANNER
 from ground_station.planner_io import parse_thruster_sets
 from ground_station.report.verdict import SAFE_VERDICTS
+from odin_fc.model import default_params
 from odin_fc.plan import Plan, load_plan
 from odin_fc.protocol.faults import Anchor, FaultEvent, FaultSpec, parse_fault
 
@@ -107,6 +109,10 @@ class CaseResult:
     fault_onsets: list[tuple[float, int, str]] = field(default_factory=list)
     wall_s: float = 0.0  # machine-dependent: kept in campaign.json only
     run_folder: str = ""
+    # What the faults the simulator really applied leave the vehicle able to do (mission.outlook):
+    # an unsafe case is a defect unless ``unavoidable``.
+    physics: str = ""
+    unavoidable: bool = False
 
     @property
     def safe(self) -> bool:
@@ -158,6 +164,8 @@ def run_case(case: CampaignCase, settings: CampaignSettings) -> CaseResult:
                           wall_s=time.monotonic() - began, run_folder=str(folder))
     s = outcome.summary
     rec = s.get("recovery", {})
+    onsets = [tuple(f) for f in s.get("fault_onsets", [])]
+    physics = case_outlook(case, {int(f[1]) for f in onsets})
     detections = [{"thruster": d["thruster"], "latency_s": d["latency_s"]}
                   for d in rec.get("fault_detection", [])]
     return CaseResult(
@@ -167,9 +175,16 @@ def run_case(case: CampaignCase, settings: CampaignSettings) -> CaseResult:
         recovery_s=[r["total_s"] for r in s.get("recoveries", []) if r.get("total_s") is not None],
         replan_s=[r["replan_s"] + (r.get("upload_s") or 0.0) for r in s.get("recoveries", [])
                   if r.get("replan_s") is not None and r.get("resumed")],
-        fault_onsets=[tuple(f) for f in s.get("fault_onsets", [])],
-        wall_s=time.monotonic() - began, run_folder=str(folder),
+        fault_onsets=onsets, wall_s=time.monotonic() - began, run_folder=str(folder),
+        physics=physics.describe(), unavoidable=physics.unavoidable,
     )
+
+
+def case_outlook(case: CampaignCase, applied: set[int]) -> Outlook:
+    """The outlook (hold test, best ascent) with the faults of ``case`` that really happened (a
+    fault anchored to a hold or a replan that never came is not applied)."""
+    faults = [(e.thruster, e.spec) for e in case.faults() if e.spec is not None and e.thruster in applied]
+    return outlook(default_params(), faults)
 
 
 def run_campaign(cases: Sequence[CampaignCase], settings: CampaignSettings, executor: Any,
@@ -214,7 +229,7 @@ def _md_row(r: CaseResult) -> str:
     replan = ", ".join(f"{s:.2f}" for s in r.replan_s) or "—"
     return (f"| {r.case.name} | {_detected_text(r)} | {r.verdict} | {_num(r.final_position_error_m, '.3f')} "
             f"| {_num(r.final_depth_m, '.2f')} | {_num(r.consumption_As, '.1f')} | {replan} | {recovery} "
-            f"| {'yes' if r.safe else 'NO'} | {_onsets_text(r)} |")
+            f"| {'yes' if r.safe else 'NO'} | {_onsets_text(r)} | {r.physics or '—'} |")
 
 
 def _num(value: float | None, fmt: str) -> str:
@@ -258,8 +273,9 @@ def write_summary(results: Sequence[CaseResult], settings: CampaignSettings, out
                         ";".join(f"{s:.3f}" for s in r.replan_s),
                         ";".join(f"T{i} {k}@{t:.2f}" for t, i, k in r.fault_onsets), r.outcome])
     lines = ["| case | detected (latency) | outcome | final pos. error [m] | final depth [m] | "
-             "consumption [A·s] | replan+upload [s] | replan to resume [s] | safe | onset [s, vehicle] |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "consumption [A·s] | replan+upload [s] | replan to resume [s] | safe | onset [s, vehicle] | "
+             "physics of the true faults |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     lines += [_md_row(r) for r in results]
     (out / "campaign.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     return doc

@@ -234,7 +234,12 @@ def statistics(results: Sequence[CaseResult], settings: CampaignSettings, worst:
     errors = [r.final_position_error_m for r in results
               if r.final_position_error_m is not None and r.verdict in ("reached", "missed")]
     ranked = sorted(results, key=_badness, reverse=True)[:worst]
+    unsafe = [r for r in results if not r.safe]
     return {
+        "unsafe": len(unsafe), "unsafe_unavoidable": sum(r.unavoidable for r in unsafe),
+        "unsafe_cases": [{"case": r.case.name, "verdict": r.verdict, "unavoidable": r.unavoidable,
+                          "physics": r.physics, "outcome": r.outcome,
+                          "command": reproduce_command(r.case, settings)} for r in unsafe],
         "cases": n, "safe": safe, "safe_rate": safe / n if n else None, "safe_rate_ci95": [low, high],
         "verdicts": {v: sum(r.verdict == v for r in results) for v in sorted({r.verdict for r in results})},
         "by_kind": by_kind, "by_thruster": dict(sorted(by_thruster.items())),
@@ -265,6 +270,11 @@ def statistics_markdown(stats: dict[str, Any]) -> str:
             lines.append(f"{title}: n {d['n']:.0f}, median {d['p50'] * scale:.3g} {unit}, "
                          f"p90 {d['p90'] * scale:.3g}, p99 {d['p99'] * scale:.3g}, "
                          f"max {d['max'] * scale:.3g} {unit}")
+    lines += ["", f"Unsafe: {stats['unsafe']}, of which {stats['unsafe_unavoidable']} physically unavoidable "
+              "(with the faults really injected the survivors cannot hold, and the vehicle sinks even at "
+              "its best ascent, level or tilted); the others are defects:", ""]
+    lines += [f"- {u['case']}: {u['verdict']} ({'unavoidable' if u['unavoidable'] else 'DEFECT'}: "
+              f"{u['physics']}) {u['outcome'][:160]}: `{u['command']}`" for u in stats["unsafe_cases"]]
     lines += ["", "Worst cases (unsafe first, then the largest final error), each with the command that "
               "flies it again:", ""]
     lines += [f"- {w['case']}: {w['verdict']}, error {w['final_position_error_m']}: `{w['command']}`"

@@ -82,6 +82,21 @@ def test_wilson_interval_and_statistics():
     assert stats["by_kind"]["stuck"] == {"failed": 1} and stats["by_thruster"]["5"] == {"surfaced": 1}
     assert stats["worst"][0]["case"] == "b" and "--fault 3:stuck=2@t=5" in stats["worst"][0]["command"]
     assert "**2/3 safe**" in statistics_markdown(stats)
+    assert stats["unsafe"] == 1 and stats["unsafe_unavoidable"] == 0
+    assert "DEFECT" in statistics_markdown(stats)
+
+
+def test_an_unsafe_case_is_explained_only_when_the_true_faults_leave_no_ascent():
+    from ground_station.campaign import case_outlook
+
+    hopeless = CampaignCase("h", (4, 8), 0, specs=("4:stuck=-13.3@t=20", "8:stuck=-14.4@hold+1"))
+    assert case_outlook(hopeless, {4, 8}).unavoidable
+    # the second fault never happened (no hold came): what is left can hold, so a loss is a defect
+    assert not case_outlook(hopeless, {4}).unavoidable
+    settings = CampaignSettings(plan_path="p.json", out="o")
+    rows = [CaseResult(hopeless, "failed", physics=case_outlook(hopeless, {4, 8}).describe(), unavoidable=True)]
+    text = statistics_markdown(statistics(rows, settings))
+    assert "of which 1 physically unavoidable" in text and "unavoidable: physically unavoidable" in text
 
 
 def test_journal_resumes_and_refuses_other_settings(tmp_path):
