@@ -16,8 +16,10 @@ recovery's wall times. ``safe`` = reached or surfaced.
 
 from __future__ import annotations
 
+import atexit
 import csv
 import json
+import os
 import time
 import traceback
 from collections.abc import Callable, Sequence
@@ -89,6 +91,7 @@ class CampaignSettings:
     seed: int = 0
     end_hold: float = 2.0
     speedup: float | None = None
+    artifacts: str = "lean"  # what each case's run folder keeps (MissionOptions.artifacts)
 
 
 @dataclass
@@ -157,8 +160,10 @@ def run_case(case: CampaignCase, settings: CampaignSettings) -> CaseResult:
             speedup=settings.speedup, seed=settings.seed if case.seed is None else case.seed,
             end_hold=settings.end_hold,
             replanner=settings.replanner, frame_drop=settings.frame_drop, target_tolerance=settings.tolerance,
+            artifacts=settings.artifacts,
         )
-        outcome = MissionRunner(options).run()
+        replanner = _worker_replanner(settings.replanner, Path(settings.out))
+        outcome = MissionRunner(options, replanner=replanner).run()
     except Exception:
         return CaseResult(case, "error", outcome=traceback.format_exc(limit=5),
                           wall_s=time.monotonic() - began, run_folder=str(folder))
@@ -185,6 +190,25 @@ def case_outlook(case: CampaignCase, applied: set[int]) -> Outlook:
     fault anchored to a hold or a replan that never came is not applied)."""
     faults = [(e.thruster, e.spec) for e in case.faults() if e.spec is not None and e.thruster in applied]
     return outlook(default_params(), faults)
+
+
+_REPLANNERS: dict[str, Any] = {}
+
+
+def _worker_replanner(name: str, out: Path) -> Any:
+    """This worker process's replanner process, started (and its NLP compiled) once for all its
+    cases rather than once a case; it is stateless between requests, so a case flies the same
+    whatever ran before it (tests/test_campaign.py compares by hash). Stopped when the worker exits;
+    its log is ``replanner-<worker pid>.log`` in the campaign folder."""
+    from ground_station.mission.replan_service import ReplanService
+
+    key = f"{name} {out}"
+    service = _REPLANNERS.get(key)
+    if service is None or service.dead():
+        out.mkdir(parents=True, exist_ok=True)
+        service = _REPLANNERS[key] = ReplanService(name, out / f"replanner-{os.getpid()}.log")
+        atexit.register(service.close)
+    return service
 
 
 def run_campaign(cases: Sequence[CampaignCase], settings: CampaignSettings, executor: Any,

@@ -40,7 +40,7 @@ from odin_fc.util.cli_format import HelpFormatter
 from sim_bridge.can_server import CanServerError, RemoteCanServer
 from sim_bridge.esc import EscConfig
 from sim_bridge.faults import FaultError, FaultEvent, parse_fault
-from sim_bridge.launcher import CLOCK_MODES, FC_MODES, LaunchConfig, SitlVehicle
+from sim_bridge.launcher import CLOCK_MODES, FC_MODES, LOG_MODES, LaunchConfig, SitlVehicle
 from sim_bridge.sensors import SensorConfig
 from sim_bridge.simulator import SimConfig, SimError
 
@@ -138,6 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "nothing kept)")
     v.add_argument("--fault-endpoint", default=DEFAULT_FAULT_ENDPOINT, metavar="HOST:PORT",
                    help="serve MAV_CMD_INJECT_FAILURE (odin-gs fault) on this UDP address ('none': off)")
+    v.add_argument("--logs", choices=LOG_MODES, default="full",
+                   help="what the run folder keeps: full (can.log, truth.npz, truth.csv; default) or lean "
+                        "(truth.npz only: campaigns)")
     v.add_argument("--log-epoch", type=float, default=None, metavar="UNIX_S",
                    help="UNIX time of vehicle time 0 in the candump logs (default: the run's start)")
     v.add_argument("--sync-timeout", type=_positive, default=10.0,
@@ -258,7 +261,7 @@ def _vehicle(args: argparse.Namespace) -> int:
                               mavlink=_mavlink(args), plan=args.plan, state_dir=args.state_dir,
                               fault_endpoint=fault_endpoint, clock=args.clock,
                               gate_timeout=args.gate_timeout, fc_start_timeout=args.fc_start_timeout,
-                              log_epoch=args.log_epoch)
+                              log_epoch=args.log_epoch, logs=args.logs)
         vehicle = SitlVehicle(config)
     except (ValueError, BusSpecError, FaultError, OSError) as exc:
         print(f"odin-sim: {exc}", file=sys.stderr)

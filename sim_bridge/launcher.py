@@ -50,6 +50,8 @@ FC_MODES = ("inline", "thread", "process", "none")
 #: ``free``: vehicle time runs on its own; ``gated``: only as far as the ground station grants
 #: (ODIN_SIM_STEP on the fault endpoint; sim_bridge.clock.ClockGate).
 CLOCK_MODES = ("free", "gated")
+#: What a run folder keeps (LaunchConfig.logs).
+LOG_MODES = ("full", "lean")
 
 
 class LockstepFC(Protocol):
@@ -86,10 +88,15 @@ class LaunchConfig:
     # UNIX time of vehicle time 0 in the candump logs' stamps; None: the run's start (time.time()).
     # Give one to make two runs' logs byte-identical.
     log_epoch: float | None = None
+    # "full": can.log, truth.npz and truth.csv; "lean": truth.npz only (campaigns of thousands of runs,
+    # each of which its reproduce command flies again in full).
+    logs: str = "full"
 
     def __post_init__(self) -> None:
         if self.fc not in FC_MODES:
             raise ValueError(f"fc: must be one of {', '.join(FC_MODES)}, got {self.fc!r}")
+        if self.logs not in LOG_MODES:
+            raise ValueError(f"logs: must be one of {', '.join(LOG_MODES)}, got {self.logs!r}")
         if self.clock not in CLOCK_MODES:
             raise ValueError(f"clock: must be one of {', '.join(CLOCK_MODES)}, got {self.clock!r}")
         if self.clock == "gated" and not self.fault_endpoint:
@@ -180,7 +187,8 @@ class SitlVehicle:
                 spec = server.spec
             epoch = cfg.log_epoch if cfg.log_epoch is not None else time.time()
             self.log_epoch = epoch
-            log = CandumpLogger(out / "can.log", epoch=epoch) if out is not None else None
+            keep_can = out is not None and cfg.logs == "full"
+            log = CandumpLogger(out / "can.log", epoch=epoch) if keep_can and out is not None else None
             if log is not None:
                 stack.callback(log.close)
             bus = open_bus(spec)
@@ -234,8 +242,10 @@ class SitlVehicle:
             summary["fc_cost_per_tick"] = cost()
         summary = _jsonable(summary)
         if cfg.out is not None:
-            result.truth.save(cfg.out)
-            summary["files"] = {"can_log": "can.log", "truth": ["truth.npz", "truth.csv"]}
+            full = cfg.logs == "full"
+            result.truth.save(cfg.out, with_csv=full)
+            summary["files"] = ({"can_log": "can.log", "truth": ["truth.npz", "truth.csv"]} if full
+                                else {"truth": ["truth.npz"]})
             if (cfg.out / "fc" / "can.log").exists():
                 summary["files"]["fc_can_log"] = "fc/can.log"
             (cfg.out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n",

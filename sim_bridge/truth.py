@@ -87,13 +87,16 @@ class TruthRecorder:
             "esc_flags": self.esc_flags[:n],
         }
 
-    def save(self, folder: Path) -> tuple[Path, Path]:
-        """Write ``truth.npz`` (exact) and ``truth.csv`` (one row per tick, for people and spreadsheets)."""
+    def save(self, folder: Path, with_csv: bool = True) -> tuple[Path, Path | None]:
+        """Write ``truth.npz`` (exact) and ``truth.csv`` (one row per tick, for people and spreadsheets;
+        ``with_csv=False``: not, as in a lean campaign run whose npz has the same numbers)."""
         folder.mkdir(parents=True, exist_ok=True)
         arrays = self.arrays()
         npz = folder / "truth.npz"
         payload = {"period": np.array(self.period), "state_names": np.array(STATE_NAMES), **arrays}
         np.savez_compressed(npz, **payload)  # type: ignore[arg-type]  # numpy's stub mistypes **kwds
+        if not with_csv:
+            return npz, None
         path = folder / "truth.csv"
         header = (["time"] + list(STATE_NAMES)
                   + [f"{name}{i}" for name in ("thrust", "current", "setpoint", "armed", "fault", "esc_flags")

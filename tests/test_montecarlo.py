@@ -94,7 +94,8 @@ def test_an_unsafe_case_is_explained_only_when_the_true_faults_leave_no_ascent()
     # the second fault never happened (no hold came): what is left can hold, so a loss is a defect
     assert not case_outlook(hopeless, {4}).unavoidable
     settings = CampaignSettings(plan_path="p.json", out="o")
-    rows = [CaseResult(hopeless, "failed", physics=case_outlook(hopeless, {4, 8}).describe(), unavoidable=True)]
+    physics = case_outlook(hopeless, {4, 8}).describe()
+    rows = [CaseResult(hopeless, "failed", physics=physics, unavoidable=True)]
     text = statistics_markdown(statistics(rows, settings))
     assert "of which 1 physically unavoidable" in text and "unavoidable: physically unavoidable" in text
 

@@ -31,6 +31,19 @@ def test_vehicle_with_fc_inline_by_default_or_in_a_thread(tmp_path, capsys, fc, 
     assert "run folder" in capsys.readouterr().out
 
 
+def test_lean_logs_keep_the_exact_truth_only(tmp_path, capsys):
+    """Campaigns of thousands of runs keep truth.npz (what the ground station judges by), not the
+    40 MB of can.log and truth.csv a mission writes; full stays the default."""
+    out = tmp_path / "lean"
+    code = main(["vehicle", *BATCH, "--can", "local:cli-lean", "--duration", "1", "--out", str(out),
+                 "--logs", "lean"])
+    assert code == 0, capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json", "truth.npz"]
+    assert json.loads((out / "summary.json").read_text())["files"] == {"truth": ["truth.npz"]}
+    assert load_truth(out / "truth.npz")["time"][-1] == pytest.approx(1.0)
+    assert main(["vehicle", *BATCH, "--duration", "1", "--out", str(tmp_path / "x"), "--logs", "some"]) == 2
+
+
 def test_vehicle_with_fc_as_a_separate_process(tmp_path, capsys):
     out = tmp_path / "proc"
     code = main(["vehicle", *BATCH, "--fc", "process", "--duration", "1", "--out", str(out)])

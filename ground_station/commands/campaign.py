@@ -69,6 +69,9 @@ def register(sub: Any) -> None:
     p.add_argument("--frame-drop", type=float, default=0.0, metavar="P", help="CAN frame loss (default 0)")
     p.add_argument("--tolerance", type=float, default=0.5, help="target tolerance, m (default 0.5)")
     p.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")
+    p.add_argument("--artifacts", choices=("lean", "full"), default="lean",
+                   help="per case: lean (truth.npz, mission.json, report without figures; default) or full "
+                        "(also can.log, truth.csv and the figures); each case's command flies it in full")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="Dask scheduler (tcp://host:port) instead of the local pool; 'local': a Dask "
                         "LocalCluster of --workers processes on 127.0.0.1")
@@ -181,7 +184,7 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     settings = CampaignSettings(plan_path=str(plan_path.resolve()), out=str(args.out.resolve()),
                                 replanner=args.replanner, frame_drop=args.frame_drop,
-                                tolerance=args.tolerance, seed=args.seed)
+                                tolerance=args.tolerance, seed=args.seed, artifacts=args.artifacts)
     console.print(f"{len(cases)} missions, plan {plan_path} ({plan.duration:.1f} s), "
                   f"{'Dask ' + args.scheduler if args.scheduler else f'{args.workers} local workers'}")
     journal: Journal | None = None

@@ -46,6 +46,10 @@ class ReplanService:
     def prepare(self) -> None:
         """Nothing to do here: the worker prepares itself as soon as it starts."""
 
+    def dead(self) -> bool:
+        """True once the worker process has ended."""
+        return self._proc.poll() is not None
+
     def make(self, x0: FloatArray, xT: FloatArray, failed: tuple[int, ...],
              bounds: tuple[FloatArray, FloatArray] | None = None) -> Plan:
         """Ask the worker for a plan; :class:`ReplanError` for its errors and for a dead worker."""

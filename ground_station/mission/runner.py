@@ -84,6 +84,9 @@ class MissionOptions:
     # Recoveries (replan + resume) before the ground station gives the target up and surfaces the
     # vehicle: a fault whose identification keeps changing must not keep it under water for ever.
     max_recoveries: int = 5
+    # "full": the vehicle's can.log, truth.npz and truth.csv, and the report's figures; "lean": truth.npz,
+    # mission.json and report.json/html without figures (campaigns; a case's reproduce command is full).
+    artifacts: str = "full"
     # Vehicle parameters set over MAVLink before arming (e.g. FS_REPLAN_S for a slow replanner).
     vehicle_params: dict[str, float] = field(default_factory=dict)
 
@@ -108,12 +111,16 @@ class MissionRunner:
     """Runs one mission; ``on_update(monitor, status)`` is called a few times a second for display."""
 
     def __init__(self, options: MissionOptions,
-                 on_update: Callable[[TelemetryMonitor, str], None] | None = None) -> None:
+                 on_update: Callable[[TelemetryMonitor, str], None] | None = None,
+                 replanner: ReplanService | None = None) -> None:
+        """``replanner``: a running replanner process to use (and leave running), e.g. one per campaign
+        worker, so each mission does not start and compile its own."""
         self.options = options
         self.on_update = on_update or (lambda _m, _s: None)
         self.monitor = TelemetryMonitor()
         self.recoveries: list[RecoveryRecord] = []
-        self._replanner: ReplanService | None = None
+        self._replanner: ReplanService | None = replanner
+        self._own_replanner = replanner is None
         self.status = "starting the SITL vehicle"
         self.clock: GroundClock | None = None  # the connection's, once connected
         self.timing: dict[str, Any] = {}  # wall-clock figures: timing.json, not mission.json
@@ -126,6 +133,8 @@ class MissionRunner:
         extra: tuple[str, ...] = ("--frame-drop", repr(opts.frame_drop)) if opts.frame_drop > 0 else ()
         if opts.model_mismatch:
             extra += ("--model-mismatch", opts.model_mismatch)
+        if opts.artifacts == "lean":
+            extra += ("--logs", "lean")
         vcfg = VehicleProcessConfig(out=opts.out / "vehicle", speedup=opts.speedup, seed=opts.seed,
                                     can=opts.can, fc=opts.fc, gated=opts.lockstep,
                                     faults=tuple(e.describe() for e in opts.faults), extra_args=extra,
@@ -133,7 +142,11 @@ class MissionRunner:
         outcome, code = "failed", EXIT_FAILED
         # its own process, started now: it builds and compiles while the vehicle dives, and a
         # solve (which holds the GIL) never stalls this process's link (replan_service.py)
-        self._replanner = ReplanService(opts.replanner, opts.out / "replanner.log")
+        if self._replanner is None:
+            self._replanner = ReplanService(opts.replanner, opts.out / "replanner.log")
+        elif self._replanner.name != opts.replanner:
+            raise ValueError(f"replanner: the mission asks {opts.replanner!r}, the one given is "
+                             f"{self._replanner.name!r}")
         vehicle = VehicleProcess(vcfg).start()
         try:
             # The simulator's own component (clock, fault injection) is test equipment on loopback,
@@ -159,7 +172,8 @@ class MissionRunner:
         finally:
             self._set_status("stopping the vehicle")
             vehicle.stop()
-            self._replanner.close()
+            if self._own_replanner:
+                self._replanner.close()
         summary = self._write(outcome)
         if code == EXIT_COMPLETED and summary.get("verdict") == "missed":
             code = EXIT_MISSED  # played to the end, but not where it should be: not a success
@@ -362,7 +376,7 @@ class MissionRunner:
                 injected=[e.describe() for e in opts.faults], tolerance=opts.target_tolerance,
             )
             summary["fault_onsets"] = [[float(t), int(i), k] for t, i, k in faults]
-            summary.update(write_report(record, opts.out / "report"))
+            summary.update(write_report(record, opts.out / "report", draw=opts.artifacts == "full"))
             summary.update(self._classify(outcome, summary, truth))
         else:
             summary["report"] = "no ground truth was written by the vehicle: no report"

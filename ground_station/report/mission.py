@@ -152,8 +152,10 @@ def _info(record: MissionRecord) -> RecoveryInfo:
     return RecoveryInfo(target=np.asarray(record.plan.xT, dtype=float), mission_end=end)
 
 
-def write_report(record: MissionRecord, out_dir: Path, params: VehicleParams | None = None) -> dict[str, Any]:
-    """Write report.html, the PNG figures and report.json into ``out_dir``; return the summary."""
+def write_report(record: MissionRecord, out_dir: Path, params: VehicleParams | None = None,
+                 draw: bool = True) -> dict[str, Any]:
+    """Write report.html, the PNG figures (unless ``draw`` is False: a lean campaign run, whose
+    reproduce command draws them) and report.json into ``out_dir``; return the summary."""
     params = params or default_params()
     out_dir.mkdir(parents=True, exist_ok=True)
     info = _info(record)
@@ -187,7 +189,7 @@ def write_report(record: MissionRecord, out_dir: Path, params: VehicleParams | N
         if key in final:
             summary[key] = final[key]
     segments = info.segments
-    figures: list[tuple[Path, str]] = [
+    figures: list[tuple[Path, str]] = [] if not draw else [
         (figure_top_view(record, segments, info.target, out_dir / "top_view.png"),
          "Top view (x-y, mission frame): the original plan, every replan from where it began, the actual "
          "path (truth), the faults and the target with its tolerance"),
@@ -197,7 +199,7 @@ def write_report(record: MissionRecord, out_dir: Path, params: VehicleParams | N
          "The whole run: depth (truth and telemetry), attitude, the executor's modes and the faults"),
     ]
     cmp = compare_playback(record, params)
-    if cmp is not None:
+    if cmp is not None and draw:
         name = f"the original plan ({summary['plan_id']})"
         figures += [
             (figure_pose(cmp, record, out_dir / "pose.png", f"Planned vs actual pose, {name}, plan frame"),
@@ -209,11 +211,12 @@ def write_report(record: MissionRecord, out_dir: Path, params: VehicleParams | N
             (figure_consumption(cmp, out_dir / "consumption.png", f"Consumption during {name}"),
              f"Cumulative consumption during {name}, predicted vs actual"),
         ]
+    if cmp is not None:
         summary.update(cmp.final_errors())
     recovery_html = ""
     if isinstance(record.recovery, RecoveryInfo):
         rec_summary, rec_figures = recovery_summary(record, record.recovery, record.truth_fault, out_dir,
-                                                    params)
+                                                    params, draw)
         figures += rec_figures
         summary["recovery"] = rec_summary
         for key in ("fault_time_s", "detection_time_s"):

@@ -133,9 +133,9 @@ def mission_final_error(record: MissionRecord, info: RecoveryInfo) -> dict[str, 
             "mission_end_s": float(t[k1])}
 
 
-def segment_summaries(record: MissionRecord, info: RecoveryInfo, out_dir: Path,
-                      params: VehicleParams) -> tuple[list[dict[str, Any]], list[tuple[Path, str]]]:
-    """Planned vs actual for each replanned segment, with its figures (path, caption)."""
+def segment_summaries(record: MissionRecord, info: RecoveryInfo, out_dir: Path, params: VehicleParams,
+                      draw: bool = True) -> tuple[list[dict[str, Any]], list[tuple[Path, str]]]:
+    """Planned vs actual for each replanned segment, with its figures (path, caption) if ``draw``."""
     rows: list[dict[str, Any]] = []
     figures: list[tuple[Path, str]] = []
     for k, seg in enumerate(info.segments, start=1):
@@ -155,6 +155,7 @@ def segment_summaries(record: MissionRecord, info: RecoveryInfo, out_dir: Path,
         cmp = compare_playback(sub, params)
         if cmp is not None:
             row.update({f"planned_vs_actual_{key}": value for key, value in cmp.final_errors().items()})
+        if cmp is not None and draw:
             name = f"replan {k} (plan {seg.plan.plan_id:#010x}, {seg.method})"
             pose = f"Planned vs actual pose during {name}, in its own plan frame"
             figures.append((figure_pose(cmp, sub, out_dir / f"pose_replan{k}.png", pose), pose))
@@ -183,7 +184,8 @@ def thruster_marks(record: MissionRecord, faults: list[dict[str, Any]]) -> dict[
 
 
 def recovery_summary(record: MissionRecord, info: RecoveryInfo, truth_fault: FloatArray | None,
-                     out_dir: Path, params: VehicleParams) -> tuple[dict[str, Any], list[tuple[Path, str]]]:
+                     out_dir: Path, params: VehicleParams,
+                     draw: bool = True) -> tuple[dict[str, Any], list[tuple[Path, str]]]:
     """The recovery block of report.json, and the extra figures."""
     onsets = fault_onsets(record.truth_time, truth_fault) if truth_fault is not None else []
     summary: dict[str, Any] = {
@@ -195,7 +197,7 @@ def recovery_summary(record: MissionRecord, info: RecoveryInfo, truth_fault: Flo
         summary["fault_time_s"] = onsets[0][0]
     if info.detections:
         summary["detection_time_s"] = min(t for t, _, _ in info.detections)
-    rows, figures = segment_summaries(record, info, out_dir, params)
+    rows, figures = segment_summaries(record, info, out_dir, params, draw)
     summary["replanned_segments"] = rows
     summary.update(mission_final_error(record, info))
     return summary, figures
