@@ -41,7 +41,9 @@ def test_lean_logs_keep_the_exact_truth_only(tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == ["summary.json", "truth.npz"]
     assert json.loads((out / "summary.json").read_text())["files"] == {"truth": ["truth.npz"]}
     assert load_truth(out / "truth.npz")["time"][-1] == pytest.approx(1.0)
-    assert main(["vehicle", *BATCH, "--duration", "1", "--out", str(tmp_path / "x"), "--logs", "some"]) == 2
+    with pytest.raises(SystemExit) as bad:
+        main(["vehicle", *BATCH, "--duration", "1", "--out", str(tmp_path / "x"), "--logs", "some"])
+    assert bad.value.code == 2
 
 
 def test_vehicle_with_fc_as_a_separate_process(tmp_path, capsys):
