@@ -16,10 +16,12 @@ A subprocess rather than multiprocessing: it also works inside daemonic Dask wor
 
 from __future__ import annotations
 
+import json
 import pickle
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import IO, Any
 
@@ -103,6 +105,7 @@ def serve(name: str, requests: IO[bytes], replies: IO[bytes]) -> int:
             return 0
         _, x0, xT, failed, bounds = request
         reply: tuple[Any, ...]
+        wall, cpu = time.perf_counter(), time.process_time()
         try:
             plan = replanner.make(x0, xT, failed, bounds)
             reply = ("ok", plan, replanner.last_method)
@@ -110,5 +113,13 @@ def serve(name: str, requests: IO[bytes], replies: IO[bytes]) -> int:
             reply = ("error", str(exc))
         except Exception as exc:  # a bug must not leave the vehicle waiting for an answer
             reply = ("error", f"replanner {name} crashed: {exc!r}")
+        # One JSON line a request in the log: what was asked, how long it took (a slow or failed
+        # replan is reproduced from it: replan.make_replanner(name).make(x0, xT, failed, bounds)).
+        box = None if bounds is None else [list(map(float, b)) for b in bounds]
+        print(json.dumps({"replan": {"x0": list(map(float, x0)), "xT": list(map(float, xT)),
+                                     "failed": list(failed), "bounds": box},
+                          "reply": reply[0], "detail": reply[-1],
+                          "wall_s": time.perf_counter() - wall, "cpu_s": time.process_time() - cpu}),
+              file=sys.stderr, flush=True)
         pickle.dump(reply, replies)
         replies.flush()
