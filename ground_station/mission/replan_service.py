@@ -104,6 +104,12 @@ def serve(name: str, requests: IO[bytes], replies: IO[bytes]) -> int:
         if request[0] == "quit":
             return 0
         _, x0, xT, failed, bounds = request
+        # One JSON line a request in the log, before solving (a replan that never ends is still on
+        # record), one after with how long it took: a slow or failed mid-mission replan is solved
+        # again from it by itself (replan.make_replanner(name).make(x0, xT, failed, bounds)).
+        box = None if bounds is None else [list(map(float, b)) for b in bounds]
+        print(json.dumps({"replan": {"x0": list(map(float, x0)), "xT": list(map(float, xT)),
+                                     "failed": list(failed), "bounds": box}}), file=sys.stderr, flush=True)
         reply: tuple[Any, ...]
         wall, cpu = time.perf_counter(), time.process_time()
         try:
@@ -113,12 +119,7 @@ def serve(name: str, requests: IO[bytes], replies: IO[bytes]) -> int:
             reply = ("error", str(exc))
         except Exception as exc:  # a bug must not leave the vehicle waiting for an answer
             reply = ("error", f"replanner {name} crashed: {exc!r}")
-        # One JSON line a request in the log: what was asked, how long it took (a slow or failed
-        # replan is reproduced from it: replan.make_replanner(name).make(x0, xT, failed, bounds)).
-        box = None if bounds is None else [list(map(float, b)) for b in bounds]
-        print(json.dumps({"replan": {"x0": list(map(float, x0)), "xT": list(map(float, xT)),
-                                     "failed": list(failed), "bounds": box},
-                          "reply": reply[0], "detail": reply[-1],
+        print(json.dumps({"reply": reply[0], "detail": reply[-1] if reply[0] != "ok" else reply[2],
                           "wall_s": time.perf_counter() - wall, "cpu_s": time.process_time() - cpu}),
               file=sys.stderr, flush=True)
         pickle.dump(reply, replies)
