@@ -119,7 +119,7 @@ def serve(name: str, requests: IO[bytes], replies: IO[bytes]) -> int:
             reply = ("error", str(exc))
         except Exception as exc:  # a bug must not leave the vehicle waiting for an answer
             reply = ("error", f"replanner {name} crashed: {exc!r}")
-        print(json.dumps({"reply": reply[0], "detail": reply[-1] if reply[0] != "ok" else reply[2],
+        print(json.dumps({"reply": reply[0], "detail": str(reply[-1]),
                           "wall_s": time.perf_counter() - wall, "cpu_s": time.process_time() - cpu}),
               file=sys.stderr, flush=True)
         pickle.dump(reply, replies)
