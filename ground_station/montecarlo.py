@@ -136,6 +136,25 @@ def result_from_json(doc: dict[str, Any]) -> CaseResult:
     return CaseResult(case=_case_from_json(doc["case"]), **fields)
 
 
+def code_fingerprint() -> str:
+    """SHA-256 (16 hex) of the installed odin code and data (the three packages' .py, .json, .dbc
+    and .xml files): a journal resumed by other code would mix the results of two versions."""
+    import hashlib
+
+    import ground_station
+    import odin_fc
+    import sim_bridge
+
+    digest = hashlib.sha256()
+    for package in (odin_fc, ground_station, sim_bridge):
+        root = Path(str(package.__file__)).resolve().parent
+        for path in sorted(root.rglob("*")):
+            if path.suffix in (".py", ".json", ".dbc", ".xml") and "__pycache__" not in path.parts:
+                digest.update(str(path.relative_to(root.parent)).encode())
+                digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
 class Journal:
     """``journal.jsonl``: a header (the settings), then one line per finished case."""
 
@@ -158,6 +177,10 @@ class Journal:
         if first.get("format") != JOURNAL_FORMAT:
             raise CampaignError(f"{self.path} is not a campaign journal: move it away or choose "
                                 "another --out")
+        if first.get("code") != head.get("code"):
+            raise CampaignError(f"{self.path} was started by other code (fingerprint {first.get('code')}, "
+                                f"this is {head.get('code')}): its results and new ones would mix two "
+                                "versions; choose another --out")
         same = {k: first.get(k) for k in head} == head
         if not same:
             raise CampaignError(f"{self.path} belongs to a campaign with other settings: resume it with "

@@ -114,6 +114,18 @@ def test_journal_resumes_and_refuses_other_settings(tmp_path):
         Journal(tmp_path, settings, {"random": 4})
 
 
+def test_a_journal_started_by_other_code_is_not_resumed(tmp_path):
+    from ground_station.montecarlo import code_fingerprint
+
+    settings = CampaignSettings(plan_path="p.json", out=str(tmp_path))
+    code = code_fingerprint()
+    assert len(code) == 16 and code == code_fingerprint()
+    Journal(tmp_path, settings, {"random": 3, "code": code})
+    assert Journal(tmp_path, settings, {"random": 3, "code": code}).done == {}
+    with pytest.raises(CampaignError, match="other code"):
+        Journal(tmp_path, settings, {"random": 3, "code": "0" * 16})
+
+
 def _results(journal: Path) -> list[dict]:
     lines = journal.read_text().splitlines()[1:] if journal.exists() else []
     out = []

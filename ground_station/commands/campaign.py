@@ -37,6 +37,7 @@ from ground_station.montecarlo import (
     KINDS,
     DrawOptions,
     Journal,
+    code_fingerprint,
     draw_cases,
     plot_outcomes,
     statistics,
@@ -192,7 +193,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.random is not None:
         try:
             journal = Journal(args.out, settings, {"random": args.random, "weights": args.weights,
-                                                   "kinds": args.kinds})
+                                                   "kinds": args.kinds, "code": code_fingerprint()})
         except CampaignError as exc:
             console.print(f"[red]odin-gs campaign: {exc}[/red]")
             return 2
