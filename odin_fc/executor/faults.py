@@ -43,12 +43,14 @@ def fault_bounds(vehicle: VehicleParams, models: Mapping[int, ThrusterFault], pi
     return lo, hi
 
 
-def plan_conflict(plan: Plan, models: Mapping[int, ThrusterFault], pinned: Iterable[int]) -> str:
+def plan_conflict(plan: Plan, models: Mapping[int, ThrusterFault], pinned: Iterable[int],
+                  since: float = 0.0) -> str:
     """Why ``plan`` cannot be flown with these faults ("" when it can).
 
     ``pinned`` (not usable at all) must be in the plan's failed set; a stuck thruster must be held at
     its measured thrust by the plan's knots (or be failed, if that thrust is about 0); a weak or
-    phantom one must stay within its bounds.
+    phantom one must stay within its bounds. ``since`` (s of playback): only the knots still to be
+    flown from then on count (the knot before it too: the thrust is interpolated from it).
     """
     failed = set(plan.failed)
     problems = []
@@ -57,6 +59,9 @@ def plan_conflict(plan: Plan, models: Mapping[int, ThrusterFault], pinned: Itera
         problems.append(f"the plan uses thruster(s) {missing} which are unusable "
                         f"(plan assumes failed: {list(plan.failed) or 'none'})")
     knots = np.asarray(plan.knot_thrusts, dtype=float)
+    if since > 0.0:
+        first = max(int(np.searchsorted(np.asarray(plan.knot_times), since, side="right")) - 1, 0)
+        knots = knots[first:]
     for i, f in sorted(models.items()):
         col = knots[:, i - 1]
         if f.kind == ThrusterFaultKind.STUCK:

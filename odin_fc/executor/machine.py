@@ -88,10 +88,15 @@ class _Mission:
     started: float  # START_MISSION time
     playback_start: float | None = None
     records: list[PlaybackRecord] = field(default_factory=list)
+    # Thrusters already faulted (and their kind) when the running playback started: its plan knew.
+    playback_faults: dict[int, ThrusterFaultKind] = field(default_factory=dict)
 
 
 #: RK4 step (s) of the onboard prediction of an uploaded plan's end.
 PLAN_END_DT = 0.02
+#: Least vehicle time (s) between two INFO events of one thruster's re-identification that needed
+#: no action (a phantom's gain and bias refine once a second).
+REFINED_EVENT_S = 10.0
 
 
 class Executor:
@@ -121,6 +126,7 @@ class Executor:
         self.failsafe_reason = ""  # why the last failsafe was taken ("" none)
         self._failsafe_done = False
         self._link_lost = False  # the link-loss failsafe fired and the link has not come back
+        self._refined_said: dict[int, float] = {}  # last INFO event of a quiet re-identification
 
     # --- public -------------------------------------------------------------------------------
 
@@ -210,6 +216,9 @@ class Executor:
         by_thruster = {f.thruster: f for f in faults}
         new = {i: f for i, f in by_thruster.items() if i not in self.faulted}
         changed = {i: f for i, f in by_thruster.items() if i in self.faulted and self._changed(i, f)}
+        # Same kind, new numbers: a refinement (a kind change is news like a new fault).
+        refined = {i for i, f in changed.items()
+                   if (old := self.fault_models.get(i)) is not None and old.kind == f.kind}
         for i, f in by_thruster.items():
             self.fault_models[i] = f
         if not new and not changed:
@@ -228,7 +237,9 @@ class Executor:
             self._cannot_hold(now, ctrl)
             return
         what = self._fault_summary()
-        relevant = (set(new) | set(changed)) - (plan_failed - {i for i in by_thruster if self._stuck(i)})
+        quiet = self._quiet_refinements(refined, now)
+        stuck_failed = plan_failed - {i for i in by_thruster if self._stuck(i)}
+        relevant = (set(new) | set(changed) - quiet) - stuck_failed
         if relevant and self.mode == Mode.PLAYBACK:
             # A thruster the running plan relies on: the open-loop plan is now wrong, hold instead.
             self._finish_playback(now, completed=False)
@@ -248,6 +259,39 @@ class Executor:
             self._event(now, SEV_WARNING, f"FAULT_HOLD: thruster(s) {sorted(relevant)} failed too or "
                         f"re-identified ({what}); {ctrl.reason()}; the replan must leave out "
                         f"{sorted(self.pinned())} and use the identified thrusters")
+
+    def _quiet_refinements(self, refined: set[int], now: float) -> set[int]:
+        """The refinements that need no action (an INFO event, rate-limited): the allocator and the
+        plan mapping use the new model from this tick on.
+
+        In PLAYBACK: a thruster faulted with the same kind when the playback started (its plan knew)
+        whose remaining knots stay within the new bounds (else the plan is infeasible now: news). In
+        the holds, the dive and the settle: always (the closed loop uses the new model, the RESUME
+        and playback-start checks the newest bounds; restarting FAULT_HOLD's replan timer on every
+        refinement would postpone its failsafe for ever).
+        """
+        m = self.mission
+        if self.mode == Mode.PLAYBACK:
+            if m is None or m.playback_start is None:
+                return set()
+            models = {i: f for i, f in self.fault_models.items()
+                      if i in self.faulted and (f.commanded or f.kind == ThrusterFaultKind.STUCK)}
+            if plan_conflict(m.plan, models, self.pinned(), since=now - m.playback_start):
+                return set()
+            quiet = {i for i in refined if m.playback_faults.get(i) == self.fault_models[i].kind}
+        else:
+            quiet = set(refined)
+        for i in sorted(quiet):
+            if now - self._refined_said.get(i, -math.inf) < REFINED_EVENT_S:
+                continue
+            self._refined_said[i] = now
+            f = self.fault_models[i]
+            go_on = (f"the plan's remaining thrusts stay within them: {self.mode.name} goes on"
+                     if self.mode == Mode.PLAYBACK else f"{self.mode.name} goes on")
+            self._event(now, SEV_INFO, f"thruster {i} re-identified: gain {f.gain:.3f}, bias "
+                        f"{f.bias:+.2f} N, bounds [{f.thrust_min:.2f}, {f.thrust_max:.2f}] N; {go_on}, "
+                        "commands through the new model")
+        return quiet
 
     def hold_test(self) -> Controllability:
         """§2.5 test with the identified bounds (stuck thrusts as disturbances)."""
@@ -523,6 +567,7 @@ class Executor:
     def _start_playback(self, now: float, est: StateEstimate) -> None:
         assert self.mission is not None
         self.mission.playback_start = now
+        self.mission.playback_faults = {i: f.kind for i, f in self.fault_models.items() if i in self.faulted}
         record = start_record(self.mission.plan, est)
         self.mission.records.append(record)
         self.last_record = record

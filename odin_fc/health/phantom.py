@@ -17,8 +17,12 @@ real vehicle always has, which must not raise an alarm: the model's drag and add
 some fraction (regressors: the model's drag wrench, linear and angular, and its net force M ν̇). The
 generalized likelihood ratio of the best thruster, T = (RSS without it − RSS with it), is compared
 with ``PHAN_GLR``; it must stay above for ``PHAN_CONFIRM_S`` and its fitted thrust must exceed
-``PHAN_MIN_N``. The identification (PHANTOM, gain 1, bias ± σ, evidence MODEL) is then latched; its
-bias keeps refining from the window while armed.
+``PHAN_MIN_N``. The identification (PHANTOM, gain 1, bias ± σ, evidence MODEL) is then latched.
+
+After the latch the thruster's gain *and* bias are identified (:mod:`odin_fc.health.phantom_fit`):
+every sample, in absolute terms (the model's part added back), joins a forgetting least-squares fit
+of (bias, gain, nuisance) with a prior on the gain (a steady command says nothing about it); the
+fit is published once a window as delivered = gain·command + bias, bounds gain × Table II + bias.
 
 What cannot be seen: a wrench with no sensor. Horizontal *position* has none; horizontal force is
 seen only through the accelerometer (0.8 N on 197 kg is 0.004 m/s², against 0.02 m/s² of noise per
@@ -39,6 +43,7 @@ import numpy as np
 
 from odin_fc.estimator.model_functions import BufferedFunction
 from odin_fc.ground_link import ParameterSource
+from odin_fc.health.phantom_fit import GainBias, GainBiasFit
 from odin_fc.messages import (
     EstimatorInnovation,
     FaultEvidence,
@@ -72,6 +77,7 @@ class PhantomDetector:
         self._since: float | None = None  # time the current best hypothesis went over the limit
         self._quiet_until = -math.inf  # no samples before this time (after a fault model changed)
         self.fault: ThrusterFault | None = None
+        self._fit: GainBiasFit | None = None  # gain and bias of the latched thruster
         self.statistic = 0.0  # last GLR of the best thruster (for logs and tests)
         self.peak = 0.0  # the largest statistic since the last reset (the margin to PHAN_GLR)
 
@@ -84,6 +90,8 @@ class PhantomDetector:
         self._window.clear()
         self._since = None
         self._quiet_until = now + self.tunables.get("PHAN_HOLDOFF_S")
+        if self._fit is not None:  # the last window saw the other fault unexplained: not this one
+            self._fit.drop_since(now - self.tunables.get("PHAN_WINDOW_S"))
 
     def reset(self) -> None:
         """Forget the window and any detection (disarm)."""
@@ -91,6 +99,7 @@ class PhantomDetector:
         self._since = None
         self._quiet_until = -math.inf
         self.fault = None
+        self._fit = None
         self.statistic = self.peak = 0.0
 
     def update(self, est: StateEstimate | None, thrust: FloatArray, active: bool,
@@ -121,6 +130,11 @@ class PhantomDetector:
         nuisance[:3, 1] = drag[:3, 0]  # linear drag wrench: a drag error scales it
         nuisance[3:, 2] = drag[3:, 0]  # angular drag
         self._window.append((q, nuisance))
+        f = self.fault
+        if f is not None and self._fit is not None:
+            # What the FC commanded (through the lag): the estimator's thrust inverted through the model.
+            modelled = float(thrust[f.thruster - 1])
+            self._fit.add(est.time, q, nuisance, (modelled - f.bias) / f.gain, modelled)
         n = max(2, round(self.tunables.get("PHAN_WINDOW_S") / inn.dt))
         while len(self._window) > n:
             self._window.popleft()
@@ -156,26 +170,36 @@ class PhantomDetector:
         i = best
         self.fault = ThrusterFault(
             now, i, ThrusterFaultKind.PHANTOM, FaultEvidence.MODEL, 1.0, math.nan, best_b, best_sig,
-            self._bound(i, "lo", best_b), self._bound(i, "hi", best_b), now, self._since,
+            self._bound(i, "lo", 1.0, best_b), self._bound(i, "hi", 1.0, best_b), now, self._since,
             f"model: the motion shows {best_b:+.2f} +/- {best_sig:.2f} N on thruster {i} that nobody "
             f"commanded (GLR {best_t:.0f} > PHAN_GLR {g('PHAN_GLR'):g} for {now - self._since:.2f} s; "
             "its ESC status agrees with the command)")
         self._window.clear()  # from now on the window measures what the identified bias leaves
+        self._fit = GainBiasFit(self._tcm[:, i - 1], self._w, NUISANCE_PRIOR)
 
     def _refine(self, now: float) -> None:
-        """After the latch the estimator is driven with the identified bias: what is left in a fresh
-        window is the estimate's error. Each full window adds its fit to the bias and starts anew."""
-        assert self.fault is not None
-        n_full = max(2, round(self.tunables.get("PHAN_WINDOW_S") / 0.02))
+        """After the latch: once a window, the gain and bias fit over every sample so far (forgetting
+        PHAN_ID_MEMORY_S) is published; the gain's prior is the last published gain."""
+        assert self.fault is not None and self._fit is not None
+        g = self.tunables.get
+        n_full = max(2, round(g("PHAN_WINDOW_S") / 0.02))
         if len(self._window) < n_full:
             return
-        i = self.fault.thruster
-        _, b_all, _ = _glr(self._sums(), self._tcm * np.sqrt(self._w)[:, None], len(self._window))
-        coef = b_all[i - 1 : i]
-        bias = self.fault.bias + float(coef[0])
-        self.fault = replace(self.fault, time=now, bias=bias, thrust_min=self._bound(i, "lo", bias),
-                             thrust_max=self._bound(i, "hi", bias))
         self._window.clear()
+        self._fit.close_chunk()
+        f = self.fault
+        sol = self._fit.solve(now, g("PHAN_ID_MEMORY_S"), f.gain, g("PHAN_GAIN_SIG"))
+        if sol is not None:
+            self.fault = self._identified(f, now, sol)
+
+    def _identified(self, f: ThrusterFault, now: float, s: GainBias) -> ThrusterFault:
+        i = f.thruster
+        lo, hi = self._bound(i, "lo", s.gain, s.bias), self._bound(i, "hi", s.gain, s.bias)
+        head = f.reason.split("; identified", 1)[0]
+        why = (f"{head}; identified gain {s.gain:.3f} +/- {s.gain_sigma:.3f}, bias {s.bias:+.2f} +/- "
+               f"{s.bias_sigma:.2f} N over {s.samples:.0f} samples (command spread {s.command_spread:.2f} N)")
+        return replace(f, time=now, gain=s.gain, gain_sigma=s.gain_sigma, bias=s.bias,
+                       bias_sigma=s.bias_sigma, thrust_min=lo, thrust_max=hi, reason=why)
 
     def _sums(self) -> _Sums:
         sw = np.sqrt(self._w)
@@ -184,9 +208,10 @@ class PhantomDetector:
         return _Sums(nu.sum(axis=0), q.sum(axis=0), np.einsum("kai,kaj->ij", nu, nu),
                      np.einsum("kai,ka->i", nu, q), float(np.einsum("ka,ka->", q, q)))
 
-    def _bound(self, i: int, which: str, bias: float) -> float:
+    def _bound(self, i: int, which: str, gain: float, bias: float) -> float:
+        """Delivered-thrust bound: the command's Table II bound through gain and bias."""
         v = self.vehicle.thrust_min[i - 1] if which == "lo" else self.vehicle.thrust_max[i - 1]
-        return float(v) + bias
+        return gain * float(v) + bias
 
 
 def _nuisance_function(vehicle: VehicleParams, inertia: FloatArray) -> BufferedFunction:

@@ -1,0 +1,139 @@
+"""Gain and bias of a latched phantom thruster, from the unexplained wrench (odin_fc.health.phantom).
+
+After the latch the estimator is driven with the model delivered = g_m·c + b_m of thruster i (c: the
+command the FC gave its ESC, through the ESC lag). What the motion still shows is
+``q = TCMᵢ·((g − g_m)·c + (b − b_m)) + nuisance + noise``; adding the model's part back gives a
+sample in *absolute* terms::
+
+    y = q + TCMᵢ·(g_m·c + b_m) = TCMᵢ·b + TCMᵢ·c·g + N·ν + noise
+
+(N: the drag / added-mass nuisance regressors, ν their relative errors), so every sample keeps its
+meaning when the model changes, and the fit can use all of them, not one window. The normal
+equations of (b, g, ν) are summed per window (a *chunk*, ``PHAN_WINDOW_S``) and the chunks are
+weighted by exp(−age / ``PHAN_ID_MEMORY_S``) (forgetting: a slowly changing fault is followed).
+
+A steady command carries no information on the gain (b and g·c are then the same regressor): a
+prior of ±``PHAN_GAIN_SIG`` around the last published gain keeps it there, and the bias takes the
+rest; as soon as the command varies, the data outweigh the prior. The nuisance has the detector's
+prior (±15 %).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from odin_fc.model.params import FloatArray
+
+#: Published gains are kept within this range (a phantom delivers, scaled; 0 would be a dead one).
+GAIN_RANGE = (0.2, 1.5)
+#: Chunks weighing less than this (exp(−age / memory)) are forgotten.
+MIN_WEIGHT = 1e-3
+
+_B, _G = 0, 1  # parameter order: bias, gain, then the three nuisance coefficients
+_N_PAR = 5
+
+
+@dataclass(frozen=True)
+class GainBias:
+    """One solution of the fit: delivered = gain·command + bias (N), with 1-σ."""
+
+    gain: float
+    gain_sigma: float
+    bias: float
+    bias_sigma: float
+    samples: float  # effective number of samples (forgetting-weighted)
+    command_spread: float  # weighted std (N) of the command over them: the gain's excitation
+
+
+@dataclass
+class _Chunk:
+    end: float  # vehicle time of its last sample
+    aa: FloatArray  # 5 x 5 normal matrix (whitened)
+    ay: FloatArray  # 5
+    n: int
+    sc: float  # Σ c, Σ c² (for the excitation figure)
+    scc: float
+
+
+class GainBiasFit:
+    """Forgetting least squares of (bias, gain, nuisance) of one thruster over absolute samples."""
+
+    def __init__(self, tcm_column: FloatArray, weights: FloatArray, nuisance_prior: FloatArray) -> None:
+        self._col = np.asarray(tcm_column, dtype=float) * np.sqrt(weights)  # whitened TCMᵢ (6)
+        self._sw = np.sqrt(np.asarray(weights, dtype=float))
+        self._nu_prior = 1.0 / np.asarray(nuisance_prior, dtype=float) ** 2
+        self._chunks: list[_Chunk] = []
+        self._open: _Chunk | None = None
+
+    def add(self, time: float, q: FloatArray, nuisance: FloatArray, command: float, modelled: float) -> None:
+        """One sample: the unexplained wrench ``q`` (6), the nuisance regressors (6 x 3), the command
+        and the thrust the model had thruster i deliver for it (both after the ESC lag)."""
+        x = np.empty((6, _N_PAR))
+        x[:, _B] = self._col
+        x[:, _G] = self._col * command
+        x[:, 2:] = nuisance * self._sw[:, None]
+        y = q * self._sw + self._col * modelled
+        ch = self._open
+        if ch is None:
+            ch = self._open = _Chunk(time, np.zeros((_N_PAR, _N_PAR)), np.zeros(_N_PAR), 0, 0.0, 0.0)
+        ch.aa += x.T @ x
+        ch.ay += x.T @ y
+        ch.n += 1
+        ch.sc += command
+        ch.scc += command * command
+        ch.end = time
+
+    def close_chunk(self) -> None:
+        """End the open chunk (once a window): it joins the fit."""
+        if self._open is not None and self._open.n > 0:
+            self._chunks.append(self._open)
+        self._open = None
+
+    def drop_since(self, time: float) -> None:
+        """Forget the open chunk and every chunk that ended after ``time`` (samples another fault,
+        found only now, made look unexplained)."""
+        self._open = None
+        self._chunks = [c for c in self._chunks if c.end <= time]
+
+    def reset(self) -> None:
+        """Forget everything."""
+        self._chunks.clear()
+        self._open = None
+
+    def solve(self, now: float, memory: float, prior_gain: float, gain_sigma: float) -> GainBias | None:
+        """The current estimate (None before the first chunk): chunks weighted by their age, the gain
+        with a prior N(prior_gain, gain_sigma²), the nuisance with its prior."""
+        self._chunks = [c for c in self._chunks if math.exp(-(now - c.end) / memory) >= MIN_WEIGHT]
+        if not self._chunks:
+            return None
+        aa = np.zeros((_N_PAR, _N_PAR))
+        ay = np.zeros(_N_PAR)
+        n = sc = scc = 0.0
+        for c in self._chunks:
+            w = math.exp(-(now - c.end) / memory)
+            aa += w * c.aa
+            ay += w * c.ay
+            n, sc, scc = n + w * c.n, sc + w * c.sc, scc + w * c.scc
+        aa[2:, 2:] += np.diag(self._nu_prior)
+        aa[_G, _G] += 1.0 / gain_sigma**2
+        ay[_G] += prior_gain / gain_sigma**2
+        try:
+            cov = np.linalg.inv(aa)
+        except np.linalg.LinAlgError:
+            return None
+        theta = cov @ ay
+        gain = float(theta[_G])
+        lo, hi = GAIN_RANGE
+        if not lo <= gain <= hi:
+            # Outside what a phantom can be: fix the gain at the edge and fit the rest for it.
+            gain = min(max(gain, lo), hi)
+            keep = [k for k in range(_N_PAR) if k != _G]
+            sub = aa[np.ix_(keep, keep)]
+            rest = np.linalg.solve(sub, ay[keep] - aa[keep, _G] * gain)
+            theta = np.insert(rest, _G, gain)
+        mean = sc / n
+        spread = math.sqrt(max(scc / n - mean * mean, 0.0))
+        return GainBias(gain, math.sqrt(cov[_G, _G]), float(theta[_B]), math.sqrt(cov[_B, _B]), n, spread)
