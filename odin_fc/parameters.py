@@ -167,6 +167,8 @@ DEFINITIONS: tuple[ParamDef, ...] = (
     _p("PHAN_GAIN_SIG", 0.1, 0.001, 10.0,
        "Phantom gain/bias fit: prior 1-sigma of the gain around its last value"),
     _p("PHAN_MIN_DEPTH", 0.3, 0.0, 100.0, "Phantom detection: only deeper than this (m; the surface floors)"),
+    _p("PLAN_REFINE_NS", 1.0, 0.0, 100.0,
+       "Playback goes on after a fault refinement if the rest asks at most this (N s) beyond the bounds"),
     _p("PLAN_END_TOL_Z", 0.1, 0.005, 10.0, "Plan end: depth error (m, own estimate) that raises a warning"),
     _p("PLAN_END_TOL_ANG", 10.0, 0.1, 180.0, "Plan end: roll/pitch/yaw error (deg, own estimate) that warns"),
 )

@@ -118,16 +118,25 @@ def test_a_refinement_the_remaining_plan_fits_does_not_interrupt_the_playback():
 
 def test_a_refinement_the_remaining_plan_exceeds_interrupts_the_playback():
     ex = playing_with_phantom()
-    # gain 0.3: thruster 3 now delivers at most 0.3 x 7.16 + 0.1 = 2.25 N; the plan still asks 2.4 N.
-    ex.report_identified([phantom(3, 0.3, 0.1, 5.0)], 5.0)
+    # gain 0.25: thruster 3 now delivers at most 0.25 x 7.16 = 1.79 N; the plan still asks 2.4 N for
+    # 4.8 s (about 2.7 N s beyond, PLAN_REFINE_NS 1).
+    ex.report_identified([phantom(3, 0.25, 0.0, 5.0)], 5.0)
     assert ex.mode == Mode.FAULT_HOLD and "3" in ex.reason
+
+
+def test_a_plan_at_its_bound_goes_on_when_the_bound_moves_a_little():
+    # A replanned plan sits at the bounds it was made for; a refinement 0.15 N inside them makes the
+    # allocator clip 0.1 N (beyond the 0.05 N slack) for 4.8 s: 0.5 N s, not a reason to stop.
+    ex = playing_with_phantom(gain=2.4 / float(P.thrust_max[2]), bias=0.0)  # 2.4 N: the plan's maximum
+    ex.report_identified([phantom(3, 2.25 / float(P.thrust_max[2]), 0.0, 5.0)], 5.0)
+    assert ex.mode == Mode.PLAYBACK, ex.reason
 
 
 def test_only_the_remaining_knots_count():
     ex = playing_with_phantom()
     # After the turn (knots from 7.2 s of playback on ask 0 N of thruster 3), the same bounds are fine.
     t = ex.mission.playback_start + 7.5
-    ex.report_identified([phantom(3, 0.3, 0.1, t)], t)
+    ex.report_identified([phantom(3, 0.25, 0.0, t)], t)
     assert ex.mode == Mode.PLAYBACK, ex.reason
 
 

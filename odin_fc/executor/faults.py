@@ -43,14 +43,12 @@ def fault_bounds(vehicle: VehicleParams, models: Mapping[int, ThrusterFault], pi
     return lo, hi
 
 
-def plan_conflict(plan: Plan, models: Mapping[int, ThrusterFault], pinned: Iterable[int],
-                  since: float = 0.0) -> str:
+def plan_conflict(plan: Plan, models: Mapping[int, ThrusterFault], pinned: Iterable[int]) -> str:
     """Why ``plan`` cannot be flown with these faults ("" when it can).
 
     ``pinned`` (not usable at all) must be in the plan's failed set; a stuck thruster must be held at
     its measured thrust by the plan's knots (or be failed, if that thrust is about 0); a weak or
-    phantom one must stay within its bounds. ``since`` (s of playback): only the knots still to be
-    flown from then on count (the knot before it too: the thrust is interpolated from it).
+    phantom one must stay within its bounds.
     """
     failed = set(plan.failed)
     problems = []
@@ -59,9 +57,6 @@ def plan_conflict(plan: Plan, models: Mapping[int, ThrusterFault], pinned: Itera
         problems.append(f"the plan uses thruster(s) {missing} which are unusable "
                         f"(plan assumes failed: {list(plan.failed) or 'none'})")
     knots = np.asarray(plan.knot_thrusts, dtype=float)
-    if since > 0.0:
-        first = max(int(np.searchsorted(np.asarray(plan.knot_times), since, side="right")) - 1, 0)
-        knots = knots[first:]
     for i, f in sorted(models.items()):
         col = knots[:, i - 1]
         if f.kind == ThrusterFaultKind.STUCK:
@@ -81,4 +76,35 @@ def plan_conflict(plan: Plan, models: Mapping[int, ThrusterFault], pinned: Itera
     return "; ".join(problems)
 
 
-__all__ = ["best_ascent", "fault_bounds", "passive_vertical_force", "plan_conflict"]
+def plan_excess(plan: Plan, models: Mapping[int, ThrusterFault], since: float, dt: float = 0.02
+                ) -> dict[int, float]:
+    """Per modelled thruster, the impulse (N·s) the rest of ``plan`` (from ``since`` s of playback)
+    asks beyond what the model delivers, with the slack of :func:`plan_conflict`.
+
+    What the allocator clips: a plan made for slightly different bounds, asking a fraction of a newton
+    more than a refined identification delivers for a moment, has a small excess; one that relies on
+    thrust the thruster no longer has, a large one.
+    """
+    t = np.arange(max(since, 0.0), plan.duration, dt)
+    if t.size == 0:
+        return {}
+    times = np.asarray(plan.knot_times, dtype=float)
+    knots = np.asarray(plan.knot_thrusts, dtype=float)
+    failed = set(plan.failed)
+    out = {}
+    for i, f in sorted(models.items()):
+        col = np.interp(t, times, knots[:, i - 1])
+        if f.kind == ThrusterFaultKind.STUCK:
+            sigma = f.bias_sigma if math.isfinite(f.bias_sigma) else 0.0
+            lo = hi = f.bias
+            tol = STUCK_PLAN_TOL + 3.0 * sigma
+        elif f.commanded and i not in failed:
+            lo, hi, tol = f.thrust_min, f.thrust_max, BOUND_PLAN_TOL
+        else:
+            continue
+        over = np.maximum(np.maximum(col - hi, lo - col) - tol, 0.0)
+        out[i] = float(over.sum() * dt)
+    return out
+
+
+__all__ = ["best_ascent", "fault_bounds", "passive_vertical_force", "plan_conflict", "plan_excess"]

@@ -31,7 +31,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from odin_fc.executor.control import PoseController, Setpoint, wrap
-from odin_fc.executor.faults import best_ascent, fault_bounds, passive_vertical_force, plan_conflict
+from odin_fc.executor.faults import (
+    best_ascent,
+    fault_bounds,
+    passive_vertical_force,
+    plan_conflict,
+    plan_excess,
+)
 from odin_fc.executor.playback import PlaybackRecord, predicted_final_state, start_record
 from odin_fc.ground_link import PlanSource
 from odin_fc.messages import (
@@ -264,8 +270,9 @@ class Executor:
         """The refinements that need no action (an INFO event, rate-limited): the allocator and the
         plan mapping use the new model from this tick on.
 
-        In PLAYBACK: a thruster faulted with the same kind when the playback started (its plan knew)
-        whose remaining knots stay within the new bounds (else the plan is infeasible now: news). In
+        In PLAYBACK: a thruster faulted with the same kind when the playback started (its plan knew),
+        when the rest of the plan asks at most PLAN_REFINE_NS (N·s) beyond the new bounds of any
+        thruster (what the allocator clips; more, and the plan is infeasible now: news). In
         the holds, the dive and the settle: always (the closed loop uses the new model, the RESUME
         and playback-start checks the newest bounds; restarting FAULT_HOLD's replan timer on every
         refinement would postpone its failsafe for ever).
@@ -276,7 +283,9 @@ class Executor:
                 return set()
             models = {i: f for i, f in self.fault_models.items()
                       if i in self.faulted and (f.commanded or f.kind == ThrusterFaultKind.STUCK)}
-            if plan_conflict(m.plan, models, self.pinned(), since=now - m.playback_start):
+            excess = plan_excess(m.plan, models, now - m.playback_start)
+            limit = self.tunables.get("PLAN_REFINE_NS")
+            if set(self.pinned()) - set(m.plan.failed) or any(v > limit for v in excess.values()):
                 return set()
             quiet = {i for i in refined if m.playback_faults.get(i) == self.fault_models[i].kind}
         else:
@@ -286,7 +295,7 @@ class Executor:
                 continue
             self._refined_said[i] = now
             f = self.fault_models[i]
-            go_on = (f"the plan's remaining thrusts stay within them: {self.mode.name} goes on"
+            go_on = (f"the plan's remaining thrusts fit them: {self.mode.name} goes on"
                      if self.mode == Mode.PLAYBACK else f"{self.mode.name} goes on")
             self._event(now, SEV_INFO, f"thruster {i} re-identified: gain {f.gain:.3f}, bias "
                         f"{f.bias:+.2f} N, bounds [{f.thrust_min:.2f}, {f.thrust_max:.2f}] N; {go_on}, "
