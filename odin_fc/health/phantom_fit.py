@@ -14,7 +14,10 @@ weighted by exp(−age / ``PHAN_ID_MEMORY_S``) (forgetting: a slowly changing fa
 
 A steady command carries no information on the gain (b and g·c are then the same regressor): a
 prior of ±``PHAN_GAIN_SIG`` around the last published gain keeps it there, and the bias takes the
-rest; as soon as the command varies, the data outweigh the prior. The nuisance has the detector's
+rest. The gain moves only when the data alone know it to ±PHAN_GAIN_SIG / 2 or better (the command
+varied over the memory: a playback), else it stays put: in a closed-loop hold the little evidence
+there is is biased by the loop, and a prior re-centred at every solve let the gain walk away on it
+(seen: 1.0 → 0.57 → 0.92 over 100 s of FAULT_HOLD, truth 0.71). The nuisance has the detector's
 prior (±15 %).
 """
 
@@ -29,6 +32,9 @@ from odin_fc.model.params import FloatArray
 
 #: Published gains are kept within this range (a phantom delivers, scaled; 0 would be a dead one).
 GAIN_RANGE = (0.2, 1.5)
+#: The gain moves only when the data alone know it this many times better (in information) than its
+#: prior: σ_data ≤ PHAN_GAIN_SIG / 2. Less, and it stays at its last value (see ``solve``).
+MIN_GAIN_INFO = 4.0
 #: Chunks weighing less than this (exp(−age / memory)) are forgotten.
 MIN_WEIGHT = 1e-3
 
@@ -118,22 +124,31 @@ class GainBiasFit:
             ay += w * c.ay
             n, sc, scc = n + w * c.n, sc + w * c.sc, scc + w * c.scc
         aa[2:, 2:] += np.diag(self._nu_prior)
-        aa[_G, _G] += 1.0 / gain_sigma**2
-        ay[_G] += prior_gain / gain_sigma**2
+        keep = [k for k in range(_N_PAR) if k != _G]
+        sub = aa[np.ix_(keep, keep)]
         try:
-            cov = np.linalg.inv(aa)
+            sub_inv = np.linalg.inv(sub)
         except np.linalg.LinAlgError:
             return None
+        # What the data alone say about the gain (its information after bias and nuisance).
+        info = float(aa[_G, _G] - aa[keep, _G] @ sub_inv @ aa[keep, _G])
+        prior = 1.0 / gain_sigma**2
+        aa[_G, _G] += prior
+        ay[_G] += prior_gain / gain_sigma**2
+        cov = np.linalg.inv(aa)
         theta = cov @ ay
         gain = float(theta[_G])
         lo, hi = GAIN_RANGE
-        if not lo <= gain <= hi:
-            # Outside what a phantom can be: fix the gain at the edge and fit the rest for it.
-            gain = min(max(gain, lo), hi)
-            keep = [k for k in range(_N_PAR) if k != _G]
-            sub = aa[np.ix_(keep, keep)]
-            rest = np.linalg.solve(sub, ay[keep] - aa[keep, _G] * gain)
+        if info < MIN_GAIN_INFO * prior or not lo <= gain <= hi:
+            # Too little excitation (a hold, a steady command): the gain stays where it was and the bias
+            # takes the error at the operating point; without this the prior, re-centred at every
+            # solve, let the gain walk away on the little (closed-loop biased) evidence there is. Or
+            # outside what a phantom can be: fixed at the edge. The rest is fitted for that gain.
+            gain = prior_gain if info < MIN_GAIN_INFO * prior else min(max(gain, lo), hi)
+            rest = sub_inv @ (ay[keep] - aa[keep, _G] * gain)
             theta = np.insert(rest, _G, gain)
+            cov = np.insert(np.insert(sub_inv, _G, 0.0, axis=0), _G, 0.0, axis=1)
+            cov[_G, _G] = 1.0 / (info + prior)
         mean = sc / n
         spread = math.sqrt(max(scc / n - mean * mean, 0.0))
         return GainBias(gain, math.sqrt(cov[_G, _G]), float(theta[_B]), math.sqrt(cov[_B, _B]), n, spread)
