@@ -196,3 +196,33 @@ def test_gain_and_bias_of_a_phantom_converge_once_the_command_varies_and_the_pla
     assert f.thrust_max == pytest.approx(f.gain * float(P.thrust_max[2]) + f.bias)
     assert any(m.thruster == 3 and m.kind == 5 and abs(m.gain - 0.6) <= 0.1 for m in link.faults)
     assert any("re-identified" in e and "goes on" in e for e in link.events)
+
+
+# --- a whole mission (slow): the Monte Carlo case that looped -------------------------------------------
+
+@pytest.mark.slow
+def test_a_mission_with_gain_and_bias_phantoms_recovers_without_looping(tmp_path, monkeypatch):
+    # Monte Carlo probe case (seed 100003): 6:phantom=0.7,0.1 at t=39.2 s and 8:phantom=0.66,-0.15 at
+    # t=43.06 s into the STPP_2 mission. With the bias-only fit every re-identification interrupted the
+    # replanned playback: 10 FAULT_HOLD entries, then "playback never ended" (failed).
+    import json
+    from pathlib import Path
+
+    from ground_station.mission.runner import MissionOptions, MissionRunner
+    from odin_fc.plan import load_plan
+    from odin_fc.protocol.faults import Anchor, parse_fault
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    plan = Path(__file__).resolve().parents[1] / "plans" / "stpp2-ct2.json"  # the campaign's STPP_2 plan
+    faults = [parse_fault(f, default_anchor=Anchor.PLAYBACK)
+              for f in ("8:phantom=0.66,-0.15@t=43.06", "6:phantom=0.7,0.1@t=39.2")]
+    options = MissionOptions(plan_path=plan, plan=load_plan(plan), out=tmp_path / "run", faults=faults,
+                             end_hold=2.0, seed=100003, replanner="stpp", target_tolerance=0.5)
+    MissionRunner(options).run()
+    mission = json.loads((tmp_path / "run" / "mission.json").read_text())
+    holds = [e for e in mission["events"] if "-> FAULT_HOLD" in e["text"]]
+    assert len(holds) <= 3, [e["text"] for e in holds]  # bounded: no loop
+    assert max(e["time"] for e in mission["events"]) < 200.0  # not hundreds of vehicle seconds
+    assert mission["verdict"] == "reached", mission["outcome"]
+    assert mission["final_position_error_m"] <= 0.5
