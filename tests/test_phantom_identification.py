@@ -226,3 +226,15 @@ def test_a_mission_with_gain_and_bias_phantoms_recovers_without_looping(tmp_path
     assert max(e["time"] for e in mission["events"]) < 200.0  # not hundreds of vehicle seconds
     assert mission["verdict"] == "reached", mission["outcome"]
     assert mission["final_position_error_m"] <= 0.5
+
+
+def test_resume_accepts_a_plan_made_for_bounds_a_refinement_moved_a_little_and_refuses_a_large_excess():
+    ex = in_playback()
+    ex.report_identified([phantom(3, 2.4 / float(P.thrust_max[2]), 0.0, 3.0)], 3.0)  # the plan's 2.4 N max
+    assert ex.mode == Mode.FAULT_HOLD
+    ex.report_identified([phantom(3, 2.3 / float(P.thrust_max[2]), 0.0, 4.0)], 4.0)  # 0.1 N inward
+    assert ex.command(OperatorCommand(4.0, CommandKind.RESUME_PLAYBACK), 4.0).accepted
+    ex = in_playback()
+    ex.report_identified([phantom(3, 1.5 / float(P.thrust_max[2]), 0.0, 3.0)], 3.0)  # 0.9 N short for 4.8 s
+    result = ex.command(OperatorCommand(4.0, CommandKind.RESUME_PLAYBACK), 4.0)
+    assert not result.accepted and "delivers only" in result.reason

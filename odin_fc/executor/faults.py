@@ -43,12 +43,15 @@ def fault_bounds(vehicle: VehicleParams, models: Mapping[int, ThrusterFault], pi
     return lo, hi
 
 
-def plan_conflict(plan: Plan, models: Mapping[int, ThrusterFault], pinned: Iterable[int]) -> str:
+def plan_conflict(plan: Plan, models: Mapping[int, ThrusterFault], pinned: Iterable[int],
+                  clip_ns: float = 0.0) -> str:
     """Why ``plan`` cannot be flown with these faults ("" when it can).
 
     ``pinned`` (not usable at all) must be in the plan's failed set; a stuck thruster must be held at
     its measured thrust by the plan's knots (or be failed, if that thrust is about 0); a weak or
-    phantom one must stay within its bounds.
+    phantom one must stay within its bounds, or (``clip_ns`` > 0) ask at most that impulse (N·s)
+    beyond them over the plan (:func:`plan_excess`: what the allocator clips; a plan made for
+    bounds a refinement has since moved by a fraction of a newton is still flyable).
     """
     failed = set(plan.failed)
     problems = []
@@ -70,6 +73,8 @@ def plan_conflict(plan: Plan, models: Mapping[int, ThrusterFault], pinned: Itera
                 problems.append(f"thruster {i} is stuck at {f.bias:.2f} N but the plan {how}")
         elif f.commanded and i not in failed and (np.any(col < f.thrust_min - BOUND_PLAN_TOL)
                                                   or np.any(col > f.thrust_max + BOUND_PLAN_TOL)):
+            if clip_ns > 0.0 and plan_excess(plan, {i: f}, 0.0).get(i, 0.0) <= clip_ns:
+                continue
             problems.append(f"thruster {i} ({f.kind.name.lower()}) delivers only "
                             f"[{f.thrust_min:.2f}, {f.thrust_max:.2f}] N but the plan asks "
                             f"[{float(col.min()):.2f}, {float(col.max()):.2f}] N")

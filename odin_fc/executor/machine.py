@@ -457,7 +457,7 @@ class Executor:
             return None, "no valid plan stored (upload one first)"
         models = {i: f for i, f in self.fault_models.items()
                   if i in self.faulted and (f.commanded or f.kind == ThrusterFaultKind.STUCK)}
-        why = plan_conflict(plan, models, self.pinned())
+        why = plan_conflict(plan, models, self.pinned(), clip_ns=self.tunables.get("PLAN_REFINE_NS"))
         if why:
             return None, why
         return plan, ""
