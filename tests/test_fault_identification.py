@@ -63,10 +63,10 @@ NO_MISMATCH = ModelMismatch()
 
 
 def fly(duration: float, faults: list[FaultEvent], seed: int = 3, script=None, params=None,
-        mismatch: ModelMismatch = NO_MISMATCH, plan=None):
-    store = PlanStore()
+        mismatch: ModelMismatch = NO_MISMATCH, plan=None, store=None, link=None):
+    store = store or PlanStore()
     store.replace(plan if plan is not None else manual_plan())
-    link = MavlinkCaptureLink(script or [(0.5, CommandKind.ARM), (1.0, CommandKind.START_MISSION)])
+    link = link or MavlinkCaptureLink(script or [(0.5, CommandKind.ARM), (1.0, CommandKind.START_MISSION)])
     holder: dict[str, FlightController] = {}
 
     def factory(bus):

@@ -13,10 +13,12 @@ import math
 
 import numpy as np
 import pytest
-from test_fault_identification import dead, estimate, fly, in_playback
+from test_fault_identification import MavlinkCaptureLink, dead, estimate, fly, in_playback
+from test_fc_sitl import manual_plan
 
 from odin_fc.executor import Executor
 from odin_fc.health.phantom_fit import GainBiasFit
+from odin_fc.link.plan_store import PlanStore
 from odin_fc.messages import (
     CommandKind,
     FaultEvidence,
@@ -92,10 +94,12 @@ def test_fit_forgets_what_another_fault_made_look_unexplained():
 # --- no churn: the executor ---------------------------------------------------------------------------
 
 def playing_with_phantom(gain: float = 1.0, bias: float = 0.5) -> Executor:
-    """A playback (the manual plan) started while thruster 3 was already identified phantom."""
+    """A playback of a plan uploaded after thruster 3 was identified phantom (a replan that knew it)."""
     ex = in_playback()
     ex.report_identified([phantom(3, gain, bias, 3.0)], 3.0)
     assert ex.mode == Mode.FAULT_HOLD
+    ex.step(3.5, estimate(3.5))
+    ex.plans.replace(manual_plan())  # the replan (the ground station plans with the identification)
     ex.step(4.0, estimate(4.0))
     assert ex.command(OperatorCommand(4.0, CommandKind.RESUME_PLAYBACK), 4.0).accepted
     assert ex.mode == Mode.PLAYBACK
@@ -151,6 +155,16 @@ def test_a_new_fault_or_a_kind_change_still_interrupts():
     assert ex.mode == Mode.FAULT_HOLD
 
 
+def test_a_refinement_during_the_playback_of_a_plan_made_before_the_fault_interrupts():
+    # The plan stored before the fault (here: resumed as it is) was not made for it: news, as before.
+    ex = in_playback()
+    ex.report_identified([phantom(3, 1.0, 0.5, 3.0)], 3.0)
+    ex.step(4.0, estimate(4.0))
+    assert ex.command(OperatorCommand(4.0, CommandKind.RESUME_PLAYBACK), 4.0).accepted
+    ex.report_identified([phantom(3, 0.85, 0.45, 5.0)], 5.0)
+    assert ex.mode == Mode.FAULT_HOLD
+
+
 def test_a_phantom_found_during_the_playback_still_interrupts_it():
     # Not faulted when the playback started: the open-loop plan did not know it.
     ex = in_playback()
@@ -174,16 +188,32 @@ def test_refinements_in_fault_hold_do_not_postpone_its_replan_failsafe():
 
 # --- SITL: identification with the command varying, and a replayed plan not interrupted --------------
 
+class UploadLink(MavlinkCaptureLink):
+    """The scripted link, plus plan uploads at given vehicle times (what the ground station's replan does)."""
+
+    def __init__(self, script, store: PlanStore, uploads) -> None:
+        super().__init__(script)
+        self.store, self.uploads = store, sorted(uploads, key=lambda u: u[0])
+
+    def poll(self, now: float):
+        while self.uploads and self.uploads[0][0] <= now:
+            self.store.replace(self.uploads.pop(0)[1])
+        return super().poll(now)
+
+
 def test_gain_and_bias_of_a_phantom_converge_once_the_command_varies_and_the_plan_is_not_interrupted():
     # 3:phantom=0.6,0.5 from the start of the playback (the manual plan asks 0 -> 2.4 -> 0 N of thruster 3):
     # detected in the playback (bias-only fit, gain 1) -> FAULT_HOLD; the plan is resumed once (it fits
     # the identified bounds) and flies the command 0 -> 2.4 N again: the excitation that separates the
-    # gain from the bias. Sensor noise, 5 % frame loss, model mismatch (drag 1.1, added mass 0.9).
+    # gain from the bias (the plan is uploaded again after the detection, as a replan is). Sensor
+    # noise, 5 % frame loss, model mismatch (drag 1.1, added mass 0.9).
     from odin_fc.model.mismatch import ModelMismatch
 
-    script = [(0.5, CommandKind.ARM), (1.0, CommandKind.START_MISSION), (30.0, CommandKind.RESUME_PLAYBACK)]
+    store = PlanStore()
+    link = UploadLink([(0.5, CommandKind.ARM), (1.0, CommandKind.START_MISSION),
+                       (30.0, CommandKind.RESUME_PLAYBACK)], store, [(29.0, manual_plan())])
     fc, link, _, _ = fly(56.0, [FaultEvent(0.0, 3, FaultSpec.phantom(0.6, 0.5), Anchor.PLAYBACK)], seed=5,
-                         script=script, mismatch=ModelMismatch(1.1, 0.9))
+                         mismatch=ModelMismatch(1.1, 0.9), store=store, link=link)
     f = fc.phantom.fault
     assert f is not None and f.thruster == 3 and f.kind == ThrusterFaultKind.PHANTOM
     modes = [m for _, m in link.modes]

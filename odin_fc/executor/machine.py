@@ -94,7 +94,8 @@ class _Mission:
     started: float  # START_MISSION time
     playback_start: float | None = None
     records: list[PlaybackRecord] = field(default_factory=list)
-    # Thrusters already faulted (and their kind) when the running playback started: its plan knew.
+    # Thrusters faulted (and their kind) when the running playback's plan was stored: it was made
+    # knowing them (a replan); the mission's first plan knew none.
     playback_faults: dict[int, ThrusterFaultKind] = field(default_factory=dict)
 
 
@@ -133,6 +134,9 @@ class Executor:
         self._failsafe_done = False
         self._link_lost = False  # the link-loss failsafe fired and the link has not come back
         self._refined_said: dict[int, float] = {}  # last INFO event of a quiet re-identification
+        # The stored plan as last seen, and the faults (kinds) known when it appeared.
+        self._plan_seen: Plan | None = None
+        self._plan_knew: dict[int, ThrusterFaultKind] = {}
 
     # --- public -------------------------------------------------------------------------------
 
@@ -270,7 +274,8 @@ class Executor:
         """The refinements that need no action (an INFO event, rate-limited): the allocator and the
         plan mapping use the new model from this tick on.
 
-        In PLAYBACK: a thruster faulted with the same kind when the playback started (its plan knew),
+        In PLAYBACK: a thruster faulted with the same kind when the plan was stored (it was made for
+        that fault: a replan; the mission's first plan, flown after a fault found in the dive, was not),
         when the rest of the plan asks at most PLAN_REFINE_NS (N·s) beyond the new bounds of any
         thruster (what the allocator clips; more, and the plan is infeasible now: news). In
         the holds, the dive and the settle: always (the closed loop uses the new model, the RESUME
@@ -412,9 +417,18 @@ class Executor:
         self._finish_playback(now, completed=False)
         self._surface(now, f"FAILSAFE link lost: {why}; surfacing")
 
+    def _note_plan(self) -> None:
+        """A newly stored plan was made knowing the faults reported so far (the ground replans from
+        the vehicle's ODIN_THRUSTER_FAULT): remember which, with their kind."""
+        plan = self.plans.current()
+        if plan is not self._plan_seen:
+            self._plan_seen = plan
+            self._plan_knew = {i: f.kind for i, f in self.fault_models.items() if i in self.faulted}
+
     def step(self, now: float, est: StateEstimate | None) -> ExecutorOutput:
         """Advance the state machine to ``now`` and produce this tick's request."""
         self._now = now
+        self._note_plan()
         if est is not None:
             self._estimate = est
         est = self._estimate
@@ -576,7 +590,8 @@ class Executor:
     def _start_playback(self, now: float, est: StateEstimate) -> None:
         assert self.mission is not None
         self.mission.playback_start = now
-        self.mission.playback_faults = {i: f.kind for i, f in self.fault_models.items() if i in self.faulted}
+        self._note_plan()
+        self.mission.playback_faults = dict(self._plan_knew) if self.mission.plan is self._plan_seen else {}
         record = start_record(self.mission.plan, est)
         self.mission.records.append(record)
         self.last_record = record
@@ -694,6 +709,7 @@ class Executor:
             if mode == Mode.DISARMED:
                 self.mission = None
                 self.fault_models.clear()
+                self._plan_knew = {}  # the stored plan knows nothing of the next mission's faults
                 if self.faulted:
                     # Disarmed at the surface the operator can inspect; a persisting fault is found again.
                     self._event(now, SEV_WARNING, f"thruster fault marks cleared: {sorted(self.faulted)}")
