@@ -31,7 +31,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from odin_fc.executor.control import PoseController, Setpoint, wrap
-from odin_fc.executor.faults import best_ascent, fault_bounds, passive_vertical_force, plan_conflict
+from odin_fc.executor.faults import (
+    best_ascent,
+    fault_bounds,
+    passive_vertical_force,
+    plan_conflict,
+    plan_excess,
+)
 from odin_fc.executor.playback import PlaybackRecord, predicted_final_state, start_record
 from odin_fc.ground_link import PlanSource
 from odin_fc.messages import (
@@ -88,10 +94,16 @@ class _Mission:
     started: float  # START_MISSION time
     playback_start: float | None = None
     records: list[PlaybackRecord] = field(default_factory=list)
+    # Thrusters faulted (and their kind) when the running playback's plan was stored: it was made
+    # knowing them (a replan); the mission's first plan knew none.
+    playback_faults: dict[int, ThrusterFaultKind] = field(default_factory=dict)
 
 
 #: RK4 step (s) of the onboard prediction of an uploaded plan's end.
 PLAN_END_DT = 0.02
+#: Least vehicle time (s) between two INFO events of one thruster's re-identification that needed
+#: no action (a phantom's gain and bias refine once a second).
+REFINED_EVENT_S = 10.0
 
 
 class Executor:
@@ -121,6 +133,10 @@ class Executor:
         self.failsafe_reason = ""  # why the last failsafe was taken ("" none)
         self._failsafe_done = False
         self._link_lost = False  # the link-loss failsafe fired and the link has not come back
+        self._refined_said: dict[int, float] = {}  # last INFO event of a quiet re-identification
+        # The stored plan as last seen, and the faults (kinds) known when it appeared.
+        self._plan_seen: Plan | None = None
+        self._plan_knew: dict[int, ThrusterFaultKind] = {}
 
     # --- public -------------------------------------------------------------------------------
 
@@ -211,6 +227,9 @@ class Executor:
         by_thruster = {f.thruster: f for f in faults}
         new = {i: f for i, f in by_thruster.items() if i not in self.faulted}
         changed = {i: f for i, f in by_thruster.items() if i in self.faulted and self._changed(i, f)}
+        # Same kind, new numbers: a refinement (a kind change is news like a new fault).
+        refined = {i for i, f in changed.items()
+                   if (old := self.fault_models.get(i)) is not None and old.kind == f.kind}
         for i, f in by_thruster.items():
             self.fault_models[i] = f
         if not new and not changed:
@@ -229,7 +248,9 @@ class Executor:
             self._cannot_hold(now, ctrl)
             return
         what = self._fault_summary()
-        relevant = (set(new) | set(changed)) - (plan_failed - {i for i in by_thruster if self._stuck(i)})
+        quiet = self._quiet_refinements(refined, now)
+        stuck_failed = plan_failed - {i for i in by_thruster if self._stuck(i)}
+        relevant = (set(new) | set(changed) - quiet) - stuck_failed
         if relevant and self.mode == Mode.PLAYBACK:
             # A thruster the running plan relies on: the open-loop plan is now wrong, hold instead.
             self._finish_playback(now, completed=False)
@@ -249,6 +270,43 @@ class Executor:
             self._event(now, SEV_WARNING, f"FAULT_HOLD: thruster(s) {sorted(relevant)} failed too or "
                         f"re-identified ({what}); {ctrl.reason()}; the replan must leave out "
                         f"{sorted(self.pinned())} and use the identified thrusters")
+
+    def _quiet_refinements(self, refined: set[int], now: float) -> set[int]:
+        """The refinements that need no action (an INFO event, rate-limited): the allocator and the
+        plan mapping use the new model from this tick on.
+
+        In PLAYBACK: a thruster faulted with the same kind when the plan was stored (it was made for
+        that fault: a replan; the mission's first plan, flown after a fault found in the dive, was not),
+        when the rest of the plan asks at most PLAN_REFINE_NS (N·s) beyond the new bounds of any
+        thruster (what the allocator clips; more, and the plan is infeasible now: news). In
+        the holds, the dive and the settle: always (the closed loop uses the new model, the RESUME
+        and playback-start checks the newest bounds; restarting FAULT_HOLD's replan timer on every
+        refinement would postpone its failsafe for ever).
+        """
+        m = self.mission
+        if self.mode == Mode.PLAYBACK:
+            if m is None or m.playback_start is None:
+                return set()
+            models = {i: f for i, f in self.fault_models.items()
+                      if i in self.faulted and (f.commanded or f.kind == ThrusterFaultKind.STUCK)}
+            excess = plan_excess(m.plan, models, now - m.playback_start)
+            limit = self.tunables.get("PLAN_REFINE_NS")
+            if set(self.pinned()) - set(m.plan.failed) or any(v > limit for v in excess.values()):
+                return set()
+            quiet = {i for i in refined if m.playback_faults.get(i) == self.fault_models[i].kind}
+        else:
+            quiet = set(refined)
+        for i in sorted(quiet):
+            if now - self._refined_said.get(i, -math.inf) < REFINED_EVENT_S:
+                continue
+            self._refined_said[i] = now
+            f = self.fault_models[i]
+            go_on = (f"the plan's remaining thrusts fit them: {self.mode.name} goes on"
+                     if self.mode == Mode.PLAYBACK else f"{self.mode.name} goes on")
+            self._event(now, SEV_INFO, f"thruster {i} re-identified: gain {f.gain:.3f}, bias "
+                        f"{f.bias:+.2f} N, bounds [{f.thrust_min:.2f}, {f.thrust_max:.2f}] N; {go_on}, "
+                        "commands through the new model")
+        return quiet
 
     def hold_test(self) -> Controllability:
         """§2.5 test with the identified bounds (stuck thrusts as disturbances)."""
@@ -360,9 +418,18 @@ class Executor:
         self._finish_playback(now, completed=False)
         self._surface(now, f"FAILSAFE link lost: {why}; surfacing")
 
+    def _note_plan(self) -> None:
+        """A newly stored plan was made knowing the faults reported so far (the ground replans from
+        the vehicle's ODIN_THRUSTER_FAULT): remember which, with their kind."""
+        plan = self.plans.current()
+        if plan is not self._plan_seen:
+            self._plan_seen = plan
+            self._plan_knew = {i: f.kind for i, f in self.fault_models.items() if i in self.faulted}
+
     def step(self, now: float, est: StateEstimate | None) -> ExecutorOutput:
         """Advance the state machine to ``now`` and produce this tick's request."""
         self._now = now
+        self._note_plan()
         if est is not None:
             self._estimate = est
         est = self._estimate
@@ -405,7 +472,7 @@ class Executor:
             return None, "no valid plan stored (upload one first)"
         models = {i: f for i, f in self.fault_models.items()
                   if i in self.faulted and (f.commanded or f.kind == ThrusterFaultKind.STUCK)}
-        why = plan_conflict(plan, models, self.pinned())
+        why = plan_conflict(plan, models, self.pinned(), clip_ns=self.tunables.get("PLAN_REFINE_NS"))
         if why:
             return None, why
         return plan, ""
@@ -540,6 +607,8 @@ class Executor:
     def _start_playback(self, now: float, est: StateEstimate) -> None:
         assert self.mission is not None
         self.mission.playback_start = now
+        self._note_plan()
+        self.mission.playback_faults = dict(self._plan_knew) if self.mission.plan is self._plan_seen else {}
         record = start_record(self.mission.plan, est)
         self.mission.records.append(record)
         self.last_record = record
@@ -657,6 +726,7 @@ class Executor:
             if mode == Mode.DISARMED:
                 self.mission = None
                 self.fault_models.clear()
+                self._plan_knew = {}  # the stored plan knows nothing of the next mission's faults
                 if self.faulted:
                     # Disarmed at the surface the operator can inspect; a persisting fault is found again.
                     self._event(now, SEV_WARNING, f"thruster fault marks cleared: {sorted(self.faulted)}")
