@@ -140,14 +140,15 @@ def code_fingerprint() -> str:
     """SHA-256 (16 hex) of the installed odin code and data (the three packages' .py, .json, .dbc
     and .xml files): a journal resumed by other code would mix the results of two versions."""
     import hashlib
-
-    import ground_station
-    import odin_fc
-    import sim_bridge
+    import importlib.util
 
     digest = hashlib.sha256()
-    for package in (odin_fc, ground_station, sim_bridge):
-        root = Path(str(package.__file__)).resolve().parent
+    for name in ("odin_fc", "ground_station", "sim_bridge"):
+        # located, not imported: the ground station does not import the simulator
+        spec = importlib.util.find_spec(name)
+        if spec is None or not spec.submodule_search_locations:
+            continue
+        root = Path(next(iter(spec.submodule_search_locations))).resolve()
         for path in sorted(root.rglob("*")):
             if path.suffix in (".py", ".json", ".dbc", ".xml") and "__pycache__" not in path.parts:
                 digest.update(str(path.relative_to(root.parent)).encode())
