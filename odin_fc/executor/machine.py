@@ -225,6 +225,16 @@ class Executor:
         if not self.armed or self.tunables.get("FAULT_DETECT") < 0.5:
             return
         by_thruster = {f.thruster: f for f in faults}
+        # A model-based (phantom) identification that is no longer reported was moved to another
+        # thruster of the same torque signature (odin_fc.health.phantom re-isolation): this one is
+        # healthy again, the other one is news below.
+        for i in sorted(self.faulted):
+            old = self.fault_models.get(i)
+            if i not in by_thruster and old is not None and old.kind == ThrusterFaultKind.PHANTOM:
+                self.faulted.discard(i)
+                del self.fault_models[i]
+                self._event(now, SEV_WARNING, f"thruster {i}: phantom identification withdrawn (re-isolated "
+                            "to another thruster): used as healthy again")
         new = {i: f for i, f in by_thruster.items() if i not in self.faulted}
         changed = {i: f for i, f in by_thruster.items() if i in self.faulted and self._changed(i, f)}
         # Same kind, new numbers: a refinement (a kind change is news like a new fault).

@@ -57,6 +57,8 @@ from odin_fc.model.params import N_STATES, N_THRUSTERS, FloatArray, VehicleParam
 #: Per-axis 1-σ of one unexplained-wrench sample (N, N, N, N·m, N·m, N·m), measured on clean SITL runs
 #: with the simulator's sensor noise (tests/test_phantom.py re-measures it); the weights of the fit.
 SAMPLE_SIGMA = np.array([8.0, 8.0, 8.0, 0.25, 0.25, 0.3])
+#: |cos| of two thrusters' torque columns above which the isolation between them rests on force alone.
+TWIN_COS = 0.95
 #: Prior 1-σ of the model's relative error in added mass, linear drag and angular drag. Without a
 #: prior a turning vehicle's yaw-torque error is fully explained by a (large) drag error; with it,
 #: the nuisance may take what a real vehicle's parameters plausibly miss (±10 % tested) and no more.
@@ -78,6 +80,19 @@ class PhantomDetector:
         self._quiet_until = -math.inf  # no samples before this time (after a fault model changed)
         self.fault: ThrusterFault | None = None
         self._fit: GainBiasFit | None = None  # gain and bias of the latched thruster
+        # The same samples under "it is thruster k instead" for every k with the latched thruster's
+        # torque signature (the isolation's weak spot): re-isolation when one explains them better.
+        self._twins: dict[int, GainBiasFit] = {}
+        self._twin_since = -math.inf  # vehicle time the twins' fits began
+        self._exclude: frozenset[int] = frozenset()  # thrusters already faulty at the latch
+        self.reisolations = 0
+        # Thrusters whose torque column is parallel (or opposite) to each one's: told apart only by
+        # force (the accelerometer, or the depth for the vertical ones).
+        torque = self._tcm[3:6]
+        norm = np.linalg.norm(torque, axis=0)
+        cos = (torque.T @ torque) / np.maximum(np.outer(norm, norm), 1e-12)
+        self._ambiguous = {i + 1: [k + 1 for k in range(N_THRUSTERS) if k != i and abs(cos[i, k]) > TWIN_COS]
+                           for i in range(N_THRUSTERS)}
         self.statistic = 0.0  # last GLR of the best thruster (for logs and tests)
         self.peak = 0.0  # the largest statistic since the last reset (the margin to PHAN_GLR)
 
@@ -92,6 +107,8 @@ class PhantomDetector:
         self._quiet_until = now + self.tunables.get("PHAN_HOLDOFF_S")
         if self._fit is not None:  # the last window saw the other fault unexplained: not this one
             self._fit.drop_since(now - self.tunables.get("PHAN_WINDOW_S"))
+            for twin in self._twins.values():
+                twin.drop_since(now - self.tunables.get("PHAN_WINDOW_S"))
 
     def reset(self) -> None:
         """Forget the window and any detection (disarm)."""
@@ -100,6 +117,8 @@ class PhantomDetector:
         self._quiet_until = -math.inf
         self.fault = None
         self._fit = None
+        self._twins = {}
+        self.reisolations = 0
         self.statistic = self.peak = 0.0
 
     def update(self, est: StateEstimate | None, thrust: FloatArray, active: bool,
@@ -134,7 +153,14 @@ class PhantomDetector:
         if f is not None and self._fit is not None:
             # What the FC commanded (through the lag): the estimator's thrust inverted through the model.
             modelled = float(thrust[f.thruster - 1])
-            self._fit.add(est.time, q, nuisance, (modelled - f.bias) / f.gain, modelled)
+            command = (modelled - f.bias) / f.gain
+            self._fit.add(est.time, q, nuisance, command, modelled)
+            # "Thruster k, not i": i then delivered its command, so the model's i error is explained,
+            # and k (modelled at its command) is the one to fit.
+            col = self._tcm[:, f.thruster - 1]
+            for k, twin in self._twins.items():
+                c_k = float(thrust[k - 1])
+                twin.add(est.time, q - col * (command - modelled), nuisance, c_k, c_k)
         n = max(2, round(self.tunables.get("PHAN_WINDOW_S") / inn.dt))
         while len(self._window) > n:
             self._window.popleft()
@@ -176,6 +202,13 @@ class PhantomDetector:
             "its ESC status agrees with the command)")
         self._window.clear()  # from now on the window measures what the identified bias leaves
         self._fit = GainBiasFit(self._tcm[:, i - 1], self._w, NUISANCE_PRIOR)
+        self._start_twins(now, i, exclude)
+        self._exclude = exclude
+
+    def _start_twins(self, now: float, i: int, exclude: frozenset[int]) -> None:
+        self._twins = {k: GainBiasFit(self._tcm[:, k - 1], self._w, NUISANCE_PRIOR)
+                       for k in self._ambiguous[i] if k not in exclude}
+        self._twin_since = now
 
     def _refine(self, now: float) -> None:
         """After the latch: once a window, the gain and bias fit over every sample so far (forgetting
@@ -187,10 +220,53 @@ class PhantomDetector:
             return
         self._window.clear()
         self._fit.close_chunk()
+        for twin in self._twins.values():
+            twin.close_chunk()
         f = self.fault
+        if self._reisolate(now):
+            return
         sol = self._fit.solve(now, g("PHAN_ID_MEMORY_S"), f.gain, g("PHAN_GAIN_SIG"))
         if sol is not None:
             self.fault = self._identified(f, now, sol)
+
+    def _reisolate(self, now: float) -> bool:
+        """Move the fault to a thruster of the same torque signature when, over at least
+        PHAN_REISO_S of samples since the latch, it explains them better by more than PHAN_GLR
+        (likelihood ratio of the two (bias, gain) fits), at most PHAN_REISO_MAX times an arming."""
+        g = self.tunables.get
+        assert self.fault is not None and self._fit is not None
+        if (not self._twins or self.reisolations >= g("PHAN_REISO_MAX")
+                or now - self._twin_since < g("PHAN_REISO_S")):
+            return False
+        memory, sig = g("PHAN_ID_MEMORY_S"), g("PHAN_GAIN_SIG")
+        mine = self._fit.residual(now, memory, sig)
+        if mine is None:
+            return False
+        best, best_gain = None, 0.0
+        for k, twin in self._twins.items():
+            theirs = twin.residual(now, memory, sig)
+            if theirs is not None and mine[0] - theirs[0] > max(best_gain, g("PHAN_GLR")):
+                best, best_gain = k, mine[0] - theirs[0]
+        if best is None:
+            return False
+        old = self.fault
+        sol = self._twins[best].solve(now, memory, 1.0, sig)
+        if sol is None:
+            return False
+        self.reisolations += 1
+        i = old.thruster
+        self.fault = self._identified(replace(
+            old, thruster=best, detected_at=now,
+            reason=(f"model: re-isolated from thruster {i} (same torque signature): thruster {best} "
+                    f"explains the motion better by a likelihood ratio of {best_gain:.0f} > PHAN_GLR "
+                    f"{g('PHAN_GLR'):g} over {now - self._twin_since:.0f} s; its ESC status agrees with "
+                    "the command")), now, sol)
+        # Every fit starts again, after the hold-off (the estimator now corrects the state error the
+        # wrong model built up): hypotheses are compared over the same samples only.
+        self._fit = GainBiasFit(self._tcm[:, best - 1], self._w, NUISANCE_PRIOR)
+        self.restart(now)
+        self._start_twins(now + g("PHAN_HOLDOFF_S"), best, self._exclude)  # i among them: undoable
+        return True
 
     def _identified(self, f: ThrusterFault, now: float, s: GainBias) -> ThrusterFault:
         i = f.thruster

@@ -62,6 +62,7 @@ class _Chunk:
     n: int
     sc: float  # Σ c, Σ c² (for the excitation figure)
     scc: float
+    yy: float = 0.0  # Σ yᵀy (whitened): the residual of a fit, to compare hypotheses
 
 
 class GainBiasFit:
@@ -87,6 +88,7 @@ class GainBiasFit:
             ch = self._open = _Chunk(time, np.zeros((_N_PAR, _N_PAR)), np.zeros(_N_PAR), 0, 0.0, 0.0)
         ch.aa += x.T @ x
         ch.ay += x.T @ y
+        ch.yy += float(y @ y)
         ch.n += 1
         ch.sc += command
         ch.scc += command * command
@@ -108,6 +110,33 @@ class GainBiasFit:
         """Forget everything."""
         self._chunks.clear()
         self._open = None
+
+    def residual(self, now: float, memory: float, gain_sigma: float) -> tuple[float, float] | None:
+        """(weighted residual sum of squares, weighted samples) of the best (bias, gain, nuisance) fit
+        over the chunks, the gain with a weak prior around 1 (±``gain_sigma`` × 3): how well "this
+        thruster is the phantom" explains the samples. Two fits fed the same samples, each in its own
+        hypothesis' absolute terms, compare by the difference: a likelihood ratio (whitened samples)."""
+        chunks = [c for c in self._chunks if math.exp(-(now - c.end) / memory) >= MIN_WEIGHT]
+        if not chunks:
+            return None
+        aa = np.zeros((_N_PAR, _N_PAR))
+        ay = np.zeros(_N_PAR)
+        yy = n = 0.0
+        for c in chunks:
+            w = math.exp(-(now - c.end) / memory)
+            aa += w * c.aa
+            ay += w * c.ay
+            yy += w * c.yy
+            n += w * c.n
+        aa[2:, 2:] += np.diag(self._nu_prior)
+        prior = 1.0 / (3.0 * gain_sigma) ** 2
+        aa[_G, _G] += prior
+        ay[_G] += prior  # centred at gain 1
+        try:
+            theta = np.linalg.solve(aa, ay)
+        except np.linalg.LinAlgError:
+            return None
+        return float(yy - ay @ theta), n
 
     def solve(self, now: float, memory: float, prior_gain: float, gain_sigma: float) -> GainBias | None:
         """The current estimate (None before the first chunk): chunks weighted by their age, the gain
