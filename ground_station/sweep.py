@@ -27,6 +27,8 @@ import itertools
 import json
 import math
 import os
+import re
+import resource
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -128,6 +130,7 @@ class CellResult:
     final_state_error: float | None = None
     iterations: int | None = None
     solve_time: float | None = None
+    cpu_time: float | None = None  # CPU seconds of the solve, its multi-start workers included
     solver_status: str = ""
     message: str = ""
     fingerprint: str = ""
@@ -147,7 +150,7 @@ class CellResult:
         cell = Cell(tuple(int(i) for i in doc["failed"]), str(doc["criterion"]),
                     None if doc["c_t"] is None else float(doc["c_t"]))
         fields = {k: doc.get(k) for k in ("duration", "consumption", "final_state_error",
-                                           "iterations", "solve_time")}
+                                           "iterations", "solve_time", "cpu_time")}
         return cls(cell=cell, status=str(doc["status"]), solver_status=str(doc.get("solver_status", "")),
                    message=str(doc.get("message", "")), fingerprint=str(doc.get("fingerprint", "")),
                    starts=str(doc.get("starts") or ""), knots_sha256=str(doc.get("knots_sha256") or ""),
@@ -216,6 +219,7 @@ def run_cell(cell: Cell, config: SweepConfig) -> CellResult:
             junction=config.junction,
         )
         started = time.monotonic()
+        cpu0 = _cpu_seconds()
         try:
             result = planner.solve(request, params=params, progress=None)
         except planner.PlanningError as exc:
@@ -236,11 +240,19 @@ def run_cell(cell: Cell, config: SweepConfig) -> CellResult:
         return CellResult(cell, OK, duration=duration, consumption=consumption,
                           final_state_error=finite_or_none(result.final_state_error),
                           iterations=int(result.iterations), solve_time=float(result.solve_time),
+                          cpu_time=_cpu_seconds() - cpu0,
                           solver_status=str(result.status), fingerprint=fp, starts=_starts(result),
                           knots_sha256=_knots_of(result))
     except Exception as exc:  # a worker must report, not die: the sweep goes on
         tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
         return CellResult(cell, ERROR, message=tb, fingerprint=fp)
+
+
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and its reaped children (the planner's forked multi-start workers)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def _starts(result: Any) -> str:
@@ -467,7 +479,7 @@ def rich_table(results: Sequence[CellResult], title: str = "Sweep") -> Table:
 def markdown_table(results: Sequence[CellResult]) -> str:
     """One row per cell: ours beside the paper's value (where odin-model.md gives one), starts, wall."""
     lines = ["| failed | criterion | ours | paper | ours − paper | starts agreeing/converged/run | "
-             "final error | wall [s] | knots sha256 |", "|---|---|---|---|---|---|---|---|---|"]
+             "final error | wall [s] | CPU [s] | knots sha256 |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         paper = PAPER_VALUES.get((r.cell.failed, r.cell.criterion, r.cell.c_t))
         ours = cell_text(r)
@@ -476,9 +488,13 @@ def markdown_table(results: Sequence[CellResult]) -> str:
         crit = r.cell.criterion + ("" if r.cell.c_t is None else f" cT {r.cell.c_t:g}")
         err = "" if r.final_state_error is None else f"{r.final_state_error:.1e}"
         wall = "" if r.solve_time is None else f"{r.solve_time:.1f}"
+        cpu = "" if r.cpu_time is None else f"{r.cpu_time:.1f}"
+        relaxed = re.search(r"relaxed target: ‖χ\(T\) − χT‖ ≤ ([0-9.e-]+)", r.solver_status)
+        if relaxed and r.status == OK:
+            ours += f" (target relaxed to ≤ {relaxed.group(1)})"
         lines.append(f"| {','.join(map(str, r.cell.failed)) or 'none'} | {crit} | {ours} | "
                      f"{'' if paper is None else f'{paper:.4f}'} | {diff} | {r.starts} | {err} | {wall} | "
-                     f"{r.knots_sha256} |")
+                     f"{cpu} | {r.knots_sha256} |")
     return "\n".join(lines) + "\n"
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -211,3 +212,27 @@ def test_homotopy_box_moves_every_reduced_thruster_from_healthy_to_requested():
     assert l0.tolist() == lo.tolist() and h0.tolist() == hi.tolist()
     lh, hh = homotopy_box(full_lo, full_hi, lo, hi, 0.5)
     assert lh.tolist() == [-5.0, -4.0, -10.0] and hh.tolist() == [2.5, 3.5, 5.0]
+
+
+def test_relaxed_layout_frees_the_final_state_and_pins_a_copy_of_the_target():
+    from ground_station.planner.transcription import TERMINAL_RADIUS, Layout, bounds, full_problem, g_bounds
+
+    exact, relaxed = Layout(10, False), Layout(10, False, relaxed=True)
+    assert relaxed.size == exact.size + 12
+    lo, hi = thrust_bounds(P, ())
+    lbw, ubw = bounds(relaxed, X0, XT, lo, hi, (0.01, 1.0))
+    np.testing.assert_array_equal(lbw[relaxed.target()], XT)
+    np.testing.assert_array_equal(ubw[relaxed.target()], XT)
+    free = np.delete(relaxed.x(10), 4)  # the pitch keeps its Euler-singularity bound
+    assert np.all(np.isinf(lbw[free])) and np.all(np.isinf(ubw[free]))
+    _, nlp = full_problem(P, 10, "time", relaxed=True)
+    lbg, ubg = g_bounds(relaxed, nlp.n_g)
+    assert lbg[-1] == -np.inf and ubg[-1] == pytest.approx(TERMINAL_RADIUS ** 2)
+    assert not np.any(lbg[:-1]) and not np.any(ubg[:-1])
+    # the ball row is ‖x_N − χT‖²: zero on the target, r² at distance r
+    w = relaxed.pack(np.zeros((11, 12)), np.zeros((10, 8)), 0.1)
+    w[relaxed.target()] = XT
+    w[relaxed.x(10)] = XT + TERMINAL_RADIUS * np.eye(12)[3]
+    fns = nlp.functions()
+    g = np.asarray(ca.Function("g", [fns["w"]], [fns["g"]])(w)).ravel()
+    assert g[-1] == pytest.approx(TERMINAL_RADIUS ** 2)

@@ -70,3 +70,18 @@ def test_unreachable_t_with_a_failed_thruster_is_a_clear_error():
     # Thruster 3 failed: Tmin ≈ 18.42 s > T = 1.0 · 17.3083 s.
     with pytest.raises(PlanningError, match="unreachable"):
         solve(PlanRequest("min-consumption", X0, XT, failed=(3,), c_t=1.0, n_intervals=200))
+
+
+@pytest.mark.parametrize("failed", [(1, 2, 6), (2, 5, 6)])
+def test_min_time_with_only_two_diagonal_vertical_thrusters_reaches_the_target_within_tolerance(failed):
+    # 4 and 8 left: equal roll and pitch torques. The exact target is locally infeasible on the
+    # fine grid; the relaxed problem (final state within TERMINAL_RADIUS) gives a plan that the
+    # independent re-simulation puts within the success tolerance.
+    from ground_station.planner.api import FEASIBILITY_TOL
+    from ground_station.planner.transcription import TERMINAL_RADIUS
+
+    res = solve(PlanRequest("min-time", X0, XT, n_intervals=N, failed=failed))
+    assert res.success, res.status
+    assert "relaxed target" in res.status
+    assert res.final_state_error <= TERMINAL_RADIUS * 1.05 < FEASIBILITY_TOL
+    np.testing.assert_allclose(res.knot_thrusts[:, [i - 1 for i in failed]], 0.0, atol=1e-9)

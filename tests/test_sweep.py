@@ -358,3 +358,16 @@ def test_real_planner_sweep_on_dask(tmp_path, monkeypatch, tmp_path_factory):
     assert stpp.consumption == pytest.approx(171.72, rel=0.05)
     assert stpp.duration == pytest.approx(2.0 * P.tmin_reference)
     assert unc.status == INFEASIBLE and unc.consumption is None and "no force or moment" in unc.message
+
+
+def test_markdown_table_marks_a_relaxed_target_and_shows_cpu():
+    status = "Solve_Succeeded (relaxed target: ‖χ(T) − χT‖ ≤ 0.005 instead of = χT, because ...)"
+    relaxed = CellResult(Cell((1, 2, 6), "min-time"), OK, duration=22.25, consumption=419.6, solve_time=44.5,
+                         cpu_time=38.4, solver_status=status, starts="1/9/9")
+    exact = CellResult(Cell((3,), "min-time"), OK, duration=18.42, consumption=500.0, solve_time=9.0,
+                       cpu_time=7.5, solver_status="Solve_Succeeded", starts="2/8/9")
+    text = markdown_table([relaxed, exact])
+    assert "| 1,2,6 | min-time | 22.2500 (target relaxed to ≤ 0.005) |" in text
+    assert "| 44.5 | 38.4 |" in text
+    assert "| 3 | min-time | 18.4200 |" in text and "relaxed" not in text.split("| 3 |")[1]
+    assert CellResult.from_json(relaxed.to_json()).cpu_time == 38.4

@@ -302,7 +302,12 @@ def _full(params, request, x0, xT, lo, hi, progress, stages) -> Solution:
     states, gamma, h = level.lay.unpack(level.outcome.w)
     times = np.concatenate([[0.0], np.cumsum(h)])
     knot_times, knot_thrusts = verify.grid_knots(times, gamma)
-    return Solution(success=level.outcome.success, status=level.outcome.status, n_variables=level.lay.size,
+    status = level.outcome.status
+    if level.lay.relaxed:
+        status += (f" (relaxed target: ‖χ(T) − χT‖ ≤ {planner.radius:g} instead of = χT, because the exact "
+                   "target was not reached: "
+                   + next(s["reason"] for s in stages if s["stage"] == "relaxed terminal") + ")")
+    return Solution(success=level.outcome.success, status=status, n_variables=level.lay.size,
                     times=times, states=states, knot_times=knot_times, knot_thrusts=knot_thrusts)
 
 

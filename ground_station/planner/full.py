@@ -10,6 +10,13 @@ Strategy (the same for every case; nothing here depends on the boundary states o
 3. The best converged coarse candidate (:func:`multistart.choose`: ties to the lower index) is
    carried to the requested N (for min consumption via ``MID_N``), each a warm-started solve
    (states, thrust and multipliers interpolated).
+4. Only when that fails (no coarse start converged, or the refinement did not): the same search
+   on the relaxed problem, the final state in a ball of radius ``TERMINAL_RADIUS`` (half the
+   success tolerance) around χT instead of on it. A weakly controllable mode (with {1,2,6} or
+   {2,5,6} failed, thrusters 4 and 8 give equal roll and pitch torques; only the gyroscopic
+   coupling moves roll against pitch) can make the exact target locally infeasible on a fine
+   grid while a plan ending within the tolerance exists; the coarse RK2 grid then "reaches" χT
+   only through its integration error.
 
 Every budget is an iteration count; the result does not depend on the machine's load or on the
 number of worker processes (outcomes are kept in start order).
@@ -27,7 +34,16 @@ import numpy as np
 from ground_station.planner import initial_guess as ig
 from ground_station.planner.multistart import choose
 from ground_station.planner.solver import COARSE_MAX_ITER, Progress, SolveOutcome, Solver
-from ground_station.planner.transcription import Layout, bounds, full_problem, homotopy_box, reduced_thrusters
+from ground_station.planner.transcription import (
+    TERMINAL_RADII,
+    TERMINAL_RADIUS,
+    Layout,
+    bounds,
+    full_problem,
+    g_bounds,
+    homotopy_box,
+    reduced_thrusters,
+)
 from odin_fc.model import VehicleModel, VehicleParams
 
 COARSE_N = 40
@@ -60,6 +76,9 @@ class FullPlanner:
         self.x0, self.xT, self.lo, self.hi = x0, xT, lo, hi
         self.criterion, self.fixed_T = criterion, duration
         self.progress, self.stages = progress, stages
+        #: solve the relaxed problem (terminal ball, step 4 of the module doc), and its final radius
+        self.relaxed = False
+        self.radius = 0.0
 
     def _bounds(self, lay: Layout, scale: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Variable bounds; ``scale`` gives the failed thrusters ``scale`` × their healthy range."""
@@ -91,7 +110,8 @@ class FullPlanner:
         thrust = ig.inverse_dynamics_thrust(self.model, states, duration, np.asarray(lo, float),
                                             np.asarray(hi, float))
         solver.set_stage(f"coarse start {i + 1}/{n_starts}")
-        return solver.run(lay.pack(states, thrust, duration / n), lbw, ubw)
+        lbg, ubg = g_bounds(lay, solver.n_g)
+        return solver.run(lay.pack(states, thrust, duration / n), lbw, ubw, lbg, ubg)
 
     def homotopy(self, lay: Layout, nlp) -> SolveOutcome | None:
         """The fully actuated plain start, then the failed thrusters' bounds shrunk to 0 (warm).
@@ -112,7 +132,7 @@ class FullPlanner:
                 return out
             lbw, ubw = self._bounds(lay, scale=scale)
             warm.set_stage(f"homotopy scale {scale:g}")
-            out = warm.run(out.w, lbw, ubw, lam_w0=out.lam_w, lam_g0=out.lam_g)
+            out = warm.run(out.w, lbw, ubw, *g_bounds(lay, warm.n_g), lam_w0=out.lam_w, lam_g0=out.lam_g)
             self._record(f"homotopy scale {scale:g}", lay, out)
         return out
 
@@ -123,7 +143,7 @@ class FullPlanner:
         safe; the result does not depend on it (outcomes in start order, then the homotopy
         candidate; best objective, near-ties to the lower index).
         """
-        lay, nlp = full_problem(self.params, n, self.criterion)
+        lay, nlp = full_problem(self.params, n, self.criterion, self.relaxed)
         lbw, ubw = self._bounds(lay)
         n_workers = workers()
         outcomes: list[SolveOutcome]
@@ -157,9 +177,11 @@ class FullPlanner:
     def refine(self, level: Level, n: int) -> Level:
         """Warm-started solve on ``n`` intervals from a solution on a coarser grid."""
         old, out = level.lay, level.outcome
-        lay, nlp = full_problem(self.params, n, self.criterion)
-        solver = Solver(nlp, f"fine_{self.criterion}_{n}", warm=True, progress=self.progress)
-        stage = f"refine {old.n} -> {n}"
+        lay, nlp = full_problem(self.params, n, self.criterion, self.relaxed)
+        lbg, ubg = g_bounds(lay, nlp.n_g)
+        solver = Solver(nlp, f"fine_{self.criterion}_{n}" + ("_relaxed" if self.relaxed else ""), warm=True,
+                        progress=self.progress, lbg=lbg, ubg=ubg)
+        stage = f"refine {old.n} -> {n}" + (" (relaxed)" if self.relaxed else "")
         solver.set_stage(stage)
         lbw, ubw = self._bounds(lay)
         states, _, h = old.unpack(out.w)
@@ -170,19 +192,60 @@ class FullPlanner:
         # multipliers of the thrust scale with the step h.
         costate = out.lam_g[: 12 * old.n].reshape(old.n, 12)
         costate = ig.resample_states(np.vstack([costate[:1], costate]), n)[1:]
-        lam_g0 = np.concatenate([costate.ravel(), np.zeros(n - 1)])
+        lam_g0 = np.concatenate([costate.ravel(), np.zeros(nlp.n_g - 12 * n)])
         lam_w0 = np.zeros(lay.size)
         lam_w0[lay.u(np.arange(n))] = ig.resample_controls(out.lam_w[old.u(k_old)], n) * (old.n / n)
         lam_w0[lay.x(0)] = out.lam_w[old.x(0)]
-        lam_w0[lay.x(n)] = out.lam_w[old.x(old.n)]
-        res = solver.run(w0, lbw, ubw, lam_w0=lam_w0, lam_g0=lam_g0)
+        if old.relaxed == lay.relaxed:  # the multipliers of the end bounds mean the same thing
+            end_old, end_new = (old.target(), lay.target()) if lay.relaxed else (old.x(old.n), lay.x(n))
+            lam_w0[end_new] = out.lam_w[end_old]
+        res = solver.run(w0, lbw, ubw, lbg, ubg, lam_w0=lam_w0, lam_g0=lam_g0)
         self._record(stage, lay, res)
         return Level(lay, res)
 
     def solve(self, n: int) -> Level | None:
-        """The whole strategy; None when no coarse start converged (a failed refinement is returned)."""
+        """The whole strategy; None when no coarse start converged (a failed refinement is returned).
+
+        When the exact problem fails (no converged coarse start, or a failed refinement), the
+        relaxed one is tried (step 4 of the module doc): from the exact coarse optimum when there
+        is one, else from its own coarse multi-start. Its level is returned when it converges.
+        """
         best = self.coarse(min(COARSE_N, n))
-        return None if best is None else self.carry(best, n)
+        exact = None if best is None else self.carry(best, n)
+        if exact is not None and exact.outcome.success:
+            return exact
+        self.relaxed = True
+        why = ("no coarse start converged" if exact is None else
+               f"the exact refinement ended {exact.outcome.status}")
+        self.stages.append({"stage": "relaxed terminal", "radius": TERMINAL_RADIUS, "reason": why})
+        start = best if best is not None else self.coarse(min(COARSE_N, n))
+        relaxed = None if start is None else self.carry(start, n)
+        if relaxed is not None and relaxed.outcome.success:
+            return self.shrink(relaxed)
+        self.relaxed = False
+        return exact
+
+    def shrink(self, level: Level) -> Level:
+        """A converged relaxed level, re-solved (warm) with the ball shrunk through ``TERMINAL_RADII``.
+
+        The smallest radius that still converges is kept (``self.radius``, recorded in the stages).
+        """
+        lay, nlp = full_problem(self.params, level.lay.n, self.criterion, True)
+        solver = Solver(nlp, f"shrink_{self.criterion}_{lay.n}", warm=True, progress=self.progress)
+        lbw, ubw = self._bounds(lay)
+        self.radius = TERMINAL_RADIUS
+        for radius in TERMINAL_RADII:
+            if radius >= self.radius:
+                continue
+            solver.set_stage(f"relaxed radius {radius:g}")
+            out = solver.run(level.outcome.w, lbw, ubw, *g_bounds(lay, nlp.n_g, radius),
+                             lam_w0=level.outcome.lam_w, lam_g0=level.outcome.lam_g)
+            self._record(f"relaxed radius {radius:g}", lay, out)
+            if not out.success:
+                break
+            level, self.radius = Level(lay, out), radius
+        self.stages.append({"stage": "relaxed radius", "radius": self.radius})
+        return level
 
     def carry(self, best: Level, n: int) -> Level:
         """Refine a converged solution to ``n`` intervals (min consumption via ``MID_N``)."""
@@ -221,8 +284,8 @@ def workers() -> int:
 def _coarse_worker(i: int) -> SolveOutcome:
     assert _WORKER_SELF is not None
     planner, n, n_starts = _WORKER_SELF
-    lay, nlp = full_problem(planner.params, n, planner.criterion)
-    key = (planner.criterion, n)
+    lay, nlp = full_problem(planner.params, n, planner.criterion, planner.relaxed)
+    key = (planner.criterion, n, planner.relaxed)
     solver = _WORKER_SOLVERS.get(key)
     if solver is None:
         solver = Solver(nlp, f"coarse_{planner.criterion}_{n}", max_iter=COARSE_MAX_ITER)
@@ -231,4 +294,4 @@ def _coarse_worker(i: int) -> SolveOutcome:
     return planner._start(solver, lay, n, i, n_starts, lbw, ubw)
 
 
-_WORKER_SOLVERS: dict[tuple[str, int], Solver] = {}
+_WORKER_SOLVERS: dict[tuple[str, int, bool], Solver] = {}

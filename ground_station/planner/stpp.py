@@ -43,6 +43,8 @@ from ground_station.planner.multistart import choose
 from ground_station.planner.solver import COARSE_MAX_ITER, Progress, SolveOutcome, Solver
 from ground_station.planner.transcription import (
     PITCH_LIMIT,
+    TERMINAL_RADII,
+    TERMINAL_RADIUS,
     homotopy_box,
     reduced_thrusters,
     thrust_box,
@@ -77,6 +79,9 @@ class StppGrid:
     substeps: int = 1
     method: str = "rk2"  # or "rk4"
     banded: bool = False  # per-interval copies of levels and durations (StppLayout)
+    #: the final state in a ball around χT (``transcription.TERMINAL_RADIUS``) instead of on it:
+    #: a fallback when the exact target is locally infeasible (see :func:`solve_request`)
+    relaxed: bool = False
 
     @property
     def shooting(self) -> bool:
@@ -144,6 +149,13 @@ class StppLayout:
         self.offset = np.concatenate([[0], np.cumsum(block)]).astype(np.int64)
         self._tail = int(self.offset[-1]) + NX  # plain layout: levels, then durations, from here
         self.size = self._tail if grid.banded else self._tail + (p + 1) * (self.nu + 1)
+        if grid.relaxed:
+            self._target = self.size
+            self.size += NX  # a copy of χT, pinned by bounds
+
+    def target(self) -> np.ndarray:
+        """Indices of the pinned copy of χT (relaxed grids only)."""
+        return self._target + np.arange(NX)
 
     def x(self, k) -> np.ndarray:
         return self.offset[np.asarray(k)][..., None] + np.arange(NX)
@@ -292,6 +304,9 @@ def stpp_problem(params: VehicleParams, p: int, junction: float, criterion: str,
     if grid.banded:
         nlp.add_constraints("link_level", lambda z, c: z[nu:2 * nu] - z[0:nu], 2 * nu, level_links)
         nlp.add_constraints("link_xi", lambda z, c: z[1] - z[0], 2, xi_links)
+    if grid.relaxed:  # second-to-last row: ‖x_N − χT‖² ≤ r² (StppProblem.bounds)
+        nlp.add_constraints("terminal", lambda z, c: ca.sumsqr(z[0:NX] - z[NX:2 * NX]), 2 * NX,
+                            np.hstack([lay.x(lay.n_nodes - 1), lay.target()])[None, :])
     # last row (plan() sets its bounds: = T − pδ, or in [0, T_MAX] for min time)
     nlp.add_constraints("total", lambda z, c: ca.sum1(z), p + 1, lay.xi(np.arange(p + 1))[None, :])
 
@@ -314,7 +329,7 @@ def stpp_problem(params: VehicleParams, p: int, junction: float, criterion: str,
     nlp.add_objective("reg", thrust_regularisation(nu, split), nu + 1,
                       np.hstack([lay.level(jj), lay.xi(jj)[:, None]]))
     # everything but the node counts: instance counts do not enter the compiled functions
-    kind = "stpp-banded" if grid.banded else "stpp"
+    kind = ("stpp-banded" if grid.banded else "stpp") + ("-relaxed" if grid.relaxed else "")
     nlp.compile((kind, params.sha256, p, junction, criterion, grid.method, grid.substeps,
                  grid.junction_nodes, grid.shooting))
     return lay, nlp
@@ -392,7 +407,8 @@ class StppProblem:
         self.params, self.p, self.junction, self.criterion, self.grid = params, p, junction, criterion, grid
         self.lay, self.nlp = stpp_problem(params, p, junction, criterion, grid)
         self.model = VehicleModel(params)
-        self.name = f"stpp_{criterion}_{p}" + ("_shooting" if grid.shooting else "")
+        self.name = (f"stpp_{criterion}_{p}" + ("_shooting" if grid.shooting else "")
+                     + ("_relaxed" if grid.relaxed else ""))
         self._solvers: dict[tuple[int, bool], Solver] = {}
 
     def bounds(self, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -414,9 +430,12 @@ class StppProblem:
             lbw[nodes[:, 6:9]], ubw[nodes[:, 6:9]] = -SHOOTING_SPEED_LIMIT, SHOOTING_SPEED_LIMIT
             lbw[nodes[:, 9:12]], ubw[nodes[:, 9:12]] = -SHOOTING_RATE_LIMIT, SHOOTING_RATE_LIMIT
         lbw[lay.x(0)] = ubw[lay.x(0)] = x0
-        lbw[lay.x(lay.n_nodes - 1)] = ubw[lay.x(lay.n_nodes - 1)] = xT
+        end = lay.target() if grid.relaxed else lay.x(lay.n_nodes - 1)
+        lbw[end] = ubw[end] = xT
         lbg = np.zeros(self.nlp.n_g)
         ubg = np.zeros(self.nlp.n_g)
+        if grid.relaxed:
+            lbg[-2], ubg[-2] = -np.inf, TERMINAL_RADIUS ** 2
         if duration is None:
             lbg[-1], ubg[-1] = 0.0, T_MAX
         else:
@@ -672,12 +691,42 @@ def multistart(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray
     return sol
 
 
+def shrink_terminal(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                    duration: float | None, sol: StppSolution, max_iter: int,
+                    stages: list[dict]) -> tuple[StppSolution, float]:
+    """A relaxed-grid solution re-solved with the terminal ball shrunk through ``TERMINAL_RADII``.
+
+    Returns the solution of the smallest radius that still converged, and that radius.
+    """
+    b = prob.bounds(x0, xT, lo, hi, duration)
+    radius, out = TERMINAL_RADIUS, None
+    for r in TERMINAL_RADII:
+        if r >= radius:
+            continue
+        ubg = b.ubg.copy()
+        ubg[-2] = r ** 2  # the terminal row (StppProblem.bounds)
+        br = replace(b, ubg=ubg)
+        if out is None:
+            nxt = prob.run(prob.solver(max_iter), prob.warm_guess(sol), br)
+        else:
+            nxt = prob.run(prob.solver(max_iter, warm=True), out.w, br, warm_from=out)
+        stages.append(_stage(f"stpp relaxed radius {r:g}", nxt))
+        if not nxt.success:
+            break
+        out, radius = nxt, r
+    stages.append({"stage": "stpp relaxed radius", "radius": radius})
+    return (sol if out is None else prob.solution(out)), radius
+
+
 def solve_request(params: VehicleParams, request: PlanRequest, x0: np.ndarray, xT: np.ndarray,
                   lo: np.ndarray, hi: np.ndarray, progress: Progress | None,
                   stages: list[dict]) -> StppSolution:
     """An STPP request on the grid its ``transcription`` names.
 
-    Collocation: the reference grid, starts in parallel, with the homotopy candidate. Shooting:
+    Collocation: the reference grid, starts in parallel, with the homotopy candidate; when no
+    candidate converges, the same search once more on the relaxed problem (final state within
+    ``TERMINAL_RADIUS`` of χT, half the success tolerance: a weakly controllable mode can make the
+    exact target locally infeasible while a plan ending within the tolerance exists). Shooting:
     the arcs' longest allowed duration comes from a duration estimate; as soon as a start
     converges with an arc at that bound (the estimate was short), the multi-start goes on on a
     grid with room for 1.6× longer arcs, from that plan.
@@ -688,8 +737,23 @@ def solve_request(params: VehicleParams, request: PlanRequest, x0: np.ndarray, x
     duration = None if criterion == "time" else float(request.c_t or 0.0) * params.tmin_reference
     if request.transcription == "collocation":
         policy = MultistartPolicy.for_request(request, homotopy=True, agree_stop=AGREE_STOP)
-        return multistart(problem(params, p, junction, criterion), x0, xT, lo, hi, duration, policy,
-                          progress, stages)
+        try:
+            return multistart(problem(params, p, junction, criterion), x0, xT, lo, hi, duration, policy,
+                              progress, stages)
+        except NoConvergenceError as exc:
+            why = str(exc)
+        stages.append({"stage": "relaxed terminal", "radius": TERMINAL_RADIUS, "reason": why})
+        relaxed = replace(REFERENCE_GRID, relaxed=True)
+        try:
+            sol = multistart(problem(params, p, junction, criterion, relaxed), x0, xT, lo, hi, duration,
+                             policy, progress, stages)
+        except NoConvergenceError as exc:
+            raise NoConvergenceError(f"{why}; relaxed to ‖χ(T) − χT‖ ≤ {TERMINAL_RADIUS:g}: {exc}") from None
+        sol, radius = shrink_terminal(problem(params, p, junction, criterion, relaxed), x0, xT, lo, hi,
+                                      duration, sol, policy.start_iterations, stages)
+        sol.status += (f" (relaxed target: ‖χ(T) − χT‖ ≤ {radius:g} instead of = χT, because no "
+                       "candidate reached χT exactly)")
+        return sol
     if criterion == "time":
         longest = max(3.0, 0.8 * ig.estimate_duration(x0, xT) * 1.3)
     else:

@@ -38,6 +38,9 @@ class Layout:
 
     n: int
     split: bool  # thrust as γ⁻, γ⁺ (consumption criteria) instead of γ
+    #: terminal ball instead of x_N = χT: 12 more variables (a copy of χT, pinned by bounds) and
+    #: one constraint ‖x_N − χT‖² ≤ TERMINAL_RADIUS² (see :func:`full_problem`)
+    relaxed: bool = False
 
     @property
     def nu(self) -> int:
@@ -49,7 +52,13 @@ class Layout:
 
     @property
     def size(self) -> int:
-        return self.n * self.block + NX
+        return self.n * self.block + NX + (NX if self.relaxed else 0)
+
+    def target(self) -> np.ndarray:
+        """Indices of the pinned copy of χT (relaxed layouts only)."""
+        if not self.relaxed:
+            raise ValueError("only a relaxed layout has a target copy")
+        return self.n * self.block + NX + np.arange(NX)
 
     def x(self, k: int | np.ndarray) -> np.ndarray:
         """Indices of state x_k (k may be an array): shape (..., 12)."""
@@ -103,6 +112,15 @@ def rk2_defect(f: ca.Function, nu: int, split: bool):
 #: value in the objective is ≈ 0.1 (s or A·s); plans report the true T and consumption.
 REGULARISATION = 1e-3
 
+#: Radius of the terminal ball of a relaxed problem, ‖x_N − χT‖ ≤ r (Euclidean, 12 components):
+#: half of the planner's success tolerance (``api.FEASIBILITY_TOL`` = 0.1), so the plan still
+#: passes the re-simulation check with room for the transcription's own integration error.
+TERMINAL_RADIUS = 0.05
+#: After a relaxed solve converges, the ball is shrunk through these radii (warm-started solves)
+#: and the plan of the smallest radius that still converges is kept: as close to the exact
+#: target as the search gets, and the relaxation's gain in the objective as small as it can be.
+TERMINAL_RADII = (0.05, 0.02, 0.01, 0.005, 0.002, 0.001)
+
 
 def thrust_regularisation(nu: int, split: bool, eps: float = REGULARISATION):
     """ε · h · Σ (γ/10)² of the local vector z = [thrust (nu), h]."""
@@ -114,10 +132,17 @@ def thrust_regularisation(nu: int, split: bool, eps: float = REGULARISATION):
 
 
 @lru_cache(maxsize=16)
-def full_problem(params: VehicleParams, n: int, criterion: str) -> tuple[Layout, BlockNLP]:
-    """The block NLP of the full problem; ``criterion`` is "time" or "consumption"."""
+def full_problem(params: VehicleParams, n: int, criterion: str,
+                 relaxed: bool = False) -> tuple[Layout, BlockNLP]:
+    """The block NLP of the full problem; ``criterion`` is "time" or "consumption".
+
+    ``relaxed``: the final state lies in a ball around χT instead of on it (one inequality, the
+    last constraint row; :func:`g_bounds`). Used only when the exact target is locally
+    infeasible (a weakly controllable mode, e.g. roll against pitch with two diagonal vertical
+    thrusters left), so the plan reaches χT within the planner's success tolerance.
+    """
     split = criterion == "consumption"
-    lay = Layout(n, split)
+    lay = Layout(n, split, relaxed)
     nlp = BlockNLP(lay.size)
     f = dynamics_function(params)
     k = np.arange(n)
@@ -139,8 +164,19 @@ def full_problem(params: VehicleParams, n: int, criterion: str) -> tuple[Layout,
             return z[2 * NU] * (-a_neg * ca.sum1(z[0:NU]) + a_pos * ca.sum1(z[NU:2 * NU]))
 
         nlp.add_objective("consumption", amps, 2 * NU + 1, np.hstack([lay.u(k), lay.h(k)[:, None]]))
+    if relaxed:
+        nlp.add_constraints("terminal", lambda z, c: ca.sumsqr(z[0:NX] - z[NX:2 * NX]), 2 * NX,
+                            np.hstack([lay.x(n), lay.target()])[None, :])
     nlp.compile()
     return lay, nlp
+
+
+def g_bounds(lay: Layout, n_g: int, radius: float = TERMINAL_RADIUS) -> tuple[np.ndarray, np.ndarray]:
+    """Constraint bounds: every row an equality, except a relaxed layout's terminal ball (``radius``)."""
+    lbg, ubg = np.zeros(n_g), np.zeros(n_g)
+    if lay.relaxed:
+        lbg[-1], ubg[-1] = -np.inf, radius ** 2
+    return lbg, ubg
 
 
 def thrust_box(lo: np.ndarray, hi: np.ndarray, split: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -186,5 +222,6 @@ def bounds(lay: Layout, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray, hi: np.n
     lbw[pitch] = -PITCH_LIMIT
     ubw[pitch] = PITCH_LIMIT
     lbw[lay.x(0)] = ubw[lay.x(0)] = x0
-    lbw[lay.x(lay.n)] = ubw[lay.x(lay.n)] = xT
+    end = lay.target() if lay.relaxed else lay.x(lay.n)
+    lbw[end] = ubw[end] = xT
     return lbw, ubw
