@@ -13,7 +13,10 @@ this 2-core machine skew wall timings; CPU seconds are steadier). ``ok`` means e
 ``--solvers``: the same RK2 minimum-time transcription (states, thrust and step per interval, the
 step linked interval to interval, as ``ground_station/planner/transcription.py``), from the same
 initial guess, solved cold by IPOPT+MUMPS, fatrop (structure detected) and SQP with hpipm QPs; one
-line per solver with its ratio to IPOPT.
+line per solver with its ratio to IPOPT. ``--warm``: the planner's own situation instead, the
+fine-grid refinement started from the coarse (N = 40) multi-start optimum, each solver from the
+same resampled point, plus the planner's block-NLP IPOPT refinement (``ipopt-block``) for
+reference; set-up (building the solver: expansion, structure detection) is timed apart.
 """
 
 from __future__ import annotations
@@ -106,8 +109,11 @@ def run_case(name: str, request: PlanRequest, repeat: int) -> dict:
             "median": med, "target_seconds": target, "runs": runs}
 
 
-def min_time_nlp(n: int) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The RK2 min-time transcription in plain SX (stage order x_k, h_k, γ_k) and its bounds/guess."""
+def min_time_nlp(n: int, warm_from: Any = None) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The RK2 min-time transcription in plain SX (stage order x_k, h_k, γ_k) and its bounds/guess.
+
+    ``warm_from``: a coarse ``full.Level`` whose states and thrust, resampled to ``n``, are the guess.
+    """
     from ground_station.planner import initial_guess as ig
     from ground_station.planner.transcription import PITCH_LIMIT, REGULARISATION
     from odin_fc.model import VehicleModel, default_params, dynamics_function
@@ -118,6 +124,10 @@ def min_time_nlp(n: int) -> tuple[dict[str, Any], dict[str, Any]]:
     t0 = ig.estimate_duration(np.zeros(12), XT)
     states = ig.path_guess(np.zeros(12), XT, t0, n)
     thrust = ig.inverse_dynamics_thrust(model, states, t0, lo, hi)
+    if warm_from is not None:
+        coarse_states, coarse_thrust, coarse_h = warm_from.lay.unpack(warm_from.outcome.w)
+        states, thrust = ig.resample_states(coarse_states, n), ig.resample_controls(coarse_thrust, n)
+        t0 = float(coarse_h.sum())
     xs = [ca.SX.sym(f"x{k}", 12) for k in range(n + 1)]
     hs = [ca.SX.sym(f"h{k}") for k in range(n + 1)]
     us = [ca.SX.sym(f"u{k}", 8) for k in range(n)]
@@ -152,16 +162,53 @@ def min_time_nlp(n: int) -> tuple[dict[str, Any], dict[str, Any]]:
     return nlp, {"x0": w0, "lbx": lbw, "ubx": ubw, "lbg": [0.0] * n_g, "ubg": [0.0] * n_g}
 
 
-def compare_solvers(n: int, names: list[str]) -> list[dict[str, Any]]:
-    """Each NLP solver on the same transcription and guess: status, iterations, T, wall and CPU."""
-    nlp, args = min_time_nlp(n)
+def _coarse_level() -> Any:
+    """The planner's coarse min-time optimum (fully actuated, N = 40 multi-start)."""
+    from ground_station.planner import full
+    from odin_fc.model import default_params, thrust_bounds
+
+    params = default_params()
+    lo, hi = thrust_bounds(params, ())
+    return full.FullPlanner(params, np.zeros(12), XT, lo, hi, "time", None, None, []).coarse()
+
+
+def _block_refinement(n: int, coarse: Any) -> dict[str, Any]:
+    """The planner's own refinement (block NLP, IPOPT+MUMPS, warm multipliers) from ``coarse``."""
+    from ground_station.planner import full
+    from odin_fc.model import default_params, thrust_bounds
+
+    params = default_params()
+    lo, hi = thrust_bounds(params, ())
+    planner = full.FullPlanner(params, np.zeros(12), XT, lo, hi, "time", None, None, [])
+    cpu0 = time.process_time()
+    full.full_problem(params, n, "time")  # build (cached compiled blocks) apart from the solve
+    setup = time.process_time() - cpu0
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    level = planner.refine(coarse, n)
+    return {"solver": "ipopt-block", "n_intervals": n, "success": level.outcome.success,
+            "status": level.outcome.status, "iterations": level.outcome.iterations, "T": level.duration,
+            "setup_cpu_s": setup, "wall_s": time.perf_counter() - wall0, "cpu_s": time.process_time() - cpu0,
+            "load": os.getloadavg()[0]}
+
+
+def compare_solvers(n: int, names: list[str], warm: bool = False) -> list[dict[str, Any]]:
+    """Each NLP solver on the same transcription and guess: status, iterations, T, wall and CPU.
+
+    ``warm``: from the planner's coarse optimum (see the module doc); the block-NLP refinement added.
+    """
+    coarse = _coarse_level() if warm else None
+    nlp, args = min_time_nlp(n, coarse)
     n_g = len(args["lbg"])
     rows: list[dict[str, Any]] = []
     opts: dict[str, Any]
     for name in names:
+        setup0 = time.process_time()
         if name == "ipopt":
             opts = {"ipopt.linear_solver": "mumps", "ipopt.mu_strategy": "adaptive", "ipopt.tol": 1e-7,
                     "ipopt.max_iter": 3000, "ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False}
+            if warm:  # the planner's warm options (solver.WARM_OPTIONS), primal point only
+                opts.update({"ipopt.mu_strategy": "monotone", "ipopt.mu_init": 1e-4,
+                             "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-6})
             solver = ca.nlpsol("cmp_ipopt", "ipopt", nlp, opts)
         elif name == "fatrop":
             opts = {"structure_detection": "auto", "equality": [True] * n_g, "expand": True,
@@ -176,14 +223,17 @@ def compare_solvers(n: int, names: list[str]) -> list[dict[str, Any]]:
             solver = ca.nlpsol("cmp_sqp", "sqpmethod", nlp, opts)
         else:
             raise SystemExit(f"unknown solver {name!r}: one of {', '.join(SOLVERS)}")
+        setup = time.process_time() - setup0
         wall0, cpu0 = time.perf_counter(), time.process_time()
         res = solver(**args)
         stats = solver.stats()
         rows.append({"solver": name, "n_intervals": n, "success": bool(stats.get("success")),
                      "status": str(stats.get("return_status")),
                      "iterations": int(stats.get("iter_count", -1)),
-                     "T": float(res["f"]), "wall_s": time.perf_counter() - wall0,
+                     "T": float(res["f"]), "setup_cpu_s": setup, "wall_s": time.perf_counter() - wall0,
                      "cpu_s": time.process_time() - cpu0, "load": os.getloadavg()[0]})
+    if coarse is not None:
+        rows.append(_block_refinement(n, coarse))
     base = next((r for r in rows if r["solver"] == "ipopt"), None)
     for r in rows:
         r["cpu_ratio_to_ipopt"] = None if base is None else r["cpu_s"] / base["cpu_s"]
@@ -227,6 +277,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of " + ", ".join(CASES))
     ap.add_argument("--solvers", default=None, help="compare NLP solvers instead: e.g. " + ",".join(SOLVERS))
     ap.add_argument("--solver-grid", type=int, default=100, help="N of the solver comparison (default 100)")
+    ap.add_argument("--warm", action="store_true",
+                    help="solver comparison from the planner's coarse optimum (its refinement stage)")
     ap.add_argument("--stpp-layouts", action="store_true",
                     help="compare the plain and banded STPP layouts instead (same starts, CPU per iteration)")
     args = ap.parse_args(argv)
@@ -244,14 +296,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {path}")
         return 0
     if args.solvers:
-        compared = compare_solvers(args.solver_grid, [s for s in args.solvers.split(",") if s])
-        print(f"{'solver':10} {'N':>5} {'status':28} {'iters':>6} {'T s':>9} {'wall s':>8} {'cpu s':>7} "
-              f"{'cpu/ipopt':>9} load")
+        compared = compare_solvers(args.solver_grid, [s for s in args.solvers.split(",") if s], args.warm)
+        print(f"{'solver':11} {'N':>5} {'status':28} {'iters':>6} {'T s':>9} {'setup s':>8} {'wall s':>8} "
+              f"{'cpu s':>7} {'cpu/ipopt':>9} load")
         for r in compared:
             ratio = "-" if r["cpu_ratio_to_ipopt"] is None else f"{r['cpu_ratio_to_ipopt']:.2f}"
-            print(f"{r['solver']:10} {r['n_intervals']:5d} {r['status'][:28]:28} {r['iterations']:6d} "
-                  f"{r['T']:9.4f} {r['wall_s']:8.2f} {r['cpu_s']:7.2f} {ratio:>9} {r['load']:.1f}")
-        solvers_path = Path(args.out).with_name("planner-solvers.json")
+            print(f"{r['solver']:11} {r['n_intervals']:5d} {r['status'][:28]:28} {r['iterations']:6d} "
+                  f"{r['T']:9.4f} {r['setup_cpu_s']:8.2f} {r['wall_s']:8.2f} {r['cpu_s']:7.2f} {ratio:>9} "
+                  f"{r['load']:.1f}")
+        solvers_path = Path(args.out).with_name("planner-solvers" + ("-warm" if args.warm else "") + ".json")
         solvers_path.parent.mkdir(parents=True, exist_ok=True)
         solvers_path.write_text(json.dumps({"machine": machine(), "rows": compared}, indent=2))
         print(f"wrote {solvers_path}")
