@@ -227,10 +227,13 @@ def compare_solvers(n: int, names: list[str], warm: bool = False) -> list[dict[s
         wall0, cpu0 = time.perf_counter(), time.process_time()
         res = solver(**args)
         stats = solver.stats()
+        x = np.asarray(res["x"]).ravel()
+        steps = x[12 + np.arange(n) * 21]  # stage k: x_k (12), h_k, γ_k (8)
         rows.append({"solver": name, "n_intervals": n, "success": bool(stats.get("success")),
                      "status": str(stats.get("return_status")),
                      "iterations": int(stats.get("iter_count", -1)),
-                     "T": float(res["f"]), "setup_cpu_s": setup, "wall_s": time.perf_counter() - wall0,
+                     "T": float(steps.sum()), "objective": float(res["f"]), "setup_cpu_s": setup,
+                     "wall_s": time.perf_counter() - wall0,
                      "cpu_s": time.process_time() - cpu0, "load": os.getloadavg()[0]})
     if coarse is not None:
         rows.append(_block_refinement(n, coarse))
