@@ -227,11 +227,12 @@ def run_cell(cell: Cell, config: SweepConfig) -> CellResult:
             no_plan = getattr(planner, "NoConvergenceError", None)
             status = FAILED if no_plan is not None and isinstance(exc, no_plan) else INFEASIBLE
             return CellResult(cell, status, message=str(exc), solve_time=time.monotonic() - started,
-                              fingerprint=fp)
+                              cpu_time=_cpu_seconds() - cpu0, fingerprint=fp)
         if not result.success:
             # A failed solve's numbers are meaningless: keep only how it failed.
             return CellResult(cell, FAILED, iterations=int(result.iterations),
-                              solve_time=float(result.solve_time), solver_status=str(result.status),
+                              solve_time=float(result.solve_time), cpu_time=_cpu_seconds() - cpu0,
+                              solver_status=str(result.status),
                               message="solver did not converge", fingerprint=fp)
         duration, consumption = finite_or_none(result.duration), finite_or_none(result.consumption)
         if duration is None or consumption is None:
