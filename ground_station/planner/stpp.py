@@ -57,8 +57,11 @@ NX, NU = N_STATES, N_THRUSTERS
 N_STARTS = 4
 #: Starts per batch of a multi-start with ``agree_stop`` (fixed: independent of the workers).
 BATCH = 2
-#: Default ``agree_stop`` of the reference-grid STPP: two agreeing starts end the search.
-AGREE_STOP = 2
+#: Default ``agree_stop`` of the reference-grid STPP: 0, every start runs. (2, stopping once the
+#: first two starts agree, lost optima: STPP_2 {2} at cT 2.5 ended at 169.04 A·s because starts 1
+#: and 2 agree on it, while starts 3 and 4 reach 164.42; docs/planner.md.) ``PlanRequest.agree_stop``
+#: still asks for the early stop.
+AGREE_STOP = 0
 T_MAX = 600.0
 #: Longest integration step of a shooting grid (s): RK4 on ODIN's dynamics is accurate and
 #: stable well beyond it (fastest eigenvalues ≈ −5 s⁻¹ at mission speeds).
