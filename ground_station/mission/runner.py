@@ -147,7 +147,8 @@ class MissionRunner:
         elif self._replanner.name != opts.replanner:
             raise ValueError(f"replanner: the mission asks {opts.replanner!r}, the one given is "
                              f"{self._replanner.name!r}")
-        vehicle = VehicleProcess(vcfg).start()
+        vehicle = VehicleProcess(vcfg).start_ready(opts.heartbeat_timeout)
+        vcfg = vehicle.config  # the ports it really listens on
         try:
             # The simulator's own component (clock, fault injection) is test equipment on loopback,
             # not the vehicle: it does not sign, so neither does this connection.

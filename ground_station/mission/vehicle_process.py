@@ -13,13 +13,18 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO
 
 LOOPBACK = "127.0.0.1"
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+#: The first line of ``odin-sim vehicle``'s banner, printed once its MAVLink and fault ports are bound.
+READY_LINE = "ODIN SITL vehicle"
 
 
 def _death_signal_setter() -> Callable[[], None] | None:
@@ -119,6 +124,25 @@ class VehicleProcess:
         self._log = open(self.config.out / "vehicle.log", "wb")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen(self.command(), stdin=subprocess.DEVNULL, stdout=self._log,
                                      stderr=subprocess.STDOUT, preexec_fn=_death_signal_setter())
+        return self
+
+    def start_ready(self, timeout: float = 60.0, attempts: int = 3) -> VehicleProcess:
+        """Start, and wait (wall clock, at most ``timeout`` s an attempt) for the vehicle's banner:
+        printed once its ports are bound. A port another program took between
+        :func:`free_udp_port` and the vehicle's bind is no mission failure: new ports, and again
+        (seen in a 1 000-mission campaign next to a test run). Any other early exit, or a vehicle
+        still starting at the deadline, is left to the caller's handshake to report, with the log."""
+        for attempt in range(attempts):
+            self.start()
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline and self.alive():
+                if READY_LINE in self.log_tail(40):
+                    return self
+                time.sleep(0.02)
+            if self.alive() or "Address already in use" not in self.log_tail() or attempt == attempts - 1:
+                return self
+            self.stop()
+            self.config = replace(self.config, mavlink_port=free_udp_port(), fault_port=free_udp_port())
         return self
 
     def alive(self) -> bool:
