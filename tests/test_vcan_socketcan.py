@@ -89,6 +89,19 @@ class Candump:
 
     def __exit__(self, *exc: object) -> None:
         assert self.proc is not None
+        # A closing marker, waited for: everything sent before it has then been written. Without it
+        # SIGINT could stop candump before it read the last frame from its socket (seen in the guest
+        # on a loaded host: the last of 120 frames missing from the capture).
+        marks = self.path.read_text(errors="replace").count(MARK_ID_TEXT)
+        bus = open_bus(f"socketcan:{self.iface}")
+        try:
+            deadline = time.monotonic() + 30
+            while (self.proc.poll() is None and time.monotonic() < deadline
+                   and self.path.read_text(errors="replace").count(MARK_ID_TEXT) <= marks):
+                bus.send(encode_marker())
+                time.sleep(0.2)
+        finally:
+            bus.shutdown()
         self.proc.send_signal(signal.SIGINT)  # candump flushes and exits on SIGINT
         try:
             self.proc.wait(timeout=10)
