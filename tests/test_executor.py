@@ -143,9 +143,11 @@ def test_plan_end_can_surface_then_disarm(params):
     assert ex.mode == Mode.DISARMED and not ex.armed
 
 
-def run_to_phase(ex: Executor, phase: str) -> float:
-    """Arm (and start, unless ``phase`` is ARMED) and step at depth until the executor is in
-    ``phase``; returns the time of the last step."""
+def executor_in(params: Parameters, phase: str) -> tuple[Executor, float]:
+    """An executor with the test plan, armed (and started, unless ``phase`` is ARMED) and stepped
+    at depth until it is in ``phase``; and the time of its last step."""
+    ex = Executor(params, Plans(make_plan()))
+    ex.step(0.0, est_at(0.0))
     ex.command(cmd(CommandKind.ARM), 0.0)
     t = 0.0
     if phase != "ARMED":
@@ -155,14 +157,12 @@ def run_to_phase(ex: Executor, phase: str) -> float:
                 break
             ex.step(t, est_at(t))
     assert ex.mode.name == phase
-    return t
+    return ex, t
 
 
 @pytest.mark.parametrize("phase", ["ARMED", "DIVE", "SETTLE", "PLAYBACK", "PLAN_END_HOLD"])
 def test_abort_from_any_state_zeroes_and_disarms(params, phase):
-    ex = Executor(params, Plans(make_plan()))
-    ex.step(0.0, est_at(0.0))
-    t = run_to_phase(ex, phase)
+    ex, t = executor_in(params, phase)
     assert ex.command(cmd(CommandKind.ABORT), t).accepted
     out = ex.step(t + 0.02, est_at(t + 0.02))
     assert ex.mode == Mode.ABORT and not out.armed and out.request is None
@@ -239,9 +239,7 @@ def test_interrupted_playback_is_compared_with_the_prediction_at_that_moment():
 
 @pytest.mark.parametrize("phase", ["DIVE", "SETTLE", "PLAYBACK"])
 def test_operator_surface_gives_the_mission_up_with_a_closed_loop_ascent(params, phase):
-    ex = Executor(params, Plans(make_plan()))
-    ex.step(0.0, est_at(0.0))
-    t = run_to_phase(ex, phase)
+    ex, t = executor_in(params, phase)
     assert ex.command(cmd(CommandKind.SURFACE), t).accepted
     out = ex.step(t + 0.02, est_at(t + 0.02))
     assert ex.mode == Mode.SURFACE and out.armed and out.request is not None
