@@ -26,11 +26,19 @@ class _Nothing:
     """Stands in for the vehicle process, the replanner process and the connections."""
 
     clock = None
+    fault_url = vehicle_url = "udpin:127.0.0.1:0"
 
     def __init__(self, *args, **kwargs) -> None:
         pass
 
+    @property
+    def config(self) -> "_Nothing":
+        return self
+
     def start(self, *args, **kwargs):
+        return self
+
+    def start_ready(self, *args, **kwargs):
         return self
 
     def stop(self) -> None:

@@ -147,7 +147,12 @@ class MissionRunner:
         elif self._replanner.name != opts.replanner:
             raise ValueError(f"replanner: the mission asks {opts.replanner!r}, the one given is "
                              f"{self._replanner.name!r}")
-        vehicle = VehicleProcess(vcfg).start_ready(opts.heartbeat_timeout)
+        try:
+            vehicle = VehicleProcess(vcfg).start_ready(opts.heartbeat_timeout)
+        except BaseException:
+            if self._own_replanner:  # a vehicle that never started leaves no replanner behind
+                self._replanner.close()
+            raise
         vcfg = vehicle.config  # the ports it really listens on
         try:
             # The simulator's own component (clock, fault injection) is test equipment on loopback,
