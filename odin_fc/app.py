@@ -372,8 +372,10 @@ class FlightController:
         if self.link is not None:
             self._poll_link(now)
         t2 = clock()
-        # Health: what the ESCs were told last tick decides whether the checks run.
-        self.health.update(now, self.command is not None and self.command.armed)
+        # Health: what the ESCs were told last tick decides whether the checks run; in ABORT too
+        # (thrusters off in the water: one that pushes anyway is a fault the failsafe must know).
+        self.health.update(now, self.command is not None and (self.command.armed
+                                                              or self.executor.mode == Mode.ABORT))
         faults = self.health.identified()
         found = {f.thruster for f in faults}
         key = tuple(sorted((f.thruster, int(f.kind)) for f in faults))
@@ -429,7 +431,8 @@ class FlightController:
         ex = self.executor
         g = self.params.get
         if not ex.armed:
-            if self.phantom.fault is not None or self.phantom.statistic:
+            # ABORT keeps what was found (the failsafe's decisions use it); disarmed forgets it.
+            if ex.mode != Mode.ABORT and (self.phantom.fault is not None or self.phantom.statistic):
                 self.phantom.reset()
             return
         active = (g("PHAN_DETECT") >= 0.5 and g("FAULT_DETECT") >= 0.5 and est is not None

@@ -132,6 +132,7 @@ class Executor:
         self.controllability: Controllability | None = None  # §2.5 test after the last new failure
         self.failsafe_reason = ""  # why the last failsafe was taken ("" none)
         self._failsafe_done = False
+        self._passive_failsafe = False  # in ABORT because of _failsafe_passive (not the operator)
         self._link_lost = False  # the link-loss failsafe fired and the link has not come back
         self._refined_said: dict[int, float] = {}  # last INFO event of a quiet re-identification
         # The stored plan as last seen, and the faults (kinds) known when it appeared.
@@ -222,7 +223,7 @@ class Executor:
         dive or the settle it goes on with the survivors. If they cannot hold, the failsafe: off and
         rise by buoyancy when that rises, else the survivors' best ascent (:meth:`_cannot_hold`).
         """
-        if not self.armed or self.tunables.get("FAULT_DETECT") < 0.5:
+        if not (self.armed or self.mode == Mode.ABORT) or self.tunables.get("FAULT_DETECT") < 0.5:
             return
         by_thruster = {f.thruster: f for f in faults}
         # A model-based (phantom) identification that is no longer reported was moved to another
@@ -252,10 +253,20 @@ class Executor:
             self._event(now, SEV_CRITICAL, f"thruster {i} {verb}: {f.reason} (detected t={now:.3f} s)")
         ctrl = self.hold_test()
         self.controllability = ctrl
-        if self.mode in (Mode.ARMED, Mode.ABORT):
+        if self.mode == Mode.ARMED:
+            return
+        if self.mode == Mode.ABORT:
+            self._abort_outlook(now, ctrl)
             return
         if not ctrl.can_hold:
             self._cannot_hold(now, ctrl)
+            return
+        if self.mode == Mode.SURFACE and self._ascent is not None:
+            # The open-loop ascent was made for faults that are no longer the whole story (a stuck
+            # thruster re-identified weak): the survivors can hold now, so surface closed-loop.
+            self._ascent = None
+            self._surface(now, f"FAILSAFE surface: {ctrl.reason()} with thrusters {self._fault_summary()}; "
+                          "the survivors can hold: closed-loop ascent instead of the fixed best ascent")
             return
         what = self._fault_summary()
         quiet = self._quiet_refinements(refined, now)
@@ -362,17 +373,21 @@ class Executor:
         return f"no pure {', '.join(missing)}: the replan decides"
 
     def _cannot_hold(self, now: float, ctrl: Controllability) -> None:
-        """The survivors cannot hold depth and attitude: surface by buoyancy if that rises, else the
-        survivors' best ascent (a thruster stuck pushing down more than the buoyancy)."""
+        """The survivors cannot hold depth and attitude: surface by buoyancy if that rises with at
+        least FS_PASSIVE_MIN_N, else the survivors' best ascent when it rises more (a thruster stuck
+        pushing down: with 0.1 N up a passive ascent takes hours, ODIN's damping is quadratic)."""
         what = self._fault_summary()
         why = (f"cannot hold with thrusters {what} (hold capability {ctrl.hold:.2f} of the hold wrench)")
         lo, hi = self.fault_bounds()
         passive = passive_vertical_force(self.vehicle, lo, hi)
-        if passive < 0.0:
-            self._failsafe_passive(now, f"{why}; thrusters off, the vehicle rises by buoyancy "
-                                        f"(net {-passive:.2f} N up)")
+        off = f"{why}; thrusters off, the vehicle rises by buoyancy (net {-passive:.2f} N up)"
+        if passive <= -self.tunables.get("FS_PASSIVE_MIN_N"):
+            self._failsafe_passive(now, off)
             return
         gamma, net = best_ascent(self.vehicle, lo, hi)
+        if passive < 0.0 and net >= passive:  # the survivors rise no faster than buoyancy alone
+            self._failsafe_passive(now, off)
+            return
         self._finish_playback(now, completed=False)
         self._ascent = gamma
         self.failsafe_reason = why
@@ -380,9 +395,32 @@ class Executor:
         outlook = (f"rising with net {-net:.2f} N up" if net < 0.0
                    else f"CANNOT SURFACE: still sinking with net {net:.2f} N down at the best ascent")
         self.setpoint = None
-        self._set_mode(Mode.SURFACE, now, f"FAILSAFE ascent: {why}; off, the stuck thrust would sink the "
-                       f"vehicle (net {passive:.2f} N down); survivors at their best ascent, {outlook}",
-                       SEV_CRITICAL)
+        not_off = (f"off, it would rise with only {-passive:.2f} N (< FS_PASSIVE_MIN_N)" if passive < 0.0
+                   else f"off, the stuck thrust would sink the vehicle (net {passive:.2f} N down)")
+        self._set_mode(Mode.SURFACE, now, f"FAILSAFE ascent: {why}; {not_off}; survivors at their best "
+                       f"ascent, {outlook}", SEV_CRITICAL)
+
+    def _abort_outlook(self, now: float, ctrl: Controllability) -> None:
+        """A thruster failed (or was re-identified) while the thrusters are off in ABORT: a stuck one
+        pushes anyway. After the FC's own passive failsafe the decision is taken again with what is
+        known now; after the operator's ABORT it is only reported (the operator decides)."""
+        lo, hi = self.fault_bounds()
+        passive = passive_vertical_force(self.vehicle, lo, hi)
+        state = (f"thrusters off, net {-passive:.2f} N up" if passive < 0.0
+                 else f"thrusters off, the vehicle SINKS with net {passive:.2f} N")
+        if not self._passive_failsafe:
+            self._event(now, SEV_CRITICAL, f"ABORT: thrusters {self._fault_summary()} ({state})")
+            return
+        if passive <= -self.tunables.get("FS_PASSIVE_MIN_N"):
+            self._event(now, SEV_WARNING, f"ABORT: thrusters {self._fault_summary()}; {state}: still "
+                        "rising by buoyancy")
+            return
+        if ctrl.can_hold:
+            self.controller.reset()  # its integrators stood still while the thrusters were off
+            self._surface(now, f"FAILSAFE surface: {state} with thrusters {self._fault_summary()}, "
+                          f"but the survivors can hold: closed-loop ascent")
+            return
+        self._cannot_hold(now, ctrl)
 
     def note_link(self, silence: float | None, now: float) -> None:
         """Seconds since a ground station's last heartbeat (None: no link at all); once a tick.
@@ -720,6 +758,7 @@ class Executor:
         self.failsafe_reason = why
         self._failsafe_done = True
         self._abort(now, f"FAILSAFE surface: {why}")
+        self._passive_failsafe = True  # the FC's own decision: taken again if a fault changes it
 
     def _abort(self, now: float, reason: str) -> None:
         self._finish_playback(now, completed=False)
@@ -730,6 +769,7 @@ class Executor:
         self.mode = mode
         self.reason = reason
         self.mode_since = now
+        self._passive_failsafe = False
         if mode in (Mode.DISARMED, Mode.ABORT):
             self.setpoint = None
             self._ascent = None

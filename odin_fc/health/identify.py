@@ -26,6 +26,12 @@ thruster looks exactly like a stuck one (r constant at gain·e). It is then call
 reading: its thrust is a disturbance and it is commanded 0) and the change of command that follows
 (0 instead of e) is the excitation that tells the two apart at the next frames; the
 identification then changes and is published again.
+
+Excitation is the command's spread summed over the evidence (Σ(e − ē)², what the slope's standard
+error depends on), not its spread per frame: once the command has moved, the slope is known for
+good, however long the command then stays steady. (A per-frame spread shrinks as 1/√n: a weak
+thruster held at a steady command for 23 s went back to "stuck", was commanded 0 again, and its
+identification flipped every 23 s for the rest of the mission; Monte Carlo case R00121.)
 """
 
 from __future__ import annotations
@@ -43,8 +49,13 @@ if TYPE_CHECKING:  # the monitor owns an identifier: no import cycle at run time
 
 #: Frames kept per thruster before a detection (2 s at 50 Hz): the evidence window's start is in it.
 BUFFER = 100
-#: Spread (std, N) of the expected output below which the slope cannot be told from 0 (no excitation).
+#: Spread (std, N) of the expected output below which the slope cannot be told from 0 (no excitation),
+#: over the fewest frames a slope is fitted from (``MIN_FIT_FRAMES``): the evidence is excited when
+#: Σ(e − ē)² ≥ MIN_FIT_FRAMES · MIN_EXCITATION², i.e. the slope's standard error is at most
+#: NOISE_FLOOR / (√MIN_FIT_FRAMES · MIN_EXCITATION) ≈ 0.12 for noise at the floor.
 MIN_EXCITATION = 0.1
+#: Frames a slope is fitted from at the least (two points and one degree of freedom for the residual).
+MIN_FIT_FRAMES = 3
 #: Floor of the residual std (N): the DBC's thrust resolution and the lag model's small timing error.
 NOISE_FLOOR = 0.02
 #: |mean thrust| (N) at or below which a thruster that does not follow its command is dead.
@@ -150,9 +161,9 @@ class ThrusterIdentifier:
         sxy = s.ser - n * mean_e * mean_r
         std_r = max(math.sqrt(syy / max(n - 1, 1)), NOISE_FLOOR)
         mean_sigma = std_r / math.sqrt(n)
-        excited = math.sqrt(sxx / n) >= MIN_EXCITATION
+        excited = n >= MIN_FIT_FRAMES and sxx >= MIN_FIT_FRAMES * MIN_EXCITATION ** 2
         gain = gain_sigma = nan
-        if excited and n >= 3:
+        if excited:
             gain = sxy / sxx
             bias = mean_r - gain * mean_e
             rss = max(syy - gain * sxy, 0.0)
