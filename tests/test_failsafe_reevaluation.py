@@ -5,6 +5,8 @@ R00121 and R00334 of the 1 000-mission campaign, docs/fault-recovery.md):
   moved, however long the command then stays steady;
 - the fixed best ascent, taken for a stuck thruster, gives way to a closed-loop ascent when that
   thruster is re-identified weak and the survivors can hold;
+- a cannot-hold verdict that rests on a stuck reading made under a steady command (it could be weak)
+  waits FS_IDENT_S for the new command to tell, holding closed-loop, instead of surfacing at once;
 - after the FC's own passive failsafe (thrusters off, rising by buoyancy), a thruster that sticks
   while off is still detected, and the decision is taken again: off no longer rises enough, so the
   survivors' best ascent; after the operator's ABORT it is only reported.
@@ -191,3 +193,43 @@ def test_in_sitl_a_thruster_stuck_while_off_is_found_and_the_survivors_take_the_
     late = t > t[-1] - 10.0
     rate = np.polyfit(t[late], x[late, 2], 1)[0]
     assert rate < -0.02 or x[-1, 2] < 0.3, (rate, x[-1, 2])
+
+
+# --- a stuck reading under a steady command: wait for the excitation ------------------------------
+
+
+def steady_stuck(i: int, thrust: float, t: float = 3.0) -> ThrusterFault:
+    """Stuck as the identifier reads it when the command never moved: no slope fitted (σ NaN)."""
+    return ThrusterFault(t, i, ThrusterFaultKind.STUCK, FaultEvidence.THRUST, 0.0, math.nan, thrust, 0.01,
+                         thrust, thrust, t, t, f"stuck at {thrust} N (command steady)")
+
+
+def test_cannot_hold_on_an_unexcited_stuck_reading_holds_and_goes_on_when_it_turns_out_weak():
+    ex = in_playback()
+    ex.report_identified([dead(4), steady_stuck(2, -3.7)], 3.0)
+    out = ex.step(3.0, estimate(3.0))
+    assert ex.mode == Mode.FAULT_HOLD and out.armed and not isinstance(out.request, ThrustRequest)
+    assert any("FS_IDENT_S" in e.text for e in ex.drain_events())
+    ex.report_identified([dead(4), weak(2, 0.34, 3.04)], 3.04)
+    for t in (3.1, 3.6, 4.0):  # past the wait: the survivors can hold, nothing else happens
+        ex.step(t, estimate(t))
+    assert ex.mode == Mode.FAULT_HOLD and not ex.failsafe_reason
+
+
+def test_an_unexcited_stuck_reading_that_stays_stuck_takes_the_failsafe_after_the_wait():
+    ex = in_playback()
+    ex.report_identified([dead(4), steady_stuck(2, -3.7)], 3.0)
+    ex.step(3.0, estimate(3.0))
+    ex.report_identified([dead(4), stuck(2, -3.7, 3.1)], 3.1)  # excited now, and still stuck
+    ex.step(3.3, estimate(3.3))
+    assert ex.mode == Mode.FAULT_HOLD
+    ex.step(3.5, estimate(3.5))
+    assert ex.mode == Mode.SURFACE and "FAILSAFE ascent" in ex.reason
+
+
+def test_without_the_wait_an_unexcited_stuck_reading_surfaces_at_once():
+    ex = in_playback()
+    ex.tunables.set("FS_IDENT_S", 0.0)
+    ex.report_identified([dead(4), steady_stuck(2, -3.7)], 3.0)
+    ex.step(3.0, estimate(3.0))
+    assert ex.mode == Mode.SURFACE

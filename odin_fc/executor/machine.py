@@ -133,6 +133,7 @@ class Executor:
         self.failsafe_reason = ""  # why the last failsafe was taken ("" none)
         self._failsafe_done = False
         self._passive_failsafe = False  # in ABORT because of _failsafe_passive (not the operator)
+        self._ident_wait_until: float | None = None  # cannot-hold verdict waiting (FS_IDENT_S)
         self._link_lost = False  # the link-loss failsafe fired and the link has not come back
         self._refined_said: dict[int, float] = {}  # last INFO event of a quiet re-identification
         # The stored plan as last seen, and the faults (kinds) known when it appeared.
@@ -259,8 +260,10 @@ class Executor:
             self._abort_outlook(now, ctrl)
             return
         if not ctrl.can_hold:
-            self._cannot_hold(now, ctrl)
+            if not self._await_excitation(now):
+                self._cannot_hold(now, ctrl)
             return
+        self._ident_wait_until = None
         if self.mode == Mode.SURFACE and self._ascent is not None:
             # The open-loop ascent was made for faults that are no longer the whole story (a stuck
             # thruster re-identified weak): the survivors can hold now, so surface closed-loop.
@@ -371,6 +374,35 @@ class Executor:
         if not missing:
             return "every pure direction left"
         return f"no pure {', '.join(missing)}: the replan decides"
+
+    def _ambiguous_stuck(self) -> list[int]:
+        """Thrusters read stuck while their command was steady (no slope fitted): possibly weak."""
+        return sorted(i for i in self.faulted
+                      if self._stuck(i) and math.isnan(self.fault_models[i].gain_sigma))
+
+    def _await_excitation(self, now: float) -> bool:
+        """True while the cannot-hold verdict waits (FS_IDENT_S) on a stuck reading that may be weak.
+
+        A weak thruster under a steady command looks stuck (odin_fc.health.identify); being read
+        stuck it is commanded 0, and that change tells the two apart within a few status frames.
+        Surfacing at once gave the mission up for a thruster the survivors could use (the Monte
+        Carlo's most common needless surfacing). Meanwhile the vehicle holds closed-loop.
+        """
+        if self._ident_wait_until is not None:
+            return now < self._ident_wait_until
+        ambiguous = self._ambiguous_stuck()
+        wait = self.tunables.get("FS_IDENT_S")
+        if not ambiguous or wait <= 0.0 or self.mode not in _HOLDS | {Mode.PLAYBACK, Mode.DIVE, Mode.SETTLE}:
+            return False
+        self._ident_wait_until = now + wait
+        why = (f"the survivors cannot hold if thruster(s) {ambiguous} are stuck, but the command was steady "
+               f"(could be weak): holding up to FS_IDENT_S = {wait:g} s while the new command tells")
+        if self.mode == Mode.PLAYBACK:
+            self._finish_playback(now, completed=False)
+            self._enter_hold(Mode.FAULT_HOLD, now, why)
+        else:
+            self._event(now, SEV_WARNING, f"{self.mode.name}: {why}")
+        return True
 
     def _cannot_hold(self, now: float, ctrl: Controllability) -> None:
         """The survivors cannot hold depth and attitude: surface by buoyancy if that rises with at
@@ -489,6 +521,11 @@ class Executor:
             self._check_settle(now, est)
         if self.mode == Mode.PLAYBACK and est is not None:
             request = self._playback(now, est)
+        if self._ident_wait_until is not None and now >= self._ident_wait_until:
+            self._ident_wait_until = None
+            ctrl = self.hold_test()
+            if not ctrl.can_hold and self.mode in ARMED_MODES - {Mode.SURFACE}:
+                self._cannot_hold(now, ctrl)  # still read stuck after the command changed: it is
         if self.mode == Mode.FAULT_HOLD and now - self.mode_since > self.tunables.get("FS_REPLAN_S"):
             self._failsafe(now, f"no new plan within FS_REPLAN_S = {self.tunables.get('FS_REPLAN_S'):g} s")
         surfaced = est is not None and est.state[2] <= self.tunables.get("SURFACE_DEPTH")
