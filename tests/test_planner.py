@@ -236,3 +236,22 @@ def test_relaxed_layout_frees_the_final_state_and_pins_a_copy_of_the_target():
     fns = nlp.functions()
     g = np.asarray(ca.Function("g", [fns["w"]], [fns["g"]])(w)).ravel()
     assert g[-1] == pytest.approx(TERMINAL_RADIUS ** 2)
+
+
+def test_stretched_stpp_plan_scales_the_arcs_to_the_new_t_and_keeps_the_node_states():
+    from ground_station.planner.stpp import REFERENCE_GRID, StppLayout, StppSolution, stretched
+
+    lay = StppLayout(2, False, REFERENCE_GRID)
+    xi = np.array([3.0, 5.0, 2.0])
+    states = np.arange(lay.n_nodes * 12, dtype=float).reshape(lay.n_nodes, 12)
+    sol = StppSolution(success=True, status="ok", n_variables=lay.size, times=lay.node_times(xi, 1.2),
+                       states=states, knot_times=np.zeros(0), knot_thrusts=np.zeros((0, 8)),
+                       durations=xi, levels=np.zeros((3, 8)))
+    longer = stretched(sol, lay, 22.4, 1.2)
+    # the arcs keep their proportions and fill T − 2δ; the junctions keep δ
+    np.testing.assert_allclose(longer.durations, xi * 2.0)
+    assert longer.times[-1] == pytest.approx(22.4)
+    np.testing.assert_allclose(np.diff(longer.times[lay.junction_steps[0][[0, -1]]]),
+                               np.diff(sol.times[lay.junction_steps[0][[0, -1]]]))
+    np.testing.assert_array_equal(longer.states, states)
+    np.testing.assert_array_equal(sol.durations, xi)  # the original is untouched

@@ -71,6 +71,9 @@ MAX_SUBSTEP = 0.35
 #: keep a wild iterate inside the RK4 stability region (cubic drag stiffens the dynamics fast).
 SHOOTING_SPEED_LIMIT = 0.6
 SHOOTING_RATE_LIMIT = 1.2
+#: Fractions s of the continuation in T from STPP_p's minimum time T_min to a request's T
+#: (:func:`from_min_time`): warm-started solves at T_min + s (T − T_min).
+TIME_HOMOTOPY = (0.1, 0.3, 0.6, 1.0)
 
 
 @dataclass(frozen=True)
@@ -721,6 +724,72 @@ def shrink_terminal(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.nd
     return (sol if out is None else prob.solution(out)), radius
 
 
+def stretched(sol: StppSolution, lay: StppLayout, duration: float, junction: float) -> StppSolution:
+    """``sol`` with its arcs scaled to total ``duration`` (junctions kept), node states unchanged.
+
+    A start for the same grid at a longer (or shorter) T: node k keeps its state, only the node
+    times move, so :meth:`StppProblem.warm_guess` maps the states node to node.
+    """
+    xi = np.asarray(sol.durations, dtype=float)
+    arcs = duration - lay.p * junction
+    xi = xi * (arcs / xi.sum()) if xi.sum() > 0 else np.full(xi.size, arcs / xi.size)
+    return replace(sol, durations=xi, times=lay.node_times(xi, junction))
+
+
+def from_min_time(params: VehicleParams, p: int, junction: float, x0: np.ndarray, xT: np.ndarray,
+                  lo: np.ndarray, hi: np.ndarray, duration: float, policy: MultistartPolicy,
+                  progress: Progress | None, stages: list[dict], why: str) -> tuple[StppSolution, StppGrid]:
+    """The fixed-T candidate from STPP_p's own minimum time: the last resort of a fixed-T request.
+
+    Solves STPP_p min time (T free) by the same search (exact grid, else the relaxed one), which
+    gives the shortest T this parameterisation was found to need, T_min. T_min > T: raises
+    NoConvergenceError saying so (a local optimum, not a certificate). Otherwise the min-time
+    plan is feasible at T_min and is continued in T: warm-started minimum-consumption solves at
+    T_min + s (T − T_min) for s in :data:`TIME_HOMOTOPY`. Returns the plan at T and its grid
+    (relaxed when the min-time plan was; the caller then shrinks the ball).
+    """
+    stages.append({"stage": "stpp min-time fallback", "reason": why})
+    time_policy = replace(policy, agree_stop=0)
+    grid, best = REFERENCE_GRID, None
+    for grid in (REFERENCE_GRID, replace(REFERENCE_GRID, relaxed=True)):
+        try:
+            best = multistart(problem(params, p, junction, "time", grid), x0, xT, lo, hi, None, time_policy,
+                              progress, stages)
+            break
+        except NoConvergenceError as exc:
+            stages.append({"stage": "stpp min-time fallback", "grid": "relaxed" if grid.relaxed else "exact",
+                           "reason": str(exc)})
+    ball = f" (final state within {TERMINAL_RADIUS:g} of χT)" if grid.relaxed else ""
+    if best is None:
+        raise NoConvergenceError(f"{why}; STPP_{p} minimum time (T free, same starts, exact and relaxed) "
+                                 "did not converge either")
+    t_min = float(best.durations.sum() + p * junction)
+    stages.append({"stage": "stpp min-time fallback", "t_min": t_min, "relaxed": grid.relaxed})
+    if t_min > duration:
+        raise NoConvergenceError(
+            f"the best STPP_{p} plan found{ball} needs T ≥ {t_min:.3f} s > T = {duration:.3f} s "
+            f"(STPP_{p} minimum time from the same starts: a local optimum, not a certificate that "
+            f"T = {duration:.3f} s is infeasible); {why}")
+    prob = problem(params, p, junction, "consumption", grid)
+    out: SolveOutcome | None = None
+    sol = best
+    for s in TIME_HOMOTOPY:
+        t_s = t_min + s * (duration - t_min)
+        b = prob.bounds(x0, xT, lo, hi, t_s)
+        w0 = prob.warm_guess(stretched(sol, prob.lay, t_s, junction))
+        if out is None:
+            nxt = prob.run(prob.solver(policy.start_iterations), w0, b)
+        else:
+            nxt = prob.run(prob.solver(policy.start_iterations, warm=True), w0, b, warm_from=out)
+        stages.append(_stage(f"stpp time homotopy T = {t_s:.3f} s", nxt))
+        if not nxt.success:
+            raise NoConvergenceError(
+                f"{why}; STPP_{p} minimum time{ball} is {t_min:.3f} s ≤ T, but its continuation in T "
+                f"stopped at T = {t_s:.3f} s ({nxt.status})")
+        out, sol = nxt, prob.solution(nxt)
+    return sol, grid
+
+
 def solve_request(params: VehicleParams, request: PlanRequest, x0: np.ndarray, xT: np.ndarray,
                   lo: np.ndarray, hi: np.ndarray, progress: Progress | None,
                   stages: list[dict]) -> StppSolution:
@@ -751,7 +820,14 @@ def solve_request(params: VehicleParams, request: PlanRequest, x0: np.ndarray, x
             sol = multistart(problem(params, p, junction, criterion, relaxed), x0, xT, lo, hi, duration,
                              policy, progress, stages)
         except NoConvergenceError as exc:
-            raise NoConvergenceError(f"{why}; relaxed to ‖χ(T) − χT‖ ≤ {TERMINAL_RADIUS:g}: {exc}") from None
+            why = f"{why}; relaxed to ‖χ(T) − χT‖ ≤ {TERMINAL_RADIUS:g}: {exc}"
+            if duration is None:
+                raise NoConvergenceError(why) from None
+            sol, grid = from_min_time(params, p, junction, x0, xT, lo, hi, duration, policy, progress,
+                                      stages, why)
+            if not grid.relaxed:
+                sol.status += " (from the STPP minimum-time plan, continued in T)"
+                return sol
         sol, radius = shrink_terminal(problem(params, p, junction, criterion, relaxed), x0, xT, lo, hi,
                                       duration, sol, policy.start_iterations, stages)
         sol.status += (f" (relaxed target: ‖χ(T) − χT‖ ≤ {radius:g} instead of = χT, because no "
