@@ -6,10 +6,12 @@ re-simulated with fine RK4 from its knots (the final-state error is asserted sma
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
-from ground_station.planner import PlanningError, PlanRequest, solve
+from ground_station.planner import NoConvergenceError, PlanningError, PlanRequest, solve
 from odin_fc.model import default_params
 
 P = default_params()
@@ -85,3 +87,17 @@ def test_min_time_with_only_two_diagonal_vertical_thrusters_reaches_the_target_w
     assert "relaxed target" in res.status
     assert res.final_state_error <= TERMINAL_RADIUS * 1.05 < FEASIBILITY_TOL
     np.testing.assert_allclose(res.knot_thrusts[:, [i - 1 for i in failed]], 0.0, atol=1e-9)
+
+
+def test_stpp_fixed_t_below_the_stpp_minimum_time_fails_with_that_minimum():
+    # cT 1 (T = 17.308 s) is above the full problem's fully actuated minimum time on the paper's
+    # grid but below STPP_2's (junctions cost time): no candidate converges, exactly or relaxed,
+    # and the last resort, STPP_2 min time from the same starts, says which T it needs.
+    with pytest.raises(NoConvergenceError) as info:
+        solve(PlanRequest("stpp-min-consumption", X0, XT, p=2, c_t=1.0))
+    m = re.search(r"best STPP_2 plan found needs T ≥ ([0-9.]+) s > T = 17\.308 s", str(info.value))
+    assert m is not None, str(info.value)
+    assert "not a certificate" in str(info.value)
+    # the number is STPP_2's minimum time: the one an stpp-min-time request finds
+    res = _solve("stpp-min-time", p=2)
+    assert float(m.group(1)) == pytest.approx(res.duration, abs=2e-3)

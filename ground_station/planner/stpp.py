@@ -815,7 +815,7 @@ def solve_request(params: VehicleParams, request: PlanRequest, x0: np.ndarray, x
         except NoConvergenceError as exc:
             why = str(exc)
         stages.append({"stage": "relaxed terminal", "radius": TERMINAL_RADIUS, "reason": why})
-        relaxed = replace(REFERENCE_GRID, relaxed=True)
+        relaxed, via = replace(REFERENCE_GRID, relaxed=True), ""
         try:
             sol = multistart(problem(params, p, junction, criterion, relaxed), x0, xT, lo, hi, duration,
                              policy, progress, stages)
@@ -825,13 +825,14 @@ def solve_request(params: VehicleParams, request: PlanRequest, x0: np.ndarray, x
                 raise NoConvergenceError(why) from None
             sol, grid = from_min_time(params, p, junction, x0, xT, lo, hi, duration, policy, progress,
                                       stages, why)
+            via = " (from the STPP minimum-time plan, continued in T)"
             if not grid.relaxed:
-                sol.status += " (from the STPP minimum-time plan, continued in T)"
+                sol.status += via
                 return sol
         sol, radius = shrink_terminal(problem(params, p, junction, criterion, relaxed), x0, xT, lo, hi,
                                       duration, sol, policy.start_iterations, stages)
         sol.status += (f" (relaxed target: ‖χ(T) − χT‖ ≤ {radius:g} instead of = χT, because no "
-                       "candidate reached χT exactly)")
+                       "candidate reached χT exactly)") + via
         return sol
     if criterion == "time":
         longest = max(3.0, 0.8 * ig.estimate_duration(x0, xT) * 1.3)
