@@ -95,9 +95,13 @@ def test_stpp_fixed_t_below_the_stpp_minimum_time_fails_with_that_minimum():
     # and the last resort, STPP_2 min time from the same starts, says which T it needs.
     with pytest.raises(NoConvergenceError) as info:
         solve(PlanRequest("stpp-min-consumption", X0, XT, p=2, c_t=1.0))
-    m = re.search(r"best STPP_2 plan found needs T ≥ ([0-9.]+) s > T = 17\.308 s", str(info.value))
-    assert m is not None, str(info.value)
-    assert "not a certificate" in str(info.value)
-    # the number is STPP_2's minimum time: the one an stpp-min-time request finds
+    msg = str(info.value)
+    m = re.search(r"best STPP_2 plan found needs T ≥ ([0-9.]+) s > T = 17\.308 s", msg)
+    exact = re.search(r"minimum time from the same starts: ([0-9.]+) s exactly", msg)
+    assert m is not None and exact is not None, msg
+    assert "not a certificate" in msg
+    # the exact number is STPP_2's minimum time, the one an stpp-min-time request finds; the
+    # headline is the smallest found (the relaxed ball may need a little less)
     res = _solve("stpp-min-time", p=2)
-    assert float(m.group(1)) == pytest.approx(res.duration, abs=2e-3)
+    assert float(exact.group(1)) == pytest.approx(res.duration, abs=2e-3)
+    assert float(m.group(1)) <= float(exact.group(1))

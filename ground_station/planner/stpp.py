@@ -741,8 +741,9 @@ def from_min_time(params: VehicleParams, p: int, junction: float, x0: np.ndarray
                   progress: Progress | None, stages: list[dict], why: str) -> tuple[StppSolution, StppGrid]:
     """The fixed-T candidate from STPP_p's own minimum time: the last resort of a fixed-T request.
 
-    Solves STPP_p min time (T free) by the same search (exact grid, else the relaxed one), which
-    gives the shortest T this parameterisation was found to need, T_min. T_min > T: raises
+    Solves STPP_p min time (T free) by the same search on the exact grid, and on the relaxed one
+    when that fails or needs more than T: the shortest T this parameterisation was found to
+    need, T_min. T_min > T: raises
     NoConvergenceError saying so (a local optimum, not a certificate). Otherwise the min-time
     plan is feasible at T_min and is continued in T: warm-started minimum-consumption solves at
     T_min + s (T − T_min) for s in :data:`TIME_HOMOTOPY`. Returns the plan at T and its grid
@@ -750,26 +751,31 @@ def from_min_time(params: VehicleParams, p: int, junction: float, x0: np.ndarray
     """
     stages.append({"stage": "stpp min-time fallback", "reason": why})
     time_policy = replace(policy, agree_stop=0)
-    grid, best = REFERENCE_GRID, None
+    found: list[tuple[float, StppGrid, StppSolution]] = []  # (T_min, grid, plan) of each grid that converged
     for grid in (REFERENCE_GRID, replace(REFERENCE_GRID, relaxed=True)):
         try:
             best = multistart(problem(params, p, junction, "time", grid), x0, xT, lo, hi, None, time_policy,
                               progress, stages)
-            break
         except NoConvergenceError as exc:
             stages.append({"stage": "stpp min-time fallback", "grid": "relaxed" if grid.relaxed else "exact",
                            "reason": str(exc)})
-    ball = f" (final state within {TERMINAL_RADIUS:g} of χT)" if grid.relaxed else ""
-    if best is None:
+            continue
+        found.append((float(best.durations.sum() + p * junction), grid, best))
+        stages.append({"stage": "stpp min-time fallback", "t_min": found[-1][0], "relaxed": grid.relaxed})
+        if found[-1][0] <= duration:
+            break  # the exact grid first; the relaxed one only when the exact T_min is too long
+    if not found:
         raise NoConvergenceError(f"{why}; STPP_{p} minimum time (T free, same starts, exact and relaxed) "
                                  "did not converge either")
-    t_min = float(best.durations.sum() + p * junction)
-    stages.append({"stage": "stpp min-time fallback", "t_min": t_min, "relaxed": grid.relaxed})
+    t_min, grid, best = min(found, key=lambda f: f[0])
     if t_min > duration:
+        mins = "; ".join(f"{t:.3f} s" + (f" with the final state within {TERMINAL_RADIUS:g} of χT"
+                                          if g.relaxed else " exactly") for t, g, _ in found)
         raise NoConvergenceError(
-            f"the best STPP_{p} plan found{ball} needs T ≥ {t_min:.3f} s > T = {duration:.3f} s "
-            f"(STPP_{p} minimum time from the same starts: a local optimum, not a certificate that "
+            f"the best STPP_{p} plan found needs T ≥ {t_min:.3f} s > T = {duration:.3f} s (STPP_{p} "
+            f"minimum time from the same starts: {mins}; a local optimum, not a certificate that "
             f"T = {duration:.3f} s is infeasible); {why}")
+    ball = f" (final state within {TERMINAL_RADIUS:g} of χT)" if grid.relaxed else ""
     prob = problem(params, p, junction, "consumption", grid)
     out: SolveOutcome | None = None
     sol = best
