@@ -105,3 +105,26 @@ def test_stpp_fixed_t_below_the_stpp_minimum_time_fails_with_that_minimum():
     res = _solve("stpp-min-time", p=2)
     assert float(exact.group(1)) == pytest.approx(res.duration, abs=2e-3)
     assert float(m.group(1)) <= float(exact.group(1))
+
+
+def test_stpp_continuation_in_t_from_the_min_time_plan_reaches_the_fixed_t_optimum():
+    # The last resort's second half, where it is checkable: fully actuated STPP_2 at cT 2, from
+    # STPP_2's minimum-time plan (18.34 s) continued in T to 34.617 s, against the seeded search.
+    from ground_station.planner import stpp
+    from ground_station.planner.api import validate
+    from odin_fc.model import thrust_bounds
+
+    request = PlanRequest("stpp-min-consumption", X0, XT, p=2, c_t=2.0)
+    x0, xT, _ = validate(request, P)
+    lo, hi = thrust_bounds(P, ())
+    policy = stpp.MultistartPolicy.for_request(request, homotopy=True)
+    duration = 2.0 * P.tmin_reference
+    stages: list[dict] = []
+    sol, grid = stpp.from_min_time(P, 2, P.junction_duration, x0, xT, lo, hi, duration, policy, None,
+                                   stages, "test")
+    assert sol.success and not grid.relaxed
+    assert sum(s["stage"].startswith("stpp time homotopy") for s in stages) == len(stpp.TIME_HOMOTOPY)
+    assert sol.durations.sum() + 2 * P.junction_duration == pytest.approx(duration, abs=1e-6)
+    seeded = stpp.multistart(stpp.problem(P, 2, P.junction_duration, "consumption"), x0, xT, lo, hi,
+                             duration, policy, None, [])
+    assert sol.objective <= seeded.objective * 1.005
