@@ -6,10 +6,12 @@ re-simulated with fine RK4 from its knots (the final-state error is asserted sma
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
-from ground_station.planner import PlanningError, PlanRequest, solve
+from ground_station.planner import NoConvergenceError, PlanningError, PlanRequest, solve
 from odin_fc.model import default_params
 
 P = default_params()
@@ -85,3 +87,44 @@ def test_min_time_with_only_two_diagonal_vertical_thrusters_reaches_the_target_w
     assert "relaxed target" in res.status
     assert res.final_state_error <= TERMINAL_RADIUS * 1.05 < FEASIBILITY_TOL
     np.testing.assert_allclose(res.knot_thrusts[:, [i - 1 for i in failed]], 0.0, atol=1e-9)
+
+
+def test_stpp_fixed_t_below_the_stpp_minimum_time_fails_with_that_minimum():
+    # cT 1 (T = 17.308 s) is above the full problem's fully actuated minimum time on the paper's
+    # grid but below STPP_2's (junctions cost time): no candidate converges, exactly or relaxed,
+    # and the last resort, STPP_2 min time from the same starts, says which T it needs.
+    with pytest.raises(NoConvergenceError) as info:
+        solve(PlanRequest("stpp-min-consumption", X0, XT, p=2, c_t=1.0))
+    msg = str(info.value)
+    m = re.search(r"best STPP_2 plan found needs T ≥ ([0-9.]+) s > T = 17\.308 s", msg)
+    exact = re.search(r"minimum time from the same starts: ([0-9.]+) s exactly", msg)
+    assert m is not None and exact is not None, msg
+    assert "not a certificate" in msg
+    # the exact number is STPP_2's minimum time, the one an stpp-min-time request finds; the
+    # headline is the smallest found (the relaxed ball may need a little less)
+    res = _solve("stpp-min-time", p=2)
+    assert float(exact.group(1)) == pytest.approx(res.duration, abs=2e-3)
+    assert float(m.group(1)) <= float(exact.group(1))
+
+
+def test_stpp_continuation_in_t_from_the_min_time_plan_reaches_the_fixed_t_optimum():
+    # The last resort's second half, where it is checkable: fully actuated STPP_2 at cT 2, from
+    # STPP_2's minimum-time plan (18.34 s) continued in T to 34.617 s, against the seeded search.
+    from ground_station.planner import stpp
+    from ground_station.planner.api import validate
+    from odin_fc.model import thrust_bounds
+
+    request = PlanRequest("stpp-min-consumption", X0, XT, p=2, c_t=2.0)
+    x0, xT, _ = validate(request, P)
+    lo, hi = thrust_bounds(P, ())
+    policy = stpp.MultistartPolicy.for_request(request, homotopy=True)
+    duration = 2.0 * P.tmin_reference
+    stages: list[dict] = []
+    sol, grid = stpp.from_min_time(P, 2, P.junction_duration, x0, xT, lo, hi, duration, policy, None,
+                                   stages, "test")
+    assert sol.success and not grid.relaxed
+    assert sum(s["stage"].startswith("stpp time homotopy") for s in stages) == len(stpp.TIME_HOMOTOPY)
+    assert sol.durations.sum() + 2 * P.junction_duration == pytest.approx(duration, abs=1e-6)
+    seeded = stpp.multistart(stpp.problem(P, 2, P.junction_duration, "consumption"), x0, xT, lo, hi,
+                             duration, policy, None, [])
+    assert sol.objective <= seeded.objective * 1.005
