@@ -58,6 +58,9 @@ class RecoveryRecord:
     replan: Replan | None = None
     attempts: int = 0
     error: str = ""
+    # "fault": after a FAULT_HOLD; "closing": from PLAN_END_HOLD, the vehicle's own estimate ended
+    # outside the target (MissionRunner's closing replan).
+    kind: str = "fault"
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -86,7 +89,7 @@ class Recovery:
                  params: VehicleParams | None = None, status: Callable[[str], None] | None = None,
                  state_wait: float = 5.0, max_attempts: int = 3, settle_speed: float = 0.02,
                  settle_time: float = 20.0, latency: Callable[[float], float] | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, hold: Mode = Mode.FAULT_HOLD) -> None:
         self.gc = gc
         self.monitor = monitor
         self.replanner = replanner
@@ -101,6 +104,7 @@ class Recovery:
         self.settle_time = settle_time  # vehicle s: take the state after this long in the hold anyway
         self.latency = latency  # lockstep: solve wall s -> vehicle s the replan takes
         self.clock = clock  # the mission's clock (vehicle s in lockstep)
+        self.hold = hold  # the hold the vehicle waits in (PLAN_END_HOLD for a closing replan)
 
     def _constraints(self) -> tuple[tuple[int, ...], Bounds | None]:
         """(failed set, bounds) from the vehicle's reports (mission.faults.replan_constraints)."""
@@ -139,7 +143,7 @@ class Recovery:
                     return odo
             elif self.clock() > deadline:
                 return odo
-            if not self.monitor.mode_is(Mode.FAULT_HOLD):
+            if not self.monitor.mode_is(self.hold):
                 return odo
             self.pump(0.02)
 
@@ -170,12 +174,13 @@ class Recovery:
 
     def run(self, hold_time: float) -> RecoveryRecord:
         """Replan, upload and resume; the record says what happened (never raises for a bad outcome)."""
-        rec = RecoveryRecord(hold_time=hold_time)
+        rec = RecoveryRecord(hold_time=hold_time,
+                             kind="closing" if self.hold == Mode.PLAN_END_HOLD else "fault")
         began = None
         while rec.attempts < self.max_attempts:
             rec.attempts += 1
-            if not self.monitor.mode_is(Mode.FAULT_HOLD):
-                rec.error = "the vehicle left FAULT_HOLD before the replan was ready"
+            if not self.monitor.mode_is(self.hold):
+                rec.error = f"the vehicle left {self.hold.name} before the replan was ready"
                 return rec
             odo = self._fresh_state(hold_time)
             if odo is None:

@@ -84,6 +84,10 @@ class MissionOptions:
     # Recoveries (replan + resume) before the ground station gives the target up and surfaces the
     # vehicle: a fault whose identification keeps changing must not keep it under water for ever.
     max_recoveries: int = 5
+    # Closing replans (counted among the recoveries): when a plan ends and the vehicle's own estimate
+    # is farther than half the target tolerance from the target, replan from there once more. Half:
+    # the other half is left to what the estimate cannot see (dead-reckoned x, y).
+    closing_replans: int = 2
     # "full": the vehicle's can.log, truth.npz and truth.csv, and the report's figures; "lean": truth.npz,
     # mission.json and report.json/html without figures (campaigns; a case's reproduce command is full).
     artifacts: str = "full"
@@ -231,6 +235,7 @@ class MissionRunner:
         current_plan = opts.plan
         plan_started: float | None = None  # vehicle time the plan being flown started
         handled_holds = 0
+        closed_end = -math.inf  # the plan end a closing replan was last considered for
         # Lockstep: grants of up to 0.5 s, stopped early at each mode change; wall: poll often.
         poll_step = 0.5 if clock.lockstep else 0.01
         wait = 0.0
@@ -272,19 +277,57 @@ class MissionRunner:
                 plan_started = rec.resume_time
                 continue
             end = self._plan_end_time()
+            if end is not None and plan_started is not None and end < plan_started - 1e-9:
+                end = None  # the end of an earlier plan: a closing replan is playing now
+            if end is not None and end > closed_end and self._closing_due(end):
+                closed_end = end
+                rec = self._recover(gc, end, current_plan, hold=Mode.PLAN_END_HOLD)
+                self.recoveries.append(rec)
+                if rec.succeeded and rec.replan is not None:
+                    current_plan = rec.replan.plan
+                    plan_started = rec.resume_time
+                    continue
+                # A closing replan that failed leaves the vehicle in its plan-end hold: the mission ends.
             if end is not None and mon.vehicle_time < end + opts.end_hold:
                 wait = min(poll_step, max(end + opts.end_hold - mon.vehicle_time, 1e-3))
             if end is not None and mon.vehicle_time >= end + opts.end_hold - 1e-9:
                 arm(gc, False)
-                if self.recoveries:
+                if any(r.kind == "fault" for r in self.recoveries):
                     return "completed: recovered from the thruster failure, new plan played to the end", \
                         EXIT_COMPLETED
+                if self.recoveries:
+                    return "completed: plan played to the end, then a closing replan", EXIT_COMPLETED
                 return "completed: plan played to the end", EXIT_COMPLETED
             budget = current_plan.duration + opts.dive_timeout
             if plan_started is not None and mon.vehicle_time - plan_started > budget:
                 return self._give_up(gc, "playback never ended")
             self._set_status(f"{_mode(mon)}: {mon.vehicle_time - (plan_started or 0.0):6.2f} / "
                              f"{current_plan.duration:.2f} s of the plan")
+
+    def _closing_due(self, end: float) -> bool:
+        """Whether the plan that ended at ``end`` needs a closing replan: the vehicle holds at the plan
+        end, its own estimate (ODOMETRY, mission frame, newer than ``end``) is more than half the target
+        tolerance from the target, and closing replans and recoveries are left.
+
+        Why: a fault the vehicle identified late (or not at all: a small phantom) bends the open-loop
+        plan, and the estimate, driven by the measured attitude and depth, sees much of it; plans are
+        open loop, so only a new plan from the current estimate takes that error out. Half the
+        tolerance: the other half is what the estimate cannot see (its dead-reckoned x, y drift).
+        """
+        opts, mon = self.options, self.monitor
+        closings = sum(1 for r in self.recoveries if r.kind == "closing")
+        if (closings >= opts.closing_replans or len(self.recoveries) >= opts.max_recoveries
+                or not mon.mode_is(Mode.PLAN_END_HOLD)):
+            return False
+        odo = mon.odometry
+        if odo is None or odo[0] < end:
+            return False
+        off = float(np.linalg.norm(odo[1][0:3] - np.asarray(opts.plan.xT, dtype=float)[0:3]))
+        if off <= 0.5 * opts.target_tolerance:
+            return False
+        mon.events.append((mon.vehicle_time, f"closing replan: the vehicle's estimate ended {off:.2f} m from "
+                           f"the target (> half the tolerance, {0.5 * opts.target_tolerance:g} m)"))
+        return True
 
     def _failsafe_text(self) -> str:
         """The vehicle's failsafe reason, if it took one ("" otherwise)."""
@@ -329,15 +372,16 @@ class MissionRunner:
             self._set_status(f"{_mode(mon)}: rising, depth {mon.depth:.2f} m")
         return outcome + f" (still at {mon.depth:.2f} m after {limit:g} s)", EXIT_FAILED
 
-    def _recover(self, gc: GroundConnection, hold_time: float, plan: Plan) -> RecoveryRecord:
+    def _recover(self, gc: GroundConnection, hold_time: float, plan: Plan,
+                 hold: Mode = Mode.FAULT_HOLD) -> RecoveryRecord:
         opts = self.options
-        self._set_status("FAULT_HOLD: replanning")
+        self._set_status(f"{hold.name}: replanning")
         if self._replanner is None:
             self._replanner = ReplanService(opts.replanner, opts.out / "replanner.log")
         recovery = Recovery(gc, self.monitor, self._replanner, opts.plan.xT,
                             tuple(opts.plan.failed), lambda s: self._pump(gc, s), status=self._set_status,
                             latency=self._replan_latency if gc.clock.lockstep else None,
-                            clock=gc.clock.now)
+                            clock=gc.clock.now, hold=hold)
         rec = recovery.run(hold_time)
         self.timing.setdefault("replan_solve_wall_s", []).append(rec.solve_wall_seconds)
         text = (f"recovery: {rec.method or opts.replanner} replan without {list(rec.failed)} in "
@@ -438,7 +482,7 @@ class MissionRunner:
     def _playback_start_after(self, t: float) -> float | None:
         """The vehicle's own time of the first '-> PLAYBACK' event at or after ~``t``."""
         for when, text in self.monitor.events:
-            if "-> PLAYBACK" in text and when >= t - 1.0 and "FAULT_HOLD -> PLAYBACK" in text:
+            if when >= t - 1.0 and ("FAULT_HOLD -> PLAYBACK" in text or "PLAN_END_HOLD -> PLAYBACK" in text):
                 return when
         return None
 

@@ -547,12 +547,17 @@ class Executor:
         return CommandResult(True)
 
     def _cmd_resume(self, now: float) -> CommandResult:
-        if self.mode not in (Mode.FAULT_HOLD, Mode.LINK_HOLD):
-            return CommandResult(False, "RESUME_PLAYBACK needs FAULT_HOLD or LINK_HOLD, the vehicle is "
-                                 f"{self.mode.name}")
+        if self.mode not in (Mode.FAULT_HOLD, Mode.LINK_HOLD, Mode.PLAN_END_HOLD):
+            return CommandResult(False, "RESUME_PLAYBACK needs FAULT_HOLD, LINK_HOLD or PLAN_END_HOLD, the "
+                                 f"vehicle is {self.mode.name}")
         plan, why = self._plan_problem()
         if plan is None:
             return CommandResult(False, why)
+        if self.mode == Mode.PLAN_END_HOLD and self.mission is not None and plan is self.mission.plan:
+            # At the plan end only a new plan from here (a closing replan) is flown: the finished one
+            # would be played again from the wrong place.
+            return CommandResult(False, "the stored plan was flown to its end already: upload a new plan "
+                                 "from here first")
         est = self._estimate
         if est is None:
             return CommandResult(False, "no state estimate")
