@@ -29,6 +29,7 @@ the tick's frames and running the pipeline; ``stage_cost()`` splits it by stage)
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -76,6 +77,9 @@ SYNC_PERIOD_US = (1_000, 1_000_000)
 #: Frames on the FC's own ids: another node sending them is a conflict worth reporting.
 _OWN_FRAMES = frozenset({f"THRUSTER_CMD_{i}" for i in range(1, N_THRUSTERS + 1)} | {"FC_SYNC", "FC_STATUS"})
 MAV_SEVERITY_WARNING = 4
+MAV_SEVERITY_INFO = 6
+#: A re-done dead reckoning moving x, y by at least this (m) is told to the operator (INFO).
+RECKON_EVENT_M = 0.05
 #: Modes in which the phantom detector watches: thrust of its own plan or hold, under water (the dive
 #: is mostly near the surface, whose floor the model does not have).
 _PHANTOM_MODES = frozenset({Mode.SETTLE, Mode.PLAYBACK, Mode.FAULT_HOLD, Mode.PLAN_END_HOLD, Mode.LINK_HOLD})
@@ -435,6 +439,16 @@ class FlightController:
         active = (g("PHAN_DETECT") >= 0.5 and g("FAULT_DETECT") >= 0.5 and est is not None
                   and float(est.state[2]) > g("PHAN_MIN_DEPTH") and ex.mode in _PHANTOM_MODES)
         self.phantom.update(est, self._est_thrust, active, frozenset(ex.faulted))
+        dx = self.phantom.take_correction()
+        if dx is not None:
+            # The phantom's model changed: x, y (and u, v) as the new model would have reckoned them.
+            self.estimator.shift(dx)
+            moved = math.hypot(float(dx[0]), float(dx[1]))
+            if moved >= RECKON_EVENT_M:
+                text = (f"dead reckoning redone for the phantom model (thruster {self.phantom.fault.thruster}"
+                        if self.phantom.fault is not None else "dead reckoning redone (phantom withdrawn")
+                self._events.append(VehicleEvent(self.now, MAV_SEVERITY_INFO,
+                                                 f"{text}): x {dx[0]:+.2f} m, y {dx[1]:+.2f} m"))
 
     def _poll_link(self, now: float) -> None:
         assert self.link is not None

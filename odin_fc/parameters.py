@@ -169,6 +169,8 @@ DEFINITIONS: tuple[ParamDef, ...] = (
     _p("PHAN_ID_MEMORY_S", 30.0, 2.0, 600.0, "Phantom gain/bias fit after the latch: forgetting time (s)"),
     _p("PHAN_GAIN_SIG", 0.1, 0.001, 10.0,
        "Phantom gain/bias fit: prior 1-sigma of the gain around its last value"),
+    _p("PHAN_RECKON", 1, 0, 1, "Phantom: redo the dead reckoning of x, y when its model changes: 1 on, 0 off",
+       integer=True),
     _p("PHAN_MIN_DEPTH", 0.3, 0.0, 100.0, "Phantom detection: only deeper than this (m; the surface floors)"),
     _p("PLAN_REFINE_NS", 1.0, 0.0, 100.0,
        "Playback goes on after a fault refinement if the rest asks at most this (N s) beyond the bounds"),

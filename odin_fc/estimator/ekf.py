@@ -143,6 +143,14 @@ class StateEstimator:
         self._gamma = np.array(gamma, dtype=float)
         self._accel_at = None
 
+    def shift(self, dx: FloatArray) -> None:
+        """Add a correction to the state (a re-done dead reckoning: odin_fc.health.reckoning); the
+        covariance is kept. Nothing before initialisation."""
+        if not self.initialized:
+            return
+        self.ekf.x = self.ekf.x + np.asarray(dx, dtype=float)
+        self._accel_at = None
+
     def step(self, sample: SensorSample) -> StateEstimate | None:
         """Predict to ``sample.time`` and fuse the sample (the readings the innovation gate passes).
 

@@ -44,6 +44,7 @@ import numpy as np
 from odin_fc.estimator.model_functions import BufferedFunction
 from odin_fc.ground_link import ParameterSource
 from odin_fc.health.phantom_fit import GainBias, GainBiasFit
+from odin_fc.health.reckoning import DeadReckoningLog
 from odin_fc.messages import (
     EstimatorInnovation,
     FaultEvidence,
@@ -95,6 +96,12 @@ class PhantomDetector:
                            for i in range(N_THRUSTERS)}
         self.statistic = 0.0  # last GLR of the best thruster (for logs and tests)
         self.peak = 0.0  # the largest statistic since the last reset (the margin to PHAN_GLR)
+        # The estimator's inputs since the phantom became suspect: x, y are dead-reckoned again
+        # whenever the phantom's model changes (odin_fc.health.reckoning); the state correction
+        # waits in ``correction`` for the FC to apply (take_correction).
+        self.reckoning = DeadReckoningLog(vehicle)
+        self._reckoned: ThrusterFault | None = None
+        self.correction: FloatArray | None = None
 
     def restart(self, now: float) -> None:
         """Start the window again (keeping a latched detection): the fault models changed, so what
@@ -120,6 +127,14 @@ class PhantomDetector:
         self._twins = {}
         self.reisolations = 0
         self.statistic = self.peak = 0.0
+        self.reckoning.clear()
+        self._reckoned = None
+        self.correction = None
+
+    def take_correction(self) -> FloatArray | None:
+        """The estimate's state correction (12) from phantom model changes since the last call, if any."""
+        c, self.correction = self.correction, None
+        return c
 
     def update(self, est: StateEstimate | None, thrust: FloatArray, active: bool,
                exclude: frozenset[int] = frozenset()) -> ThrusterFault | None:
@@ -136,7 +151,23 @@ class PhantomDetector:
             return self.fault
         self._add(est, inn, thrust)
         self._test(est.time, exclude)
+        if self.fault is not self._reckoned:
+            self._redo_reckoning(est)
         return self.fault
+
+    def _redo_reckoning(self, est: StateEstimate) -> None:
+        """The phantom's model changed (latch, re-isolation, refinement): the dead reckoning of x, y
+        done with the old one is redone (odin_fc.health.reckoning). A new latch from its evidence's
+        window on (the fault acted in it), a change of a latched one over every kept tick."""
+        f, self._reckoned = self.fault, self.fault
+        if self.tunables.get("PHAN_RECKON") < 0.5:
+            return
+        since = -math.inf
+        if f is not None and self.reckoning.model is None:
+            since = f.evidence_since - self.tunables.get("PHAN_WINDOW_S")
+        dx = self.reckoning.correct(f, since, est.state)
+        if dx is not None:
+            self.correction = dx if self.correction is None else self.correction + dx
 
     # --- internals ----------------------------------------------------------------------------
 
@@ -150,10 +181,12 @@ class PhantomDetector:
         nuisance[3:, 2] = drag[3:, 0]  # angular drag
         self._window.append((q, nuisance))
         f = self.fault
+        commands = np.array(thrust, dtype=float)
         if f is not None and self._fit is not None:
             # What the FC commanded (through the lag): the estimator's thrust inverted through the model.
             modelled = float(thrust[f.thruster - 1])
             command = (modelled - f.bias) / f.gain
+            commands[f.thruster - 1] = command
             self._fit.add(est.time, q, nuisance, command, modelled)
             # "Thruster k, not i": i then delivered its command, so the model's i error is explained,
             # and k (modelled at its command) is the one to fit.
@@ -164,6 +197,10 @@ class PhantomDetector:
         n = max(2, round(self.tunables.get("PHAN_WINDOW_S") / inn.dt))
         while len(self._window) > n:
             self._window.popleft()
+        self.reckoning.add(est.time, inn.dt, est.state, thrust, commands)
+        if f is None:  # nothing to redo before the evidence window of a latch yet to come
+            g = self.tunables.get
+            self.reckoning.trim_before(est.time - 2.0 * g("PHAN_WINDOW_S") - g("PHAN_CONFIRM_S"))
 
     def _test(self, now: float, exclude: frozenset[int]) -> None:
         n = len(self._window)
