@@ -257,3 +257,20 @@ def test_operator_surface_is_refused_disarmed_and_after_an_abort(params):
     ex.command(cmd(CommandKind.ABORT), 0.0)
     result = ex.command(cmd(CommandKind.SURFACE), 0.1)
     assert not result.accepted and "buoyancy" in result.reason and ex.mode == Mode.ABORT
+
+
+def test_plan_end_hold_resumes_only_a_new_plan(params):
+    """A closing replan (ground station: the vehicle's estimate ended off the target) is flown from
+    PLAN_END_HOLD; the finished plan itself is not played again from the wrong place."""
+    ex, t = executor_in(params, "PLAN_END_HOLD")
+    r = ex.command(cmd(CommandKind.RESUME_PLAYBACK), t + 0.1)
+    assert not r.accepted and "flown to its end" in r.reason
+    closing = make_plan(duration=2.0)
+    ex.plans = Plans(closing)
+    assert ex.command(cmd(CommandKind.RESUME_PLAYBACK), t + 0.2).accepted
+    out = ex.step(t + 0.22, est_at(t + 0.22, x=0.4))
+    assert ex.mode == Mode.PLAYBACK and ex.mission is not None and ex.mission.plan is closing
+    assert isinstance(out.request, ThrustRequest)
+    assert ex.last_record is not None and ex.last_record.start_state[0] == 0.0  # anchored where it resumed
+    ex.step(t + 2.5, est_at(t + 2.5))
+    assert ex.mode == Mode.PLAN_END_HOLD
