@@ -32,7 +32,7 @@ class _Nothing:
         pass
 
     @property
-    def config(self) -> "_Nothing":
+    def config(self) -> _Nothing:
         return self
 
     def start(self, *args, **kwargs):
