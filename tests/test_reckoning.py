@@ -114,3 +114,19 @@ def test_a_vertical_phantom_corrects_little_horizontally(thruster):
     _, x = fly(model, lambda c: c, 10.0, log)
     dx = log.correct(phantom(thruster, 1.0, 0.8), -math.inf, x)
     assert dx is not None and np.linalg.norm(dx[0:2]) < 0.05
+
+
+def test_a_correction_from_a_time_on_changes_only_the_ticks_after_it():
+    """A refinement is redone from its thruster's own detection on (odin_fc.health.phantom): the ticks
+    before stay as they were accounted, the later ones move exactly as a log holding only them."""
+    model = VehicleModel(P)
+    whole, later = DeadReckoningLog(P), DeadReckoningLog(P)
+    _, x = fly(model, lambda c: c, 20.0, whole)
+    _, _ = fly(model, lambda c: c, 20.0, later)
+    later.trim_before(12.0)
+    f = phantom(5, 0.7, 0.4)
+    dx_whole, dx_later = whole.correct(f, 12.0, x), later.correct(f, -math.inf, x)
+    assert dx_whole is not None and dx_later is not None
+    np.testing.assert_allclose(dx_whole, dx_later, atol=1e-12)
+    again = whole.correct(phantom(5, 0.7, 0.4), -math.inf, x)
+    assert again is None  # the same model again: nothing to redo

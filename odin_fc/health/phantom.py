@@ -157,14 +157,22 @@ class PhantomDetector:
 
     def _redo_reckoning(self, est: StateEstimate) -> None:
         """The phantom's model changed (latch, re-isolation, refinement): the dead reckoning of x, y
-        done with the old one is redone (odin_fc.health.reckoning). A new latch from its evidence's
-        window on (the fault acted in it), a change of a latched one over every kept tick."""
+        done with the old one is redone (odin_fc.health.reckoning), over the ticks the new model
+        claims. A latch: from its evidence's window on (the fault acted in it). A re-isolation: every
+        kept tick (its hypothesis is "thruster k, not i, since the latch"). A refinement: from the
+        thruster's own detection on (a latch, or a re-isolation: before it, it was not this model's
+        thruster; seen in the Monte Carlo: a second phantom on the twin of the first moved the fault
+        to it, and refinements of the new thruster, applied back to the first one's latch, shifted
+        the estimate by 1.7 m)."""
         f, self._reckoned = self.fault, self.fault
         if self.tunables.get("PHAN_RECKON") < 0.5:
             return
+        old, window = self.reckoning.model, self.tunables.get("PHAN_WINDOW_S")
         since = -math.inf
-        if f is not None and self.reckoning.model is None:
-            since = f.evidence_since - self.tunables.get("PHAN_WINDOW_S")
+        if f is not None and old is None:
+            since = f.evidence_since - window
+        elif f is not None and old is not None and old.thruster == f.thruster:
+            since = f.detected_at - window
         dx = self.reckoning.correct(f, since, est.state)
         if dx is not None:
             self.correction = dx if self.correction is None else self.correction + dx
