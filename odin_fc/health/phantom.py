@@ -304,16 +304,15 @@ class PhantomDetector:
             return False
         self.reisolations += 1
         i = old.thruster
-        # Do the older samples (before the last PHAN_REISO_S) contradict k, i.e. favour i by more
-        # than PHAN_GLR? Then k's thrust error began lately (a second phantom, on the twin) and
-        # only the recent ticks are k's; else the fault was misplaced from the latch on and the
-        # dead reckoning is redone from there (odin_fc.health.reckoning). Older samples that tell
-        # the two apart only weakly (a steady plan) do not contradict.
+        # Did k explain the older samples too (before the last PHAN_REISO_S)? Then the fault was
+        # misplaced from the latch on and the dead reckoning is redone from there; if not, k's
+        # thrust error began lately (a second phantom, on the twin) and only the recent ticks are
+        # k's (odin_fc.health.reckoning).
         split = now - g("PHAN_REISO_S")
         m_old = self._fit.residual(now, memory, sig, before=split)
         k_old = self._twins[best].residual(now, memory, sig, before=split)
-        later = m_old is not None and k_old is not None and k_old[0] - m_old[0] > g("PHAN_GLR")
-        self._reiso_claim = split if later else -math.inf
+        self._reiso_claim = (-math.inf if m_old is None or k_old is None or m_old[0] - k_old[0] > 0.0
+                             else split)
         self.fault = self._identified(replace(
             old, thruster=best, detected_at=now,
             reason=(f"model: re-isolated from thruster {i} (same torque signature): thruster {best} "
