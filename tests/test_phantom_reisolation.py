@@ -110,7 +110,6 @@ def test_the_older_samples_tell_a_misplaced_latch_from_a_second_phantom_on_the_t
     split = 50.0 - 10.0  # PHAN_REISO_S
     mine, theirs = latched.residual(50.0, 30.0, 0.1), twin.residual(50.0, 30.0, 0.1)
     assert mine is not None and theirs is not None and mine[0] - theirs[0] > 15.0  # both re-isolate
-    mine = latched.residual(50.0, 30.0, 0.1, before=split)
-    theirs = twin.residual(50.0, 30.0, 0.1, before=split)
+    mine, theirs = latched.residual(50.0, 30.0, 0.1, before=split), twin.residual(50.0, 30.0, 0.1, before=split)
     assert mine is not None and theirs is not None
     assert (mine[0] - theirs[0] > 0.0) == (case == "misplaced")
