@@ -78,38 +78,3 @@ def test_a_phantom_latched_on_the_wrong_thruster_moves_to_the_right_one(tmp_path
     five = [f for f in s["identifications"] if f["thruster"] == 5 and f["kind"] == "phantom"]
     assert five and abs(five[-1]["gain"] - 0.65) < 0.15 and abs(five[-1]["bias_N"] - 0.75) < 0.3
     assert s["final_position_error_m"] < 1.0, s["outcome"]
-
-
-
-@pytest.mark.parametrize("case", ["misplaced", "second"])
-def test_the_older_samples_tell_a_misplaced_latch_from_a_second_phantom_on_the_twin(case):
-    """The re-isolation's dead-reckoning claim (odin_fc.health.phantom) rests on the samples before
-    the last PHAN_REISO_S. "misplaced": 5 delivers 0.7·command + 0.8 N from the start, the latch
-    blamed 3: the older samples favour 5 too (redo from the latch). "second": the latch on 3 was
-    right, and 5 starts delivering 0.6·command + 1.2 N 5 s before the re-isolation: the older
-    samples still favour 3 (redo only the recent ticks)."""
-    rng = np.random.default_rng(2)
-    tcm = np.asarray(P.tcm, dtype=float)
-    w = 1.0 / SAMPLE_SIGMA**2
-    latched, twin = GainBiasFit(tcm[:, 2], w, NUISANCE_PRIOR), GainBiasFit(tcm[:, 4], w, NUISANCE_PRIOR)
-    b_m = -0.7 if case == "misplaced" else 0.8  # the latch's model of 3 (right in "second")
-    for k in range(2500):  # 50 s at 50 Hz
-        t = 0.02 * k
-        c3, c5 = 3.0 * np.sin(0.11 * k), 4.0 * np.cos(0.07 * k)
-        m3 = c3 + b_m
-        if case == "misplaced":
-            q = tcm[:, 4] * ((0.7 * c5 + 0.8) - c5) + tcm[:, 2] * (c3 - m3)
-        else:
-            q = tcm[:, 4] * ((0.6 * c5 + 1.2) - c5) * (t >= 45.0)
-        q = q + rng.normal(0.0, SAMPLE_SIGMA)
-        latched.add(t, q, np.zeros((6, 3)), c3, m3)
-        twin.add(t, q - tcm[:, 2] * (c3 - m3), np.zeros((6, 3)), c5, c5)
-        if k % 50 == 49:
-            latched.close_chunk()
-            twin.close_chunk()
-    split = 50.0 - 10.0  # PHAN_REISO_S
-    mine, theirs = latched.residual(50.0, 30.0, 0.1), twin.residual(50.0, 30.0, 0.1)
-    assert mine is not None and theirs is not None and mine[0] - theirs[0] > 15.0  # both re-isolate
-    mine, theirs = latched.residual(50.0, 30.0, 0.1, before=split), twin.residual(50.0, 30.0, 0.1, before=split)
-    assert mine is not None and theirs is not None
-    assert (mine[0] - theirs[0] > 0.0) == (case == "misplaced")

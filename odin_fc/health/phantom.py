@@ -101,7 +101,6 @@ class PhantomDetector:
         # waits in ``correction`` for the FC to apply (take_correction).
         self.reckoning = DeadReckoningLog(vehicle)
         self._reckoned: ThrusterFault | None = None
-        self._reiso_claim = -math.inf  # the ticks the last re-isolation claims (from this time on)
         self.correction: FloatArray | None = None
 
     def restart(self, now: float) -> None:
@@ -160,8 +159,7 @@ class PhantomDetector:
         """The phantom's model changed (latch, re-isolation, refinement): the dead reckoning of x, y
         done with the old one is redone (odin_fc.health.reckoning), over the ticks the new model
         claims. A latch: from its evidence's window on (the fault acted in it). A re-isolation: every
-        kept tick (its hypothesis is "thruster k, not i, since the latch"), unless the samples older
-        than PHAN_REISO_S still favour i (a second phantom on the twin: from then on). A refinement: from the
+        kept tick (its hypothesis is "thruster k, not i, since the latch"). A refinement: from the
         thruster's own detection on (a latch, or a re-isolation: before it, it was not this model's
         thruster; seen in the Monte Carlo: a second phantom on the twin of the first moved the fault
         to it, and refinements of the new thruster, applied back to the first one's latch, shifted
@@ -175,8 +173,6 @@ class PhantomDetector:
             since = f.evidence_since - window
         elif f is not None and old is not None and old.thruster == f.thruster:
             since = f.detected_at - window
-        elif f is not None and old is not None:
-            since = self._reiso_claim
         dx = self.reckoning.correct(f, since, est.state)
         if dx is not None:
             self.correction = dx if self.correction is None else self.correction + dx
@@ -304,15 +300,6 @@ class PhantomDetector:
             return False
         self.reisolations += 1
         i = old.thruster
-        # Did k explain the older samples too (before the last PHAN_REISO_S)? Then the fault was
-        # misplaced from the latch on and the dead reckoning is redone from there; if not, k's
-        # thrust error began lately (a second phantom, on the twin) and only the recent ticks are
-        # k's (odin_fc.health.reckoning).
-        split = now - g("PHAN_REISO_S")
-        m_old = self._fit.residual(now, memory, sig, before=split)
-        k_old = self._twins[best].residual(now, memory, sig, before=split)
-        self._reiso_claim = (-math.inf if m_old is None or k_old is None or m_old[0] - k_old[0] > 0.0
-                             else split)
         self.fault = self._identified(replace(
             old, thruster=best, detected_at=now,
             reason=(f"model: re-isolated from thruster {i} (same torque signature): thruster {best} "

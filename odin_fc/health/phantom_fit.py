@@ -111,15 +111,12 @@ class GainBiasFit:
         self._chunks.clear()
         self._open = None
 
-    def residual(self, now: float, memory: float, gain_sigma: float,
-                 before: float = math.inf) -> tuple[float, float] | None:
+    def residual(self, now: float, memory: float, gain_sigma: float) -> tuple[float, float] | None:
         """(weighted residual sum of squares, weighted samples) of the best (bias, gain, nuisance) fit
-        over the chunks (those ending by ``before`` only, if given), the gain with a weak prior around
-        1 (±``gain_sigma`` × 3): how well "this thruster is the phantom" explains the samples. Two
-        fits fed the same samples, each in its own hypothesis' absolute terms, compare by the
-        difference: a likelihood ratio (whitened samples)."""
-        chunks = [c for c in self._chunks if math.exp(-(now - c.end) / memory) >= MIN_WEIGHT
-                  and c.end <= before]
+        over the chunks, the gain with a weak prior around 1 (±``gain_sigma`` × 3): how well "this
+        thruster is the phantom" explains the samples. Two fits fed the same samples, each in its own
+        hypothesis' absolute terms, compare by the difference: a likelihood ratio (whitened samples)."""
+        chunks = [c for c in self._chunks if math.exp(-(now - c.end) / memory) >= MIN_WEIGHT]
         if not chunks:
             return None
         aa = np.zeros((_N_PAR, _N_PAR))
