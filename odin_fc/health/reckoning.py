@@ -52,7 +52,6 @@ class DeadReckoningLog:
         # (time, dt, [roll, pitch, yaw, u, v], accounted thrust 8, command 8)
         self._ticks: deque[tuple[float, float, FloatArray, FloatArray, FloatArray]] = deque()
         self.model: ThrusterFault | None = None  # the phantom model the kept ticks account for
-        self.corrections = 0
 
     def clear(self) -> None:
         """Forget every tick and the model (disarm)."""
@@ -97,7 +96,6 @@ class DeadReckoningLog:
         pos, vel = self._integrate(ticks, delta)
         for j, tick in enumerate(ticks):  # from now on the ticks account for the new model
             tick[3][:] = new[j]
-        self.corrections += 1
         dx = np.zeros(N_STATES)
         dx[0:2] = pos
         r = rotation(float(state[3]), float(state[4]), float(state[5]))
