@@ -96,3 +96,13 @@ def test_esc_lag_is_the_vehicles_for_simulator_and_flight_controller():
                          for cfg in (EscConfig(), EscConfig(time_constant=tau)))
     assert default._end == explicit._end == pytest.approx(math.exp(-period / tau))
     assert EscBank(P, EscConfig(time_constant=2 * tau), period, substeps)._end != default._end
+
+
+def test_rotations_is_rotation_for_many_attitudes_at_once():
+    from odin_fc.model.frames import rotation, rotations
+
+    phi, theta, psi = np.random.default_rng(0).uniform(-1.5, 1.5, (3, 20))
+    many = rotations(phi, theta, psi)
+    assert many.shape == (20, 3, 3)
+    for k in range(20):
+        assert np.array_equal(many[k], rotation(phi[k], theta[k], psi[k]))

@@ -31,7 +31,7 @@ from collections import deque
 import numpy as np
 
 from odin_fc.messages import ThrusterFault
-from odin_fc.model.frames import rotation
+from odin_fc.model.frames import rotation, rotations
 from odin_fc.model.params import N_STATES, FloatArray, VehicleParams
 
 #: Most vehicle seconds of ticks kept (50 Hz: 15 000 ticks, ~2 MB). Missions are ~1-2 min; drift of
@@ -107,12 +107,8 @@ class DeadReckoningLog:
         over the ticks, through the mass and the linearised drag."""
         a = delta @ self._force.T  # n x 3, body frame, m/s²
         att = np.stack([t[2] for t in ticks])  # n x 5: roll, pitch, yaw, u, v
-        cf, sf = np.cos(att[:, 0]), np.sin(att[:, 0])
-        ct, st = np.cos(att[:, 1]), np.sin(att[:, 1])
-        cp, sp = np.cos(att[:, 2]), np.sin(att[:, 2])
-        # Rows x and y of R = Rz(ψ) Ry(θ) Rx(φ) (odin_fc.model.frames.rotation), applied tick by tick.
-        ax = cp * ct * a[:, 0] + (cp * st * sf - sp * cf) * a[:, 1] + (cp * st * cf + sp * sf) * a[:, 2]
-        ay = sp * ct * a[:, 0] + (sp * st * sf + cp * cf) * a[:, 1] + (sp * st * cf - cp * sf) * a[:, 2]
+        earth = np.einsum("nij,nj->ni", rotations(att[:, 0], att[:, 1], att[:, 2]), a)  # tick by tick
+        ax, ay = earth[:, 0], earth[:, 1]
         dts = np.array([t[1] for t in ticks])
         damping = self._d_lin + self._d_cub * 0.5 * (att[:, 3] ** 2 + att[:, 4] ** 2)  # 1/s
         keep = np.clip(1.0 - damping * dts, 0.0, 1.0)

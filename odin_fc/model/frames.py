@@ -18,16 +18,25 @@ import numpy as np
 from odin_fc.model.params import FloatArray
 
 
-def rotation(phi: float, theta: float, psi: float) -> FloatArray:
-    """Body-to-earth rotation R = Rz(ψ) Ry(θ) Rx(φ), a 3×3 numpy matrix."""
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    return np.array([
+def _rotation_rows(cf: Any, sf: Any, ct: Any, st: Any, cp: Any, sp: Any) -> list[list[Any]]:
+    """The entries of R = Rz(ψ) Ry(θ) Rx(φ) from the cosines and sines (floats or arrays)."""
+    return [
         [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
         [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
         [-st, ct * sf, ct * cf],
-    ])
+    ]
+
+
+def rotation(phi: float, theta: float, psi: float) -> FloatArray:
+    """Body-to-earth rotation R = Rz(ψ) Ry(θ) Rx(φ), a 3×3 numpy matrix."""
+    return np.array(_rotation_rows(math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta),
+                                   math.cos(psi), math.sin(psi)))
+
+
+def rotations(phi: FloatArray, theta: FloatArray, psi: FloatArray) -> FloatArray:
+    """:func:`rotation` for n attitudes at once: an n×3×3 array."""
+    rows = _rotation_rows(np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta), np.cos(psi), np.sin(psi))
+    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
 
 
 def euler_rate_matrix(phi: float, theta: float) -> FloatArray:
