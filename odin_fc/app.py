@@ -386,8 +386,7 @@ class FlightController:
         if key != self._fault_key:  # a new ESC-side fault: the phantom window saw it unexplained
             self._fault_key = key
             self.phantom.restart(now)
-        if self.phantom.fault is not None and self.phantom.fault.thruster not in found:
-            faults = (*faults, self.phantom.fault)
+        faults = (*faults, *(f for f in self.phantom.faults if f.thruster not in found))
         self._current_faults = faults
         self._fault_reports, fault_events = self.reporter.update(now, faults)
         self._events.extend(fault_events)
@@ -436,7 +435,7 @@ class FlightController:
         g = self.params.get
         if not ex.armed:
             # ABORT keeps what was found (the failsafe's decisions use it); disarmed forgets it.
-            if ex.mode != Mode.ABORT and (self.phantom.fault is not None or self.phantom.statistic):
+            if ex.mode != Mode.ABORT and (self.phantom.faults or self.phantom.statistic):
                 self.phantom.reset()
             return
         active = (g("PHAN_DETECT") >= 0.5 and g("FAULT_DETECT") >= 0.5 and est is not None
@@ -448,8 +447,9 @@ class FlightController:
             self.estimator.shift(dx)
             moved = math.hypot(float(dx[0]), float(dx[1]))
             if moved >= RECKON_EVENT_M:
-                text = (f"dead reckoning redone for the phantom model (thruster {self.phantom.fault.thruster}"
-                        if self.phantom.fault is not None else "dead reckoning redone (phantom withdrawn")
+                latched = ", ".join(str(f.thruster) for f in self.phantom.faults)
+                text = (f"dead reckoning redone for the phantom model (thruster {latched}"
+                        if latched else "dead reckoning redone (phantom withdrawn")
                 self._events.append(VehicleEvent(self.now, MAV_SEVERITY_INFO,
                                                  f"{text}): x {dx[0]:+.2f} m, y {dx[1]:+.2f} m"))
 

@@ -19,6 +19,12 @@ generalized likelihood ratio of the best thruster, T = (RSS without it − RSS w
 with ``PHAN_GLR``; it must stay above for ``PHAN_CONFIRM_S`` and its fitted thrust must exceed
 ``PHAN_MIN_N``. The identification (PHANTOM, gain 1, bias ± σ, evidence MODEL) is then latched.
 
+A second (and third, up to ``PHAN_MAX``) phantom is sought the same way on what the latched ones
+leave: each latched thruster adds two nuisance columns to the window's fit (its column, and its
+column times its command: whatever bias and gain error its own fit has not settled yet), so only
+thrust that none of them can explain raises a new one. A new latch drops what the older fits saw of
+it, unexplained, since its evidence began.
+
 After the latch the thruster's gain *and* bias are identified (:mod:`odin_fc.health.phantom_fit`):
 every sample, in absolute terms (the model's part added back), joins a forgetting least-squares fit
 of (bias, gain, nuisance) with a prior on the gain (a steady command says nothing about it); the
@@ -36,7 +42,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
@@ -64,10 +70,31 @@ TWIN_COS = 0.95
 #: prior a turning vehicle's yaw-torque error is fully explained by a (large) drag error; with it,
 #: the nuisance may take what a real vehicle's parameters plausibly miss (±10 % tested) and no more.
 NUISANCE_PRIOR = np.array([0.15, 0.15, 0.15])
+#: Prior 1-σ of a latched phantom's remaining bias (N) and gain error while another one is sought:
+#: wide (its own fit settles them), only so that a steady command, which makes the two columns one,
+#: leaves the window's normal equations well posed.
+LATCHED_BIAS_SIGMA = 5.0
+LATCHED_GAIN_SIGMA = 1.0
+
+
+@dataclass
+class _Track:
+    """One latched phantom: its identification, its (gain, bias) fit and its twins' fits."""
+
+    fault: ThrusterFault
+    fit: GainBiasFit
+    # The same samples under "it is thruster k instead" for every k with this thruster's torque
+    # signature (the isolation's weak spot): re-isolation when one explains them better.
+    twins: dict[int, GainBiasFit]
+    twin_since: float  # vehicle time the twins' fits began
+    exclude: frozenset[int]  # thrusters already faulty at the latch (never a twin)
+    reisolations: int = 0
+    reckoned: ThrusterFault | None = None  # the model the dead-reckoning log accounts for
 
 
 class PhantomDetector:
-    """Sliding-window GLR over single-thruster thrust errors, with drag and added-mass nuisance."""
+    """Sliding-window GLR over single-thruster thrust errors, with drag and added-mass nuisance; up
+    to ``PHAN_MAX`` phantoms, each found on what the ones latched before it leave unexplained."""
 
     def __init__(self, tunables: ParameterSource, vehicle: VehicleParams) -> None:
         self.tunables = tunables
@@ -76,17 +103,11 @@ class PhantomDetector:
         self._nuisance_fn = _nuisance_function(vehicle, self._inertia)
         self._tcm = np.asarray(vehicle.tcm, dtype=float)
         self._w = 1.0 / SAMPLE_SIGMA**2
-        self._window: deque[tuple[FloatArray, FloatArray]] = deque()  # (q 6, nuisance 6x3)
+        self._window: deque[tuple[FloatArray, FloatArray]] = deque()  # (q 6, nuisance 6 x (3 + 2·tracks))
         self._since: float | None = None  # time the current best hypothesis went over the limit
         self._quiet_until = -math.inf  # no samples before this time (after a fault model changed)
-        self.fault: ThrusterFault | None = None
-        self._fit: GainBiasFit | None = None  # gain and bias of the latched thruster
-        # The same samples under "it is thruster k instead" for every k with the latched thruster's
-        # torque signature (the isolation's weak spot): re-isolation when one explains them better.
-        self._twins: dict[int, GainBiasFit] = {}
-        self._twin_since = -math.inf  # vehicle time the twins' fits began
-        self._exclude: frozenset[int] = frozenset()  # thrusters already faulty at the latch
-        self.reisolations = 0
+        self._tracks: list[_Track] = []
+        self._chunk_samples = 0  # samples since the tracks' fits last closed a chunk
         # Thrusters whose torque column is parallel (or opposite) to each one's: told apart only by
         # force (the accelerometer, or the depth for the vertical ones).
         torque = self._tcm[3:6]
@@ -97,38 +118,48 @@ class PhantomDetector:
         self.statistic = 0.0  # last GLR of the best thruster (for logs and tests)
         self.peak = 0.0  # the largest statistic since the last reset (the margin to PHAN_GLR)
         # The estimator's inputs since the phantom became suspect: x, y are dead-reckoned again
-        # whenever the phantom's model changes (odin_fc.health.reckoning); the state correction
+        # whenever a phantom's model changes (odin_fc.health.reckoning); the state correction
         # waits in ``correction`` for the FC to apply (take_correction).
         self.reckoning = DeadReckoningLog(vehicle)
-        self._reckoned: ThrusterFault | None = None
         self.correction: FloatArray | None = None
 
+    @property
+    def faults(self) -> tuple[ThrusterFault, ...]:
+        """Every latched phantom identification, in the order they were found."""
+        return tuple(t.fault for t in self._tracks)
+
+    @property
+    def fault(self) -> ThrusterFault | None:
+        """The first latched phantom identification, if any."""
+        return self._tracks[0].fault if self._tracks else None
+
+    @property
+    def reisolations(self) -> int:
+        """Moves of a latched fault to another thruster since the last reset."""
+        return sum(t.reisolations for t in self._tracks)
+
     def restart(self, now: float) -> None:
-        """Start the window again (keeping a latched detection): the fault models changed, so what
+        """Start the window again (keeping latched detections): the fault models changed, so what
         the samples so far show is explained by the new ones, or is about to be. For PHAN_HOLDOFF_S
         after ``now`` no samples are taken: the estimator is still correcting the state error the
         fault built up before it was detected, and those corrections look like thrust nobody
         commanded (seen: a false phantom on thruster 2 0.8 s after thruster 6 died)."""
         self._window.clear()
         self._since = None
+        self._chunk_samples = 0
         self._quiet_until = now + self.tunables.get("PHAN_HOLDOFF_S")
-        if self._fit is not None:  # the last window saw the other fault unexplained: not this one
-            self._fit.drop_since(now - self.tunables.get("PHAN_WINDOW_S"))
-            for twin in self._twins.values():
-                twin.drop_since(now - self.tunables.get("PHAN_WINDOW_S"))
+        for track in self._tracks:  # the last window saw the other fault unexplained: not this one
+            self._drop_since(track, now - self.tunables.get("PHAN_WINDOW_S"))
 
     def reset(self) -> None:
         """Forget the window and any detection (disarm)."""
         self._window.clear()
         self._since = None
         self._quiet_until = -math.inf
-        self.fault = None
-        self._fit = None
-        self._twins = {}
-        self.reisolations = 0
+        self._tracks = []
+        self._chunk_samples = 0
         self.statistic = self.peak = 0.0
         self.reckoning.clear()
-        self._reckoned = None
         self.correction = None
 
     def take_correction(self) -> FloatArray | None:
@@ -140,40 +171,46 @@ class PhantomDetector:
                exclude: frozenset[int] = frozenset()) -> ThrusterFault | None:
         """One tick: the estimate (with its innovation), the thrust the estimator was driven with over
         the step, whether to watch (armed, away from the surface), thrusters not to consider (already
-        faulty). Returns the latched phantom identification, if any."""
+        faulty). Returns the first latched phantom identification, if any (all: ``faults``)."""
         inn = est.innovation if est is not None else None
         if not active or est is None or inn is None or inn.accel is None or inn.dt <= 0.0:
             if not active:
                 self._window.clear()
                 self._since = None
+                self._chunk_samples = 0
             return self.fault
         if est.time < self._quiet_until:
             return self.fault
         self._add(est, inn, thrust)
-        self._test(est.time, exclude)
-        if self.fault is not self._reckoned:
-            self._redo_reckoning(est)
+        if self._tracks:
+            self._refine(est.time)
+        if len(self._tracks) < round(self.tunables.get("PHAN_MAX")):
+            self._test(est.time, exclude)
+        for key, track in enumerate(self._tracks):
+            if track.fault is not track.reckoned:
+                self._redo_reckoning(key, track, est)
         return self.fault
 
-    def _redo_reckoning(self, est: StateEstimate) -> None:
-        """The phantom's model changed (latch, re-isolation, refinement): the dead reckoning of x, y
+    def _redo_reckoning(self, key: int, track: _Track, est: StateEstimate) -> None:
+        """A phantom's model changed (latch, re-isolation, refinement): the dead reckoning of x, y
         done with the old one is redone (odin_fc.health.reckoning), over the ticks the new model
         claims. A latch: from its evidence's window on (the fault acted in it). A re-isolation: every
         kept tick (its hypothesis is "thruster k, not i, since the latch"). A refinement: from the
         thruster's own detection on (a latch, or a re-isolation: before it, it was not this model's
         thruster; seen in the Monte Carlo: a second phantom on the twin of the first moved the fault
         to it, and refinements of the new thruster, applied back to the first one's latch, shifted
-        the estimate by 1.7 m)."""
-        f, self._reckoned = self.fault, self.fault
+        the estimate by 1.7 m). Each latched phantom has its own column of the log."""
+        f, old = track.fault, track.reckoned
+        track.reckoned = f
         if self.tunables.get("PHAN_RECKON") < 0.5:
             return
-        old, window = self.reckoning.model, self.tunables.get("PHAN_WINDOW_S")
+        window = self.tunables.get("PHAN_WINDOW_S")
         since = -math.inf
-        if f is not None and old is None:
+        if old is None:
             since = f.evidence_since - window
-        elif f is not None and old is not None and old.thruster == f.thruster:
+        elif old.thruster == f.thruster:
             since = f.detected_at - window
-        dx = self.reckoning.correct(f, since, est.state)
+        dx = self.reckoning.correct(f, since, est.state, key)
         if dx is not None:
             self.correction = dx if self.correction is None else self.correction + dx
 
@@ -183,44 +220,48 @@ class PhantomDetector:
         assert inn.accel is not None
         q = np.concatenate([self._inertia[:3] * inn.accel, self._inertia[3:] * inn.correction[9:12] / inn.dt])
         net_force, drag = self._nuisance_fn(est.state, thrust)
-        nuisance = np.zeros((6, 3))
-        nuisance[:3, 0] = net_force[:, 0]  # net force M·ν̇: an added-mass error scales it
-        nuisance[:3, 1] = drag[:3, 0]  # linear drag wrench: a drag error scales it
-        nuisance[3:, 2] = drag[3:, 0]  # angular drag
-        self._window.append((q, nuisance))
-        f = self.fault
+        base = np.zeros((6, 3))
+        base[:3, 0] = net_force[:, 0]  # net force M·ν̇: an added-mass error scales it
+        base[:3, 1] = drag[:3, 0]  # linear drag wrench: a drag error scales it
+        base[3:, 2] = drag[3:, 0]  # angular drag
         commands = np.array(thrust, dtype=float)
-        if f is not None and self._fit is not None:
+        # Each latched phantom may still be off in bias and gain: two more nuisance columns each, so
+        # what is left to find is what none of them can explain.
+        nuisance = np.zeros((6, 3 + 2 * len(self._tracks)))
+        nuisance[:, :3] = base
+        for n, track in enumerate(self._tracks):
+            f = track.fault
+            col = self._tcm[:, f.thruster - 1]
             # What the FC commanded (through the lag): the estimator's thrust inverted through the model.
             modelled = float(thrust[f.thruster - 1])
             command = (modelled - f.bias) / f.gain
             commands[f.thruster - 1] = command
-            self._fit.add(est.time, q, nuisance, command, modelled)
+            nuisance[:, 3 + 2 * n] = col
+            nuisance[:, 4 + 2 * n] = col * command
+            track.fit.add(est.time, q, base, command, modelled)
             # "Thruster k, not i": i then delivered its command, so the model's i error is explained,
             # and k (modelled at its command) is the one to fit.
-            col = self._tcm[:, f.thruster - 1]
-            for k, twin in self._twins.items():
+            for k, twin in track.twins.items():
                 c_k = float(thrust[k - 1])
-                twin.add(est.time, q - col * (command - modelled), nuisance, c_k, c_k)
+                twin.add(est.time, q - col * (command - modelled), base, c_k, c_k)
+        self._window.append((q, nuisance))
         n = max(2, round(self.tunables.get("PHAN_WINDOW_S") / inn.dt))
         while len(self._window) > n:
             self._window.popleft()
         self.reckoning.add(est.time, inn.dt, est.state, thrust, commands)
-        if f is None:  # nothing to redo before the evidence window of a latch yet to come
+        if not self._tracks:  # nothing to redo before the evidence window of a latch yet to come
             g = self.tunables.get
             self.reckoning.trim_before(est.time - 2.0 * g("PHAN_WINDOW_S") - g("PHAN_CONFIRM_S"))
 
     def _test(self, now: float, exclude: frozenset[int]) -> None:
         n = len(self._window)
         g = self.tunables.get
-        if self.fault is not None:
-            self._refine(now)
-            return
         if n < max(2, round(0.5 * g("PHAN_WINDOW_S") / 0.02)):
             return
         sums = self._sums()
-        allowed = [i for i in range(N_THRUSTERS) if i + 1 not in exclude]
-        t_all, b_all, sig_all = _glr(sums, self._tcm * np.sqrt(self._w)[:, None], n)
+        latched = {t.fault.thruster for t in self._tracks}
+        allowed = [i for i in range(N_THRUSTERS) if i + 1 not in exclude and i + 1 not in latched]
+        t_all, b_all, sig_all = _glr(sums, self._tcm * np.sqrt(self._w)[:, None], n, self._prior())
         best, best_t, best_b, best_sig = None, 0.0, 0.0, math.inf
         for i in allowed:
             if t_all[i] > best_t:
@@ -239,78 +280,98 @@ class PhantomDetector:
         if now - self._since < g("PHAN_CONFIRM_S"):
             return
         i = best
-        self.fault = ThrusterFault(
+        others = (f"; besides the phantom{'s' if len(latched) > 1 else ''} on "
+                  f"{', '.join(str(k) for k in sorted(latched))}" if latched else "")
+        fault = ThrusterFault(
             now, i, ThrusterFaultKind.PHANTOM, FaultEvidence.MODEL, 1.0, math.nan, best_b, best_sig,
             self._bound(i, "lo", 1.0, best_b), self._bound(i, "hi", 1.0, best_b), now, self._since,
             f"model: the motion shows {best_b:+.2f} +/- {best_sig:.2f} N on thruster {i} that nobody "
-            f"commanded (GLR {best_t:.0f} > PHAN_GLR {g('PHAN_GLR'):g} for {now - self._since:.2f} s; "
-            "its ESC status agrees with the command)")
-        self._window.clear()  # from now on the window measures what the identified bias leaves
-        self._fit = GainBiasFit(self._tcm[:, i - 1], self._w, NUISANCE_PRIOR)
-        self._start_twins(now, i, exclude)
-        self._exclude = exclude
+            f"commanded (GLR {best_t:.0f} > PHAN_GLR {g('PHAN_GLR'):g} for {now - self._since:.2f} s"
+            f"{others}; its ESC status agrees with the command)")
+        for track in self._tracks:  # their fits saw this one unexplained since its evidence began
+            self._drop_since(track, self._since - g("PHAN_WINDOW_S"))
+        self._window.clear()  # from now on the window measures what the identified ones leave
+        self._since = None
+        self._chunk_samples = 0
+        track = _Track(fault, GainBiasFit(self._tcm[:, i - 1], self._w, NUISANCE_PRIOR), {}, now, exclude)
+        self._tracks.append(track)
+        self._start_twins(track, now)
 
-    def _start_twins(self, now: float, i: int, exclude: frozenset[int]) -> None:
-        self._twins = {k: GainBiasFit(self._tcm[:, k - 1], self._w, NUISANCE_PRIOR)
-                       for k in self._ambiguous[i] if k not in exclude}
-        self._twin_since = now
+    def _prior(self) -> FloatArray:
+        """Prior information of the window's nuisance coefficients: the model's errors, then each
+        latched phantom's remaining bias and gain error (weak: they are what its fit has not settled)."""
+        extra = np.tile([1.0 / LATCHED_BIAS_SIGMA**2, 1.0 / LATCHED_GAIN_SIGMA**2], len(self._tracks))
+        return np.concatenate([1.0 / NUISANCE_PRIOR**2, extra])
+
+    def _start_twins(self, track: _Track, now: float) -> None:
+        latched = {t.fault.thruster for t in self._tracks if t is not track}
+        track.twins = {k: GainBiasFit(self._tcm[:, k - 1], self._w, NUISANCE_PRIOR)
+                       for k in self._ambiguous[track.fault.thruster]
+                       if k not in track.exclude and k not in latched}
+        track.twin_since = now
+
+    def _drop_since(self, track: _Track, time: float) -> None:
+        track.fit.drop_since(time)
+        for twin in track.twins.values():
+            twin.drop_since(time)
 
     def _refine(self, now: float) -> None:
-        """After the latch: once a window, the gain and bias fit over every sample so far (forgetting
-        PHAN_ID_MEMORY_S) is published; the gain's prior is the last published gain."""
-        assert self.fault is not None and self._fit is not None
+        """After a latch: once a window, each latched phantom's gain and bias fit over every sample
+        so far (forgetting PHAN_ID_MEMORY_S) is published; the gain's prior is the last published gain."""
         g = self.tunables.get
-        n_full = max(2, round(g("PHAN_WINDOW_S") / 0.02))
-        if len(self._window) < n_full:
+        self._chunk_samples += 1
+        if self._chunk_samples < max(2, round(g("PHAN_WINDOW_S") / 0.02)):
             return
-        self._window.clear()
-        self._fit.close_chunk()
-        for twin in self._twins.values():
-            twin.close_chunk()
-        f = self.fault
-        if self._reisolate(now):
-            return
-        sol = self._fit.solve(now, g("PHAN_ID_MEMORY_S"), f.gain, g("PHAN_GAIN_SIG"))
-        if sol is not None:
-            self.fault = self._identified(f, now, sol)
+        self._chunk_samples = 0
+        for track in self._tracks:
+            track.fit.close_chunk()
+            for twin in track.twins.values():
+                twin.close_chunk()
+        for track in list(self._tracks):
+            if self._reisolate(track, now):
+                return
+            sol = track.fit.solve(now, g("PHAN_ID_MEMORY_S"), track.fault.gain, g("PHAN_GAIN_SIG"))
+            if sol is not None:
+                track.fault = self._identified(track.fault, now, sol)
 
-    def _reisolate(self, now: float) -> bool:
+    def _reisolate(self, track: _Track, now: float) -> bool:
         """Move the fault to a thruster of the same torque signature when, over at least
         PHAN_REISO_S of samples since the latch, it explains them better by more than PHAN_GLR
         (likelihood ratio of the two (bias, gain) fits), at most PHAN_REISO_MAX times an arming."""
         g = self.tunables.get
-        assert self.fault is not None and self._fit is not None
-        if (not self._twins or self.reisolations >= g("PHAN_REISO_MAX")
-                or now - self._twin_since < g("PHAN_REISO_S")):
+        if (not track.twins or self.reisolations >= g("PHAN_REISO_MAX")
+                or now - track.twin_since < g("PHAN_REISO_S")):
             return False
         memory, sig = g("PHAN_ID_MEMORY_S"), g("PHAN_GAIN_SIG")
-        mine = self._fit.residual(now, memory, sig)
+        mine = track.fit.residual(now, memory, sig)
         if mine is None:
             return False
+        latched = {t.fault.thruster for t in self._tracks if t is not track}
         best, best_gain = None, 0.0
-        for k, twin in self._twins.items():
+        for k, twin in track.twins.items():
             theirs = twin.residual(now, memory, sig)
-            if theirs is not None and mine[0] - theirs[0] > max(best_gain, g("PHAN_GLR")):
+            if (k not in latched and theirs is not None
+                    and mine[0] - theirs[0] > max(best_gain, g("PHAN_GLR"))):
                 best, best_gain = k, mine[0] - theirs[0]
         if best is None:
             return False
-        old = self.fault
-        sol = self._twins[best].solve(now, memory, 1.0, sig)
+        old = track.fault
+        sol = track.twins[best].solve(now, memory, 1.0, sig)
         if sol is None:
             return False
-        self.reisolations += 1
+        track.reisolations += 1
         i = old.thruster
-        self.fault = self._identified(replace(
+        track.fault = self._identified(replace(
             old, thruster=best, detected_at=now,
             reason=(f"model: re-isolated from thruster {i} (same torque signature): thruster {best} "
                     f"explains the motion better by a likelihood ratio of {best_gain:.0f} > PHAN_GLR "
-                    f"{g('PHAN_GLR'):g} over {now - self._twin_since:.0f} s; its ESC status agrees with "
+                    f"{g('PHAN_GLR'):g} over {now - track.twin_since:.0f} s; its ESC status agrees with "
                     "the command")), now, sol)
         # Every fit starts again, after the hold-off (the estimator now corrects the state error the
         # wrong model built up): hypotheses are compared over the same samples only.
-        self._fit = GainBiasFit(self._tcm[:, best - 1], self._w, NUISANCE_PRIOR)
+        track.fit = GainBiasFit(self._tcm[:, best - 1], self._w, NUISANCE_PRIOR)
         self.restart(now)
-        self._start_twins(now + g("PHAN_HOLDOFF_S"), best, self._exclude)  # i among them: undoable
+        self._start_twins(track, now + g("PHAN_HOLDOFF_S"))  # i among them: undoable
         return True
 
     def _identified(self, f: ThrusterFault, now: float, s: GainBias) -> ThrusterFault:
@@ -325,7 +386,7 @@ class PhantomDetector:
     def _sums(self) -> _Sums:
         sw = np.sqrt(self._w)
         q = np.stack([s[0] for s in self._window]) * sw  # n x 6
-        nu = np.stack([s[1] for s in self._window]) * sw[None, :, None]  # n x 6 x 3
+        nu = np.stack([s[1] for s in self._window]) * sw[None, :, None]  # n x 6 x k
         return _Sums(nu.sum(axis=0), q.sum(axis=0), np.einsum("kai,kaj->ij", nu, nu),
                      np.einsum("kai,ka->i", nu, q), float(np.einsum("ka,ka->", q, q)))
 
@@ -364,15 +425,16 @@ class _Sums:
         self.n_sum, self.q_sum, self.nn, self.nq, self.qq = n_sum, q_sum, nn, nq, qq
 
 
-def _glr(s: _Sums, cols: FloatArray, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+def _glr(s: _Sums, cols: FloatArray, n: int,
+         prior_info: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Per thruster (8): the likelihood ratio of "thrust error on i" against nuisance only, the fitted
-    error (N) and its σ; ``cols`` the whitened TCM (6 x 8), ``n`` samples in the window.
+    error (N) and its σ; ``cols`` the whitened TCM (6 x 8), ``n`` samples in the window,
+    ``prior_info`` the prior information (1/σ²) of each nuisance coefficient.
 
     Adding one regressor to a least-squares fit lowers its residual sum of squares by rhs² / info,
     with info its Schur complement after the nuisance: that drop is the likelihood ratio T.
     """
-    prior = np.diag(1.0 / NUISANCE_PRIOR**2)
-    a_nn = s.nn + prior
+    a_nn = s.nn + np.diag(prior_info)
     inv_nn = np.linalg.inv(a_nn)
     a_cn = cols.T @ s.n_sum  # 8 x 3
     a_cc = n * np.einsum("ji,ji->i", cols, cols)  # 8

@@ -51,12 +51,18 @@ class DeadReckoningLog:
         self._d_cub = -3.0 * float(np.mean(vehicle.linear_drag_cubic[0:2])) / m  # s/m²
         # (time, dt, [roll, pitch, yaw, u, v], accounted thrust 8, command 8)
         self._ticks: deque[tuple[float, float, FloatArray, FloatArray, FloatArray]] = deque()
-        self.model: ThrusterFault | None = None  # the phantom model the kept ticks account for
+        # The phantom models the kept ticks account for, one a latched phantom (its key).
+        self._models: dict[int, ThrusterFault] = {}
+
+    @property
+    def model(self) -> ThrusterFault | None:
+        """The model of the first phantom (key 0) the kept ticks account for."""
+        return self._models.get(0)
 
     def clear(self) -> None:
-        """Forget every tick and the model (disarm)."""
+        """Forget every tick and the models (disarm)."""
         self._ticks.clear()
-        self.model = None
+        self._models.clear()
 
     def add(self, time: float, dt: float, state: FloatArray, thrust: FloatArray, command: FloatArray) -> None:
         """One tick: the estimate's state after the step, the thrust the step was driven with, the
@@ -71,12 +77,17 @@ class DeadReckoningLog:
         while self._ticks and self._ticks[0][0] < time:
             self._ticks.popleft()
 
-    def correct(self, fault: ThrusterFault | None, since: float, state: FloatArray) -> FloatArray | None:
-        """The state correction (12) for the phantom model becoming ``fault`` over the ticks from
-        ``since`` on, with ``state`` the estimate now (its attitude turns the velocity into the body
-        frame); None when nothing changes. The kept ticks then account for ``fault``."""
-        old = self.model
-        self.model = fault
+    def correct(self, fault: ThrusterFault | None, since: float, state: FloatArray,
+                key: int = 0) -> FloatArray | None:
+        """The state correction (12) for phantom ``key``'s model becoming ``fault`` over the ticks
+        from ``since`` on, with ``state`` the estimate now (its attitude turns the velocity into the
+        body frame); None when nothing changes. The kept ticks then account for ``fault``. Each key
+        owns its thruster's column: the other phantoms' models stay as they were."""
+        old = self._models.get(key)
+        if fault is None:
+            self._models.pop(key, None)
+        else:
+            self._models[key] = fault
         if not self._ticks or _same(old, fault):
             return None
         times = np.fromiter((t[0] for t in self._ticks), float, len(self._ticks))
