@@ -90,9 +90,6 @@ class _Track:
     exclude: frozenset[int]  # thrusters already faulty at the latch (never a twin)
     reisolations: int = 0
     reckoned: ThrusterFault | None = None  # the model the dead-reckoning log accounts for
-    # The first tick the current model claims (its refinements are redone from there): its own
-    # detection's window for a latch, every kept tick after a re-isolation.
-    claims_since: float = -math.inf
 
 
 class PhantomDetector:
@@ -202,21 +199,17 @@ class PhantomDetector:
         thruster's own detection on (a latch, or a re-isolation: before it, it was not this model's
         thruster; seen in the Monte Carlo: a second phantom on the twin of the first moved the fault
         to it, and refinements of the new thruster, applied back to the first one's latch, shifted
-        the estimate by 1.7 m), or every kept tick after a re-isolation (the ticks it claimed: seen,
-        a re-isolation's first fit at gain 0.35, truth 0.77, left 1.4 m of drift that its later
-        refinements did not take back). Each latched phantom has its own column of the log."""
+        the estimate by 1.7 m). Each latched phantom has its own column of the log."""
         f, old = track.fault, track.reckoned
         track.reckoned = f
         if self.tunables.get("PHAN_RECKON") < 0.5:
             return
         window = self.tunables.get("PHAN_WINDOW_S")
+        since = -math.inf
         if old is None:
             since = f.evidence_since - window
-            track.claims_since = f.detected_at - window
         elif old.thruster == f.thruster:
-            since = track.claims_since
-        else:
-            since = track.claims_since = -math.inf
+            since = f.detected_at - window
         dx = self.reckoning.correct(f, since, est.state, key)
         if dx is not None:
             self.correction = dx if self.correction is None else self.correction + dx
