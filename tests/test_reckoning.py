@@ -130,3 +130,28 @@ def test_a_correction_from_a_time_on_changes_only_the_ticks_after_it():
     np.testing.assert_allclose(dx_whole, dx_later, atol=1e-12)
     again = whole.correct(phantom(5, 0.7, 0.4), -math.inf, x)
     assert again is None  # the same model again: nothing to redo
+
+
+def test_two_phantoms_each_own_their_column_and_their_corrections_add_up():
+    """Two latched phantoms (keys 0 and 1): each correction moves only its own thruster's column, so
+    the two add up to both models applied at once, and a change of one leaves the other's alone."""
+    model = VehicleModel(P)
+    a, b = DeadReckoningLog(P), DeadReckoningLog(P)
+    _, x = fly(model, lambda c: c, 20.0, a)
+    fly(model, lambda c: c, 20.0, b)
+    first, second = phantom(3, 0.8, 0.5), phantom(6, 1.0, -0.6)
+    d0 = a.correct(first, -math.inf, x, key=0)
+    d1 = a.correct(second, -math.inf, x, key=1)
+    assert d0 is not None and d1 is not None
+    single = DeadReckoningLog(P)
+    fly(model, lambda c: c, 20.0, single)
+    only_second = single.correct(second, -math.inf, x)
+    assert only_second is not None
+    np.testing.assert_allclose(d1, only_second, atol=1e-12)  # key 1 did not touch 3's column
+    # Key 0 re-isolated to 5: 3 back at its command, 5 modelled; key 1's model stays applied.
+    moved = phantom(5, 0.8, 0.5)
+    d0b = a.correct(moved, -math.inf, x, key=0)
+    direct = b.correct(moved, -math.inf, x, key=0)
+    assert d0b is not None and direct is not None and b.correct(second, -math.inf, x, key=1) is not None
+    np.testing.assert_allclose(d0 + d0b, direct, atol=1e-9)
+    assert a.model == moved

@@ -106,6 +106,7 @@ class PhantomDetector:
         self._window: deque[tuple[FloatArray, FloatArray]] = deque()  # (q 6, nuisance 6 x (3 + 2·tracks))
         self._since: float | None = None  # time the current best hypothesis went over the limit
         self._quiet_until = -math.inf  # no samples before this time (after a fault model changed)
+        self._search_from = -math.inf  # no search for a further phantom before this time (a latch)
         self._tracks: list[_Track] = []
         self._chunk_samples = 0  # samples since the tracks' fits last closed a chunk
         # Thrusters whose torque column is parallel (or opposite) to each one's: told apart only by
@@ -155,7 +156,7 @@ class PhantomDetector:
         """Forget the window and any detection (disarm)."""
         self._window.clear()
         self._since = None
-        self._quiet_until = -math.inf
+        self._quiet_until = self._search_from = -math.inf
         self._tracks = []
         self._chunk_samples = 0
         self.statistic = self.peak = 0.0
@@ -244,7 +245,8 @@ class PhantomDetector:
             for k, twin in track.twins.items():
                 c_k = float(thrust[k - 1])
                 twin.add(est.time, q - col * (command - modelled), base, c_k, c_k)
-        self._window.append((q, nuisance))
+        if est.time >= self._search_from:
+            self._window.append((q, nuisance))
         n = max(2, round(self.tunables.get("PHAN_WINDOW_S") / inn.dt))
         while len(self._window) > n:
             self._window.popleft()
@@ -290,9 +292,13 @@ class PhantomDetector:
             f"{others}; its ESC status agrees with the command)")
         for track in self._tracks:  # their fits saw this one unexplained since its evidence began
             self._drop_since(track, self._since - g("PHAN_WINDOW_S"))
-        self._window.clear()  # from now on the window measures what the identified ones leave
+        # From now on the window measures what the identified ones leave, after the hold-off: the
+        # estimator is still correcting the error this one built up, and that looks like thrust
+        # nobody commanded (seen: a false second phantom 0.8 s after a latch).
+        self._window.clear()
         self._since = None
         self._chunk_samples = 0
+        self._search_from = now + g("PHAN_HOLDOFF_S")
         track = _Track(fault, GainBiasFit(self._tcm[:, i - 1], self._w, NUISANCE_PRIOR), {}, now, exclude)
         self._tracks.append(track)
         self._start_twins(track, now)
