@@ -255,3 +255,28 @@ def test_stretched_stpp_plan_scales_the_arcs_to_the_new_t_and_keeps_the_node_sta
                                np.diff(sol.times[lay.junction_steps[0][[0, -1]]]))
     np.testing.assert_array_equal(longer.states, states)
     np.testing.assert_array_equal(sol.durations, xi)  # the original is untouched
+
+
+def test_only_the_stpp_last_resort_solves_with_the_last_resort_ipopt_options(monkeypatch):
+    # the exact and relaxed fixed-T searches (the rows that solved before) keep IPOPT's defaults;
+    # the min-time searches of the last resort get solver.LAST_RESORT_OPTIONS
+    from ground_station.planner import stpp
+    from ground_station.planner.errors import NoConvergenceError
+    from ground_station.planner.solver import LAST_RESORT_OPTIONS
+
+    calls: list[tuple[str, bool, tuple]] = []
+
+    def no_plan(prob, *args, **kwargs):
+        policy = args[5]  # multistart(prob, x0, xT, lo, hi, duration, policy, ...)
+        calls.append((prob[0], prob[1].relaxed, policy.solver_options))
+        raise NoConvergenceError(f"no plan ({prob[0]})")
+
+    monkeypatch.setattr(stpp, "problem", lambda params, p, junction, criterion, grid=stpp.REFERENCE_GRID:
+                        (criterion, grid))
+    monkeypatch.setattr(stpp, "multistart", no_plan)
+    lo, hi = thrust_bounds(P, (1, 2, 6))
+    req = PlanRequest(criterion="stpp-min-consumption", x0=X0, xT=XT, failed=(1, 2, 6), c_t=1.5, p=2)
+    with pytest.raises(NoConvergenceError, match="minimum time .* did not converge either"):
+        stpp.solve_request(P, req, X0, XT, lo, hi, None, [])
+    assert calls == [("consumption", False, ()), ("consumption", True, ()),
+                     ("time", False, LAST_RESORT_OPTIONS), ("time", True, LAST_RESORT_OPTIONS)]

@@ -46,6 +46,20 @@ WARM_OPTIONS: dict[str, Any] = {
     "ipopt.mu_init": 1e-4,
 }
 
+#: Extra IPOPT options of a solve, as hashable (name, value) pairs.
+IpoptOptions = tuple[tuple[str, Any], ...]
+
+#: IPOPT options of the STPP last resort (``stpp.from_min_time``), whose starts are far from
+#: feasible. There, on the reference grid's dense-column KKT systems, the Hessian perturbation of
+#: IPOPT's inertia correction climbed to 1e13–1e15 and MUMPS delayed pivot after pivot (fill-in
+#: and memory grew): one start ran 2 029 s for its 400 iterations, another 162 iterations in
+#: 11 min. A near-static pivot (``mumps_pivtol`` 1e-10 instead of 1e-6; IPOPT still checks the
+#: inertia and raises it up to ``mumps_pivtolmax`` when a solve is inaccurate) keeps the
+#: symbolic fill, and a cap on the perturbation (1e8 instead of 1e20) bounds the
+#: factorisations an iteration; then 400 iterations cost 5–15 s CPU. docs/planner.md, "A
+#: bounded last resort".
+LAST_RESORT_OPTIONS: IpoptOptions = (("ipopt.mumps_pivtol", 1e-10), ("ipopt.max_hessian_perturbation", 1e8))
+
 #: Iteration cap of one coarse start: a start that has not converged by then is rarely the best.
 COARSE_MAX_ITER = 400
 
@@ -115,12 +129,13 @@ class Solver:
 
     def __init__(self, nlp, name: str, warm: bool = False, progress: Progress | None = None,
                  stage: str = "", lbg: np.ndarray | None = None, ubg: np.ndarray | None = None,
-                 max_iter: int | None = None) -> None:
+                 max_iter: int | None = None, options: IpoptOptions = ()) -> None:
         opts = dict(BASE_OPTIONS)
         if warm:
             opts.update(WARM_OPTIONS)
         if max_iter is not None:
             opts["ipopt.max_iter"] = max_iter
+        opts.update(options)  # e.g. LAST_RESORT_OPTIONS
         self._callback = None
         if progress is not None:
             lbg_a = np.zeros(nlp.n_g) if lbg is None else lbg

@@ -40,7 +40,14 @@ from ground_station.planner.blocknlp import BlockNLP
 from ground_station.planner.errors import NoConvergenceError, PlanningError
 from ground_station.planner.full import HOMOTOPY, workers
 from ground_station.planner.multistart import choose
-from ground_station.planner.solver import COARSE_MAX_ITER, Progress, SolveOutcome, Solver
+from ground_station.planner.solver import (
+    COARSE_MAX_ITER,
+    LAST_RESORT_OPTIONS,
+    IpoptOptions,
+    Progress,
+    SolveOutcome,
+    Solver,
+)
 from ground_station.planner.transcription import (
     PITCH_LIMIT,
     TERMINAL_RADII,
@@ -368,6 +375,7 @@ class MultistartPolicy:
     ``agree_stop``: the starts run in batches of :data:`BATCH` (whatever the number of workers,
     so the plan does not depend on it); after a batch, the search ends once that many converged
     starts agree (within ``multistart.AGREE_RTOL``) with the best so far. 0 runs every start.
+    ``solver_options``: extra IPOPT options of every solve (``solver.LAST_RESORT_OPTIONS``).
     """
 
     n_starts: int = N_STARTS
@@ -377,6 +385,7 @@ class MultistartPolicy:
     stop_at_bound: bool = False
     homotopy: bool = False
     agree_stop: int = 0
+    solver_options: IpoptOptions = ()
 
     @classmethod
     def for_request(cls, request: PlanRequest, **overrides: Any) -> MultistartPolicy:
@@ -415,7 +424,7 @@ class StppProblem:
         self.model = VehicleModel(params)
         self.name = (f"stpp_{criterion}_{p}" + ("_shooting" if grid.shooting else "")
                      + ("_relaxed" if grid.relaxed else ""))
-        self._solvers: dict[tuple[int, bool], Solver] = {}
+        self._solvers: dict[tuple[int, bool, tuple], Solver] = {}
 
     def bounds(self, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                duration: float | None) -> StppBounds:
@@ -496,16 +505,16 @@ class StppProblem:
         return w
 
     def solver(self, max_iter: int, warm: bool = False, progress: Progress | None = None,
-               bounds: StppBounds | None = None) -> Solver:
+               bounds: StppBounds | None = None, options: IpoptOptions = ()) -> Solver:
         """An IPOPT solver of this NLP (cached when no ``progress`` callback is attached)."""
         if progress is not None:
             return Solver(self.nlp, self.name + ("_warm" if warm else ""), warm=warm, progress=progress,
                           max_iter=max_iter, lbg=None if bounds is None else bounds.lbg,
-                          ubg=None if bounds is None else bounds.ubg)
-        key = (max_iter, warm)
+                          ubg=None if bounds is None else bounds.ubg, options=options)
+        key = (max_iter, warm, options)
         if key not in self._solvers:
             self._solvers[key] = Solver(self.nlp, self.name + ("_warm" if warm else ""), warm=warm,
-                                        max_iter=max_iter)
+                                        max_iter=max_iter, options=options)
         return self._solvers[key]
 
     def run(self, solver: Solver, w0: np.ndarray, b: StppBounds, lbw: np.ndarray | None = None,
@@ -571,7 +580,8 @@ def _stage(name: str, out: SolveOutcome, **extra: Any) -> dict:
 
 def homotopy_candidate(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray,
                        hi: np.ndarray, b: StppBounds, t_guess: float, max_iter: int,
-                       progress: Progress | None, stages: list[dict]) -> SolveOutcome | None:
+                       progress: Progress | None, stages: list[dict],
+                       options: IpoptOptions = ()) -> SolveOutcome | None:
     """The healthy-box plain start, then the request's box restored over ``HOMOTOPY`` (warm).
 
     None when the request's thrust box is the healthy one (the seeded starts cover that case).
@@ -582,12 +592,12 @@ def homotopy_candidate(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np
     lay, jj = prob.lay, np.arange(prob.p + 1)
     lb, ub = b.lbw.copy(), b.ubw.copy()
     lb[lay.level(jj)], ub[lay.level(jj)] = thrust_box(full_lo, full_hi, lay.split)
-    cold = prob.solver(max_iter, progress=progress, bounds=b)
+    cold = prob.solver(max_iter, progress=progress, bounds=b, options=options)
     cold.set_stage("stpp homotopy scale 1")
     w0 = prob.guess(x0, xT, b.fixed_T or t_guess, ig.starts(1)[0], full_lo, full_hi)
     chained = prob.run(cold, w0, b, lb, ub)
     stages.append(_stage("stpp homotopy scale 1", chained))
-    warm = prob.solver(max_iter, warm=True, progress=progress, bounds=b)
+    warm = prob.solver(max_iter, warm=True, progress=progress, bounds=b, options=options)
     for scale in HOMOTOPY:
         if not chained.success:
             break
@@ -637,7 +647,8 @@ def multistart(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray
         return bool(stopped)
 
     if n_workers > 1:
-        make = partial(Solver, prob.nlp, prob.name, max_iter=policy.start_iterations)
+        make = partial(Solver, prob.nlp, prob.name, max_iter=policy.start_iterations,
+                       options=policy.solver_options)
         ctx = mp.get_context("fork")
         with ctx.Pool(n_workers, initializer=_init_worker, initargs=(run_start, make)) as pool:
             for batch in batches:
@@ -649,7 +660,8 @@ def multistart(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray
                 if agreed():
                     break
     else:
-        solver = prob.solver(policy.start_iterations, progress=progress, bounds=b)
+        solver = prob.solver(policy.start_iterations, progress=progress, bounds=b,
+                             options=policy.solver_options)
         for i in range(n):
             outcomes.append(run_start(i, solver))
             # converged or not: an iterate pressed against the grid's longest arc says the grid
@@ -675,7 +687,7 @@ def multistart(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray
     chained = None
     if policy.homotopy and not hit_bound:
         chained = homotopy_candidate(prob, x0, xT, lo, hi, b, t_guess, policy.start_iterations,
-                                     progress, stages)
+                                     progress, stages, policy.solver_options)
         if chained is not None:
             outcomes.append(chained)
     choice = choose(outcomes)
@@ -699,10 +711,11 @@ def multistart(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray
 
 def shrink_terminal(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                     duration: float | None, sol: StppSolution, max_iter: int,
-                    stages: list[dict]) -> tuple[StppSolution, float]:
+                    stages: list[dict], options: IpoptOptions = ()) -> tuple[StppSolution, float]:
     """A relaxed-grid solution re-solved with the terminal ball shrunk through ``TERMINAL_RADII``.
 
-    Returns the solution of the smallest radius that still converged, and that radius.
+    Returns the solution of the smallest radius that still converged, and that radius
+    (``options``: extra IPOPT options, as in :class:`MultistartPolicy`).
     """
     b = prob.bounds(x0, xT, lo, hi, duration)
     radius, out = TERMINAL_RADIUS, None
@@ -713,9 +726,9 @@ def shrink_terminal(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.nd
         ubg[-2] = r ** 2  # the terminal row (StppProblem.bounds)
         br = replace(b, ubg=ubg)
         if out is None:
-            nxt = prob.run(prob.solver(max_iter), prob.warm_guess(sol), br)
+            nxt = prob.run(prob.solver(max_iter, options=options), prob.warm_guess(sol), br)
         else:
-            nxt = prob.run(prob.solver(max_iter, warm=True), out.w, br, warm_from=out)
+            nxt = prob.run(prob.solver(max_iter, warm=True, options=options), out.w, br, warm_from=out)
         stages.append(_stage(f"stpp relaxed radius {r:g}", nxt))
         if not nxt.success:
             break
@@ -747,10 +760,12 @@ def from_min_time(params: VehicleParams, p: int, junction: float, x0: np.ndarray
     NoConvergenceError saying so (a local optimum, not a certificate). Otherwise the min-time
     plan is feasible at T_min and is continued in T: warm-started minimum-consumption solves at
     T_min + s (T − T_min) for s in :data:`TIME_HOMOTOPY`. Returns the plan at T and its grid
-    (relaxed when the min-time plan was; the caller then shrinks the ball).
+    (relaxed when the min-time plan was; the caller then shrinks the ball). Every solve here uses
+    ``policy.solver_options`` (:func:`solve_request` passes ``solver.LAST_RESORT_OPTIONS``).
     """
     stages.append({"stage": "stpp min-time fallback", "reason": why})
     time_policy = replace(policy, agree_stop=0)
+    opts = policy.solver_options
     found: list[tuple[float, StppGrid, StppSolution]] = []  # (T_min, grid, plan) of each grid that converged
     for grid in (REFERENCE_GRID, replace(REFERENCE_GRID, relaxed=True)):
         try:
@@ -784,9 +799,10 @@ def from_min_time(params: VehicleParams, p: int, junction: float, x0: np.ndarray
         b = prob.bounds(x0, xT, lo, hi, t_s)
         w0 = prob.warm_guess(stretched(sol, prob.lay, t_s, junction))
         if out is None:
-            nxt = prob.run(prob.solver(policy.start_iterations), w0, b)
+            nxt = prob.run(prob.solver(policy.start_iterations, options=opts), w0, b)
         else:
-            nxt = prob.run(prob.solver(policy.start_iterations, warm=True), w0, b, warm_from=out)
+            warm = prob.solver(policy.start_iterations, warm=True, options=opts)
+            nxt = prob.run(warm, w0, b, warm_from=out)
         stages.append(_stage(f"stpp time homotopy T = {t_s:.3f} s", nxt))
         if not nxt.success:
             raise NoConvergenceError(
@@ -829,6 +845,10 @@ def solve_request(params: VehicleParams, request: PlanRequest, x0: np.ndarray, x
             why = f"{why}; relaxed to ‖χ(T) − χT‖ ≤ {TERMINAL_RADIUS:g}: {exc}"
             if duration is None:
                 raise NoConvergenceError(why) from None
+            # the last resort's starts are far from feasible, where MUMPS's factorisations stalled:
+            # bounded by solver.LAST_RESORT_OPTIONS. Rows that solved before never get here, so
+            # their plans do not change
+            policy = replace(policy, solver_options=LAST_RESORT_OPTIONS)
             sol, grid = from_min_time(params, p, junction, x0, xT, lo, hi, duration, policy, progress,
                                       stages, why)
             via = " (from the STPP minimum-time plan, continued in T)"
@@ -836,7 +856,7 @@ def solve_request(params: VehicleParams, request: PlanRequest, x0: np.ndarray, x
                 sol.status += via
                 return sol
         sol, radius = shrink_terminal(problem(params, p, junction, criterion, relaxed), x0, xT, lo, hi,
-                                      duration, sol, policy.start_iterations, stages)
+                                      duration, sol, policy.start_iterations, stages, policy.solver_options)
         sol.status += (f" (relaxed target: ‖χ(T) − χT‖ ≤ {radius:g} instead of = χT, because no "
                        "candidate reached χT exactly)") + via
         return sol
