@@ -276,7 +276,7 @@ def test_only_the_stpp_last_resort_solves_with_the_last_resort_ipopt_options(mon
     monkeypatch.setattr(stpp, "multistart", no_plan)
     lo, hi = thrust_bounds(P, (1, 2, 6))
     req = PlanRequest(criterion="stpp-min-consumption", x0=X0, xT=XT, failed=(1, 2, 6), c_t=1.5, p=2)
-    with pytest.raises(NoConvergenceError, match="minimum time .* did not converge either"):
+    with pytest.raises(NoConvergenceError, match=r"minimum time .* did not converge either"):
         stpp.solve_request(P, req, X0, XT, lo, hi, None, [])
     assert calls == [("consumption", False, ()), ("consumption", True, ()),
                      ("time", False, LAST_RESORT_OPTIONS), ("time", True, LAST_RESORT_OPTIONS)]

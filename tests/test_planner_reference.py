@@ -128,3 +128,39 @@ def test_stpp_continuation_in_t_from_the_min_time_plan_reaches_the_fixed_t_optim
     seeded = stpp.multistart(stpp.problem(P, 2, P.junction_duration, "consumption"), x0, xT, lo, hi,
                              duration, policy, None, [])
     assert sol.objective <= seeded.objective * 1.005
+
+
+@pytest.mark.timeout(900)
+def test_stpp_last_resort_of_a_triple_failure_finishes_and_says_which_t_it_needs():
+    # STPP_2 {1,2,6} at cT 1.5: the exact and relaxed fixed-T searches fail (docs/planner.md), so
+    # the request reaches the last resort. Its min-time starts are far from feasible; with IPOPT's
+    # default MUMPS settings one of them (relaxed grid, start 1) ran 162 iterations in 11 min and a
+    # regeneration spent > 60 min in one start. With solver.LAST_RESORT_OPTIONS (the Hessian
+    # perturbation capped) every start ends within its iteration cap in seconds (≈ 37 s CPU for
+    # the whole search, measured): the request finishes, failed, with STPP_2's own minimum time.
+    from dataclasses import replace
+
+    from ground_station.planner import stpp
+    from ground_station.planner.api import validate
+    from ground_station.planner.solver import LAST_RESORT_OPTIONS
+    from odin_fc.model import thrust_bounds
+
+    request = PlanRequest("stpp-min-consumption", X0, XT, failed=(1, 2, 6), p=2, c_t=1.5)
+    x0, xT, _ = validate(request, P)
+    lo, hi = thrust_bounds(P, (1, 2, 6))
+    policy = replace(stpp.MultistartPolicy.for_request(request, homotopy=True, agree_stop=stpp.AGREE_STOP),
+                     parallel=False, solver_options=LAST_RESORT_OPTIONS)
+    stages: list[dict] = []
+    with pytest.raises(NoConvergenceError) as info:
+        stpp.from_min_time(P, 2, P.junction_duration, x0, xT, lo, hi, 1.5 * P.tmin_reference, policy, None,
+                           stages, "test")
+    msg = str(info.value)
+    m = re.search(r"needs T ≥ ([0-9.]+) s > T = 25\.962 s .*: ([0-9.]+) s with the final state within 0\.05",
+                  msg)
+    assert m is not None, msg
+    # the relaxed STPP_2 minimum time T_min = Σξ + 2δ (measured 26.395 s; no exact candidate)
+    assert float(m.group(1)) == float(m.group(2)) == pytest.approx(26.395, abs=1e-3)
+    choice = [s for s in stages if s["stage"] == "multistart"]
+    assert [c["converged"] > 0 for c in choice] == [False, True]
+    starts = [s for s in stages if s["stage"].startswith(("stpp start", "stpp homotopy"))]
+    assert starts and all(s["iterations"] <= policy.start_iterations for s in starts)

@@ -51,14 +51,13 @@ IpoptOptions = tuple[tuple[str, Any], ...]
 
 #: IPOPT options of the STPP last resort (``stpp.from_min_time``), whose starts are far from
 #: feasible. There, on the reference grid's dense-column KKT systems, the Hessian perturbation of
-#: IPOPT's inertia correction climbed to 1e13–1e15 and MUMPS delayed pivot after pivot (fill-in
-#: and memory grew): one start ran 2 029 s for its 400 iterations, another 162 iterations in
-#: 11 min. A near-static pivot (``mumps_pivtol`` 1e-10 instead of 1e-6; IPOPT still checks the
-#: inertia and raises it up to ``mumps_pivtolmax`` when a solve is inaccurate) keeps the
-#: symbolic fill, and a cap on the perturbation (1e8 instead of 1e20) bounds the
-#: factorisations an iteration; then 400 iterations cost 5–15 s CPU. docs/planner.md, "A
-#: bounded last resort".
-LAST_RESORT_OPTIONS: IpoptOptions = (("ipopt.mumps_pivtol", 1e-10), ("ipopt.max_hessian_perturbation", 1e8))
+#: IPOPT's inertia correction climbed to 1e13–1e15: its Schur pivots (~1/perturbation) fall below
+#: MUMPS's relative pivot threshold, MUMPS delays them and the fill-in grows, and one start ran
+#: 2 029 s for its 400 iterations. Capping the perturbation (1e4 instead of 1e20; an iterate
+#: that needs more goes to the restoration phase) bounds the factorisations: a start's 400
+#: iterations then took 2–112 s wall. The converging solves measured needed at most ~1e2, so
+#: they run as before. docs/planner.md, "Bounded linear algebra in the last resort".
+LAST_RESORT_OPTIONS: IpoptOptions = (("ipopt.max_hessian_perturbation", 1e4),)
 
 #: Iteration cap of one coarse start: a start that has not converged by then is rarely the best.
 COARSE_MAX_ITER = 400

@@ -11,7 +11,8 @@ Two grids are used (the NLP code is the same):
 
 - :data:`REFERENCE_GRID`, the paper's transcription: an RK2 step per interval, 60 intervals an
   arc. Every node state is a variable, so each arc's level and duration touch ~60 constraints:
-  dense columns, ~40 ms an IPOPT iteration for p = 2, and now and then a start that stalls.
+  dense columns, ~40 ms an IPOPT iteration for p = 2, and now and then a start that stalls
+  (in MUMPS; the last resort bounds that: ``solver.LAST_RESORT_OPTIONS``).
 - :func:`replan_grid`, multiple shooting: few intervals an arc, each integrated with 4 RK4
   steps. A few hundred variables, a fast and robust solve: what the in-mission replanner uses.
   RK4 at h ≤ :data:`MAX_SUBSTEP` is more accurate than the reference RK2 grid; both are checked
