@@ -41,6 +41,9 @@ import casadi as ca
 
 from ground_station.planner import PlanRequest, solve
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import planner_profile  # bench/planner_profile.py
+
 XT = np.array([5.0, 4.0, 1.0] + [0.0] * 9)
 CASES = {
     "min-time-250": PlanRequest("min-time", np.zeros(12), XT, n_intervals=250),
@@ -97,16 +100,36 @@ def run_case(name: str, request: PlanRequest, repeat: int) -> dict:
             "coarse_seconds": coarse, "refine_seconds": refine,
             "refine_iterations": [s["iterations"] for s in res.stages if s["stage"].startswith("refine")],
             "load_before": load_before, "load_after": os.getloadavg(),
+            "profile": [ph.as_dict() for ph in planner_profile.phases(res.stages, cpu_all)],
+            "limit": planner_profile.limit(planner_profile.phases(res.stages, cpu_all)),
         })
     med = {k: statistics.median(r[k] for r in runs)
            for k in ("solve_time", "iterations", "duration", "consumption", "final_state_error",
                      "coarse_seconds", "refine_seconds", "cpu_seconds", "cpu_seconds_with_workers")}
     target = TARGETS.get(name)
     solved = all(r["success"] for r in runs)
-    return {"case": name, "criterion": request.criterion, "n_intervals": request.n_intervals,
+    # the run at the median wall time stands for the case in the profile
+    median_run = sorted(range(len(runs)), key=lambda i: runs[i]["solve_time"])[(len(runs) - 1) // 2]
+    return {"median_run": median_run, "case": name, "criterion": request.criterion,
+            "n_intervals": request.n_intervals,
             "n_variables": runs[0]["n_variables"], "all_success": solved,
             "ok": solved and (target is None or med["solve_time"] <= target),
             "median": med, "target_seconds": target, "runs": runs}
+
+
+def print_targets(results: list[dict]) -> None:
+    """For every case with a target: met or not, and the median run's profile with what limits it."""
+    for r in results:
+        tgt = r["target_seconds"]
+        if tgt is None:
+            continue
+        run = r["runs"][r["median_run"]]
+        verdict = "met" if r["ok"] else "NOT met"
+        print(f"\ntarget {r['case']}: median wall {r['median']['solve_time']:.2f} s ≤ {tgt:g} s {verdict} "
+              f"(CPU incl. workers {r['median']['cpu_seconds_with_workers']:.2f} s, load "
+              f"{run['load_before'][0]:.1f}); profile of the median run:")
+        print(planner_profile.table([planner_profile.Phase.from_dict(d) for d in run["profile"]]))
+        print(f"    {run['limit']}")
 
 
 def min_time_nlp(n: int, warm_from: Any = None) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -334,6 +357,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{m['duration']:8.4f} {m['consumption']:8.2f} "
               f"{m['final_state_error']:8.1e} {(f'{tgt:.0f} s') if tgt else '-':>7} {r['ok']}",
               flush=True)
+    print_targets(results)
     out = {"benchmark": "planner", "repeat": args.repeat, "machine": machine(), "warmup_seconds": warmup,
            "loadavg_end": os.getloadavg(), "results": results}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

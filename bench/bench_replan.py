@@ -35,6 +35,9 @@ from ground_station.mission.replan import ReplanError, StppReplanner, replan  # 
 from ground_station.planner import PlanRequest, solve  # noqa: E402
 from odin_fc.plan import load_plan  # noqa: E402
 
+sys.path.insert(0, str(ROOT / "bench"))
+import planner_profile  # noqa: E402  (bench/planner_profile.py)
+
 TARGET_S = 5.0
 #: The planner issue's targets for the mid-mission replan alone: median and max (s).
 REPLAN_MEDIAN_S, REPLAN_MAX_S = 1.0, 2.0
@@ -67,6 +70,8 @@ def run_shooting(target: np.ndarray) -> list[dict[str, Any]]:
         except ReplanError as exc:
             row = {"ok": False, "error": str(exc)}
         row.update(fraction=frac, failed=k, wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0)
+        stages = replanner.last_result.stages if replanner.last_result is not None else []
+        row["profile"] = [ph.as_dict() for ph in planner_profile.phases(stages, row["cpu_s"])]
         rows.append(row)
         print(f"  {frac:.2f} T{k}: {row['wall_s']:.2f} s {'' if row['ok'] else row['error']}", flush=True)
     return rows
@@ -102,6 +107,17 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "within_target": sum(w <= TARGET_S for w in walls), "rows": rows}
 
 
+def print_profiles(rows: list[dict[str, Any]]) -> None:
+    """The profile of the median and of the slowest case (what limits the two replan targets)."""
+    by_wall = sorted(rows, key=lambda r: r["wall_s"])
+    for label, r in (("median", by_wall[(len(by_wall) - 1) // 2]), ("max", by_wall[-1])):
+        ph = [planner_profile.Phase.from_dict(d) for d in r["profile"]]
+        print(f"\n{label} case ({r['fraction']:.2f} T, thruster {r['failed']}): wall {r['wall_s']:.2f} s, "
+              f"CPU {r['cpu_s']:.2f} s; profile:")
+        print(planner_profile.table(ph))
+        print(f"    {planner_profile.limit(ph)}")
+
+
 def main() -> int:
     """Run the cases, print the summary, write bench/results/replan.json."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -129,6 +145,7 @@ def main() -> int:
               f"{r['within_target']}/{r['n']} within {TARGET_S:g} s; CPU median {r['cpu_median_s']:.2f} s, "
               f"max {r['cpu_max_s']:.2f} s; "
               f"ok (median ≤ {REPLAN_MEDIAN_S:g} s, max ≤ {REPLAN_MAX_S:g} s wall) {r['replan_targets_met']}")
+    print_profiles(results["shooting"]["rows"])
     print(f"-> {args.out}")
     shoot = results["shooting"]
     return 0 if shoot["ok"] == shoot["n"] and shoot["within_target"] == shoot["n"] else 1

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -37,6 +37,9 @@ from odin_fc.model import VehicleParams, controllability, default_params
 from odin_fc.model.frames import relative_state
 from odin_fc.model.params import N_STATES, FloatArray
 from odin_fc.plan import Plan
+
+if TYPE_CHECKING:  # the planner package is optional at runtime
+    from ground_station.planner import PlanResult
 
 #: Per-thruster delivered-thrust bounds (lower (8,), upper (8,)) N.
 Bounds = tuple[FloatArray, FloatArray]
@@ -135,6 +138,8 @@ class StppReplanner:
         self.params = params or default_params()
         self.p = p
         self.n_starts = n_starts
+        #: The planner's result of the last :meth:`make` (its stages say where the time went).
+        self.last_result: PlanResult | None = None
 
     def prepare(self) -> None:
         """Build and compile the shooting NLP's blocks (≈ 7 s the first time on a machine)."""
@@ -159,10 +164,12 @@ class StppReplanner:
                               start_iterations=self.START_ITERATIONS, enough_converged=self.ENOUGH_CONVERGED,
                               thrust_bounds=None if bounds is None else (
                                   tuple(float(v) for v in bounds[0]), tuple(float(v) for v in bounds[1])))
+        self.last_result = None
         try:
             result = solve(request, self.params)
         except PlanningError as exc:
             raise ReplanError(f"stpp replanner: {exc}") from None
+        self.last_result = result
         if not result.success:
             raise ReplanError(f"stpp replanner: no verified plan ({result.status})")
         try:

@@ -252,7 +252,9 @@ def solve(request: PlanRequest, params: VehicleParams | None = None,
         why = hint(params, failed, bounds)
         raise type(exc)(f"{exc}; {why}" if why else str(exc)) from None
     model = VehicleModel(params)
+    v0, vc0 = time.perf_counter(), time.process_time()
     final = verify.resimulate(model, x0, plan.knot_times, plan.knot_thrusts)
+    verify_wall, verify_cpu = time.perf_counter() - v0, time.process_time() - vc0
     err = float(np.linalg.norm(final - xT))
     success, status = plan.success, plan.status
     if success and err > FEASIBILITY_TOL:
@@ -263,7 +265,8 @@ def solve(request: PlanRequest, params: VehicleParams | None = None,
                        "or finer should pass, estimated from the error's h² scaling)")
     if not success and (failed or bounds is not None):
         status = f"{status}; {hint(params, failed, bounds)}"
-    stages.append({"stage": "verify", "final_state_error": err, "fine_dt": verify.FINE_DT})
+    stages.append({"stage": "verify", "final_state_error": err, "fine_dt": verify.FINE_DT,
+                   "seconds": round(verify_wall, 3), "cpu": round(verify_cpu, 3)})
     return PlanResult(
         request=request, success=success, status=status,
         iterations=int(sum(s.get("iterations", 0) for s in stages)),

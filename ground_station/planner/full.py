@@ -95,7 +95,8 @@ class FullPlanner:
 
     def _record(self, stage: str, lay: Layout, out: SolveOutcome, extra: dict | None = None) -> None:
         entry = {"stage": stage, "n": lay.n, "status": out.status, "iterations": out.iterations,
-                 "seconds": round(out.seconds, 3), "objective": out.objective,
+                 "seconds": round(out.seconds, 3), "cpu": round(out.cpu_seconds, 3),
+                 "eval_cpu": round(out.eval_cpu_seconds, 3), "objective": out.objective,
                  "duration": float(lay.unpack(out.w)[2].sum()) if out.success else None}
         entry.update(extra or {})
         self.stages.append(entry)

@@ -121,6 +121,16 @@ class SolveOutcome:
     seconds: float
     success: bool
     info: dict = field(default_factory=dict)
+    #: CPU seconds of the run in the process that ran it, and of them the NLP function evaluations
+    #: (CasADi's t_proc_nlp_*): the rest is IPOPT itself, mostly the MUMPS factorisations.
+    cpu_seconds: float = 0.0
+    eval_cpu_seconds: float = 0.0
+
+
+def evaluation_cpu(stats: dict) -> float:
+    """CPU seconds IPOPT spent in the NLP's functions (f, g, gradients, Jacobian, Hessian)."""
+    return float(sum(v for k, v in stats.items()
+                     if k.startswith("t_proc_nlp_") and isinstance(v, (int, float))))
 
 
 class Solver:
@@ -158,13 +168,14 @@ class Solver:
             args["lam_x0"] = lam_w0
         if lam_g0 is not None:
             args["lam_g0"] = lam_g0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             res = self.fn(**args)
         except RuntimeError as exc:  # an evaluation error inside IPOPT (NaN etc.)
             return SolveOutcome(np.asarray(w0, float), np.zeros(self.n_w), np.zeros(self.n_g), float("nan"),
-                                f"Error: {exc}".splitlines()[0][:200], 0, time.perf_counter() - t0, False)
-        seconds = time.perf_counter() - t0
+                                f"Error: {exc}".splitlines()[0][:200], 0, time.perf_counter() - t0, False,
+                                cpu_seconds=time.process_time() - c0)
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
         stats = self.fn.stats()
         status = str(stats.get("return_status", "unknown"))
         return SolveOutcome(
@@ -176,4 +187,6 @@ class Solver:
             iterations=int(stats.get("iter_count", 0)),
             seconds=seconds,
             success=status in SUCCESS_STATUSES,
+            cpu_seconds=cpu,
+            eval_cpu_seconds=evaluation_cpu(stats),
         )

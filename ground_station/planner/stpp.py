@@ -576,7 +576,8 @@ def _run_in_worker(i: int) -> SolveOutcome:
 
 def _stage(name: str, out: SolveOutcome, **extra: Any) -> dict:
     return {"stage": name, "status": out.status, "iterations": out.iterations,
-            "seconds": round(out.seconds, 3), "objective": out.objective} | extra
+            "seconds": round(out.seconds, 3), "cpu": round(out.cpu_seconds, 3),
+            "eval_cpu": round(out.eval_cpu_seconds, 3), "objective": out.objective} | extra
 
 
 def homotopy_candidate(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray,
