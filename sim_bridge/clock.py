@@ -149,11 +149,17 @@ class ClockGate:
         self._until_us = 0
         self._pause_on_mode = False
         self._last_report: ClockReport | None = None
+        self._heard = time.perf_counter()  # the last grant, new or repeated (the ground station's keep-alive)
         self.idle = 0.0  # wall s spent paused
 
     def grant(self, seq: int, until_us: int, pause_on_mode_change: bool) -> None:
-        """A grant from the ground station (any thread). A repeated ``seq`` re-sends the last report."""
+        """A grant from the ground station (any thread). A repeated ``seq`` re-sends the last report.
+
+        Any grant, new or repeated, says the ground station is still there: a repeated one is its
+        keep-alive while it solves a replan with the vehicle paused (no time passes).
+        """
         with self._cond:
+            self._heard = time.perf_counter()
             if seq <= self._seq:
                 report = self._last_report
                 if report is not None and report.seq == seq:
@@ -183,17 +189,16 @@ class ClockGate:
                     self._last_report = report
                     self._on_pause(report)
                     paused_since = paused_since or time.perf_counter()
-                    last_grant = time.perf_counter()
+                    self._heard = time.perf_counter()  # the wait for the next grant starts now
                 if stop is not None and stop.is_set():
                     return False
                 self._cond.wait(0.1)
                 if self._seq != served:  # a new grant: run on unless it stops us right here
                     state = None
-                    last_grant = time.perf_counter()
-                elif time.perf_counter() - last_grant > self._timeout:
+                elif time.perf_counter() - self._heard > self._timeout:
                     raise GateTimeoutError(
-                        f"no ODIN_SIM_STEP grant for {self._timeout:g} s at t = {time_us * 1e-6:.3f} s: "
-                        "the ground station driving the clock is gone")
+                        f"no ODIN_SIM_STEP grant (new or repeated) for {self._timeout:g} s at t = "
+                        f"{time_us * 1e-6:.3f} s: the ground station driving the clock is gone")
             if paused_since is not None:
                 self.idle += time.perf_counter() - paused_since
             return True

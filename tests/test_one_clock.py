@@ -117,6 +117,36 @@ def test_clock_gate_gives_up_when_the_ground_station_is_gone():
         gate.pass_tick(0, 0, False, None, threading.Event())
 
 
+def test_repeated_grants_keep_a_paused_gate_alive_without_running_a_tick():
+    """The ground station's keep-alive while it solves a replan: the newest grant again."""
+    import time
+
+    reports: list[ClockReport] = []
+    gate = ClockGate(reports.append, timeout=0.4)
+    gate.grant(1, 40_000, False)  # ticks 0 and 1 (20 ms each)
+    stop, ran, errors = threading.Event(), [], []
+
+    def loop() -> None:
+        try:
+            for k in range(4):
+                if not gate.pass_tick(k, k * 20_000, False, None, stop):
+                    return
+                ran.append(k)
+        except GateTimeoutError as exc:
+            errors.append(exc)
+
+    thread = threading.Thread(target=loop, daemon=True)
+    thread.start()
+    _wait_for(lambda: len(reports) == 1)  # paused at tick 2
+    for _ in range(8):  # 1.2 s of keep-alives: three times the gate's timeout
+        time.sleep(0.15)
+        gate.grant(1, 40_000, False)
+    assert thread.is_alive() and not errors and ran == [0, 1]
+    assert all(r == reports[0] for r in reports)  # only the same answer again: no time passed
+    thread.join(1.0)  # no more keep-alives: the gate gives the run up
+    assert errors and "new or repeated" in str(errors[0]) and ran == [0, 1]
+
+
 def _wait_for(condition, timeout: float = 10.0) -> None:
     import time
 

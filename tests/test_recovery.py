@@ -273,3 +273,33 @@ def test_a_refined_estimate_is_no_reason_to_replan_again_but_a_new_kind_or_thrus
     assert _differs(recovery._situation(), before)
     monitor.faults = {6: _fault(6, "phantom", 0.6), 3: _fault(3, "dead", 0.0, gain=0.0)}
     assert _differs(recovery._situation(), before)
+
+
+def test_a_lockstep_replan_keeps_the_paused_simulator_alive_and_then_runs_the_modelled_latency(monkeypatch):
+    """A replan may take minutes on a loaded machine while the gated vehicle stands still: the
+    recovery sends keep-alives meanwhile (else the simulator's gate timeout gives the run up, as
+    two campaign missions did after a 700 s replan), and no vehicle time passes until it is done."""
+    import time
+    from types import SimpleNamespace
+
+    from ground_station.mission import recovery as recovery_mod
+    from ground_station.mission.recovery import Recovery
+
+    class SlowReplanner:
+        name = last_method = "slow"
+
+        def make(self, x0, xT, failed, bounds=None):
+            time.sleep(0.5)
+            return RolloutReplanner().make(x0, xT, failed, bounds)
+
+    events: list[tuple[str, float]] = []
+    clock = SimpleNamespace(keepalive=lambda: events.append(("keepalive", 0.0)))
+    gc = SimpleNamespace(clock=clock)
+    monkeypatch.setattr(recovery_mod, "KEEPALIVE_S", 0.05)
+    rec = Recovery(gc, SimpleNamespace(faults={}, unusable=set()), SlowReplanner(), TARGET, (),  # type: ignore[arg-type]
+                   lambda s: events.append(("pump", s)), latency=lambda wall: 3.0)
+    result = rec._solve(np.zeros(12), (3,))
+    assert result.failed == (3,)
+    kinds = [k for k, _ in events]
+    assert kinds.count("keepalive") >= 4  # 0.5 s of solve, a keep-alive every 0.05 s
+    assert kinds[-1] == "pump" and events[-1][1] == 3.0 and kinds.count("pump") == 1  # time runs only after

@@ -43,6 +43,9 @@ class GroundClock(Protocol):
     def pump(self, gc: GroundConnection, seconds: float) -> None:
         """Let ``seconds`` pass, reading everything ``gc`` receives (its hooks see each message)."""
 
+    def keepalive(self) -> None:
+        """Tell the vehicle we are still here without letting any time pass (a long solve)."""
+
 
 class WallClock:
     """Real time: the vehicle runs whatever we do."""
@@ -66,6 +69,9 @@ class WallClock:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             gc.recv(max(0.0, deadline - time.monotonic()))
+
+    def keepalive(self) -> None:
+        """Nothing to do: on the wall clock the heartbeat says it (the pump sends it)."""
 
 
 @dataclass(frozen=True)
@@ -97,6 +103,7 @@ class LockstepClock:
         self.max_step = max_step
         self.answer_timeout = answer_timeout
         self._seq = 0
+        self._sent: tuple[int, int] = (0, 0)  # (until_us, flags) of the newest grant
         self._time = 0.0
         self._epoch = time.time()
         self.last: ClockStop | None = None
@@ -133,6 +140,17 @@ class LockstepClock:
             if stop.state == self.sim.d.ODIN_SIM_CLOCK_STATE_PAUSED_ON_MODE_CHANGE:
                 return
 
+    def keepalive(self) -> None:
+        """The newest grant once more: the simulator only re-sends its answer, no time passes.
+
+        While we solve a replan the vehicle stands still for as long as the solve takes; this tells
+        the simulator that the ground station driving its clock is still there (its gate timeout).
+        """
+        if self._seq:
+            until_us, flags = self._sent
+            self.sim.mav.odin_sim_step_send(self.sim.target_system, self.sim.target_component,
+                                            self._seq, until_us, flags)
+
     # --- the grants -------------------------------------------------------------------------------
 
     def start(self, timeout: float = 60.0) -> ClockStop:
@@ -164,6 +182,7 @@ class LockstepClock:
         seq = self._seq
         flags = d.ODIN_SIM_STEP_PAUSE_ON_MODE_CHANGE if pause_on_mode_change else 0
         until_us = round(until * 1e6)
+        self._sent = (until_us, flags)
         began = time.monotonic()
         sent = -1.0
         try:

@@ -81,6 +81,11 @@ def _differs(a: tuple, b: tuple) -> bool:
     return bool(a != b)
 
 
+#: Wall seconds between the lockstep keep-alives while a replan is solved (the simulator gives a
+#: gated run up after ``--gate-timeout``, 600 s by default, without hearing from us).
+KEEPALIVE_S = 5.0
+
+
 class Recovery:
     """Runs one recovery on an open connection; ``pump(seconds)`` keeps telemetry flowing."""
 
@@ -149,13 +154,6 @@ class Recovery:
 
     def _solve(self, state: FloatArray, failed: tuple[int, ...], bounds: Bounds | None = None) -> Replan:
         """Replan; the vehicle meanwhile runs the modelled latency (lockstep) or the real time."""
-        if self.latency is not None:
-            # Lockstep: the vehicle is stopped while we solve; then it runs as long as the replan
-            # is modelled to take (the heartbeat goes on through the pump).
-            began = time.monotonic()
-            result = replan(self.replanner, state, self.target, failed, self.params, bounds)
-            self.pump(self.latency(time.monotonic() - began))
-            return result
         box: dict[str, Any] = {}
 
         def work() -> None:
@@ -164,12 +162,25 @@ class Recovery:
             except Exception as exc:  # handed back to the caller below
                 box["error"] = exc
 
+        began = time.monotonic()
         worker = threading.Thread(target=work, name="replan", daemon=True)
         worker.start()
-        while worker.is_alive():
-            self.pump(0.05)
+        if self.latency is not None:
+            # Lockstep: the vehicle is stopped while we solve (no grant). A solve may take minutes
+            # on a loaded machine: the keep-alive tells the simulator we are still here, so it does
+            # not give the run up as abandoned; no vehicle time passes, so the run stays the same.
+            while worker.is_alive():
+                worker.join(KEEPALIVE_S)
+                if worker.is_alive():
+                    self.gc.clock.keepalive()
+        else:
+            while worker.is_alive():
+                self.pump(0.05)
         if "error" in box:
             raise box["error"]
+        if self.latency is not None:
+            # then the vehicle runs as long as the replan is modelled to take (heartbeat in the pump)
+            self.pump(self.latency(time.monotonic() - began))
         return box["result"]
 
     def run(self, hold_time: float) -> RecoveryRecord:
