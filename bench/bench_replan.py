@@ -2,6 +2,7 @@
 
     python bench/bench_replan.py                  # 24 cases, shooting replanner, ~1.5 min
     python bench/bench_replan.py --collocation    # also the paper's collocation grid (~5 min more)
+    python bench/bench_replan.py --campaign-tail  # also the campaign's 14 slowest replans (~2 min more)
 
 Cases: the committed mission plan ``plans/stpp2-ct2.json`` (STPP_2, cT = 2, to (5, 4, 1)) at 25 %,
 50 % and 75 % of its duration; each single thruster failed. The vehicle's state there is the
@@ -12,7 +13,12 @@ frame change, solve, independent fine re-simulation, conversion to a plan. The w
 excludes the one-off build and compilation (done first, reported separately). The upload is
 measured by bench_upload.py (a 6-knot plan: ~0.02 s).
 
-Writes bench/results/replan.json; the issue's target is replan + upload ≤ 5 s wall.
+``--campaign-tail``: the 14 replans of the 1 000-mission campaign that took over 5 s CPU (of
+1 273; ``bench/replan-campaign-tail.json``), through the same replanner: the tail the 24 cases do
+not reach (double and triple failures, identified bounds, a vehicle far from the plan).
+
+Writes bench/results/replan.json; the issue's target is replan + upload ≤ 5 s wall. After the
+summary it prints the profile (``bench/planner_profile.py``) of the median and the slowest case.
 """
 
 from __future__ import annotations
@@ -70,11 +76,39 @@ def run_shooting(target: np.ndarray) -> list[dict[str, Any]]:
         except ReplanError as exc:
             row = {"ok": False, "error": str(exc)}
         row.update(fraction=frac, failed=k, wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0)
-        stages = replanner.last_result.stages if replanner.last_result is not None else []
-        row["profile"] = [ph.as_dict() for ph in planner_profile.phases(stages, row["cpu_s"])]
-        rows.append(row)
+        rows.append(_profiled(row, replanner))
         print(f"  {frac:.2f} T{k}: {row['wall_s']:.2f} s {'' if row['ok'] else row['error']}", flush=True)
     return rows
+
+
+def run_campaign_tail() -> list[dict[str, Any]]:
+    """The campaign's slowest replan requests (plan frame, as logged) through the same replanner."""
+    replanner = StppReplanner()
+    rows = []
+    for i, case in enumerate(json.loads((ROOT / "bench" / "replan-campaign-tail.json").read_text())["cases"]):
+        b = case["bounds"]
+        bounds = None if b is None else (np.array(b[0]), np.array(b[1]))
+        t0, c0 = time.perf_counter(), time.process_time()
+        try:
+            plan = replanner.make(np.array(case["x0"]), np.array(case["xT"]), tuple(case["failed"]), bounds)
+            row = {"duration_s": plan.duration, "ok": True}
+        except ReplanError as exc:
+            row = {"ok": False, "error": str(exc)}
+        row.update(fraction=float("nan"), failed=case["failed"], case=i,
+                   campaign_cpu_s=case["campaign_cpu_s"], wall_s=time.perf_counter() - t0,
+                   cpu_s=time.process_time() - c0)
+        rows.append(_profiled(row, replanner))
+        print(f"  tail {i} {case['failed']}: {row['wall_s']:.2f} s wall, {row['cpu_s']:.2f} s CPU "
+              f"(campaign: {case['campaign_cpu_s']:.1f} s CPU) {'' if row['ok'] else row['error']}",
+              flush=True)
+    return rows
+
+
+def _profiled(row: dict[str, Any], replanner: StppReplanner) -> dict[str, Any]:
+    """``row`` with the profile of the replanner's last solve."""
+    stages = replanner.last_result.stages if replanner.last_result is not None else []
+    row["profile"] = [ph.as_dict() for ph in planner_profile.phases(stages, row["cpu_s"])]
+    return row
 
 
 def run_collocation(target: np.ndarray) -> list[dict[str, Any]]:
@@ -107,12 +141,13 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "within_target": sum(w <= TARGET_S for w in walls), "rows": rows}
 
 
-def print_profiles(rows: list[dict[str, Any]]) -> None:
+def print_profiles(name: str, rows: list[dict[str, Any]]) -> None:
     """The profile of the median and of the slowest case (what limits the two replan targets)."""
     by_wall = sorted(rows, key=lambda r: r["wall_s"])
     for label, r in (("median", by_wall[(len(by_wall) - 1) // 2]), ("max", by_wall[-1])):
         ph = [planner_profile.Phase.from_dict(d) for d in r["profile"]]
-        print(f"\n{label} case ({r['fraction']:.2f} T, thruster {r['failed']}): wall {r['wall_s']:.2f} s, "
+        where = f"case {r['case']}" if "case" in r else f"{r['fraction']:.2f} T"
+        print(f"\n{name}, {label} case ({where}, failed {r['failed']}): wall {r['wall_s']:.2f} s, "
               f"CPU {r['cpu_s']:.2f} s; profile:")
         print(planner_profile.table(ph))
         print(f"    {planner_profile.limit(ph)}")
@@ -122,6 +157,8 @@ def main() -> int:
     """Run the cases, print the summary, write bench/results/replan.json."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--collocation", action="store_true", help="also time the collocation grid")
+    parser.add_argument("--campaign-tail", action="store_true",
+                        help="also the campaign's slowest replans (bench/replan-campaign-tail.json)")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "replan.json")
     args = parser.parse_args()
     target = np.array([5.0, 4.0, 1.0] + [0.0] * 9)
@@ -132,6 +169,8 @@ def main() -> int:
     results = {"shooting": summary(run_shooting(target))}
     if args.collocation:
         results["collocation"] = summary(run_collocation(target))
+    if args.campaign_tail:
+        results["campaign-tail"] = summary(run_campaign_tail())
     report = {
         "machine": {"python": platform.python_version(), "platform": platform.platform(),
                     "cpus": os.cpu_count(), "load_average": os.getloadavg()},
@@ -145,7 +184,9 @@ def main() -> int:
               f"{r['within_target']}/{r['n']} within {TARGET_S:g} s; CPU median {r['cpu_median_s']:.2f} s, "
               f"max {r['cpu_max_s']:.2f} s; "
               f"ok (median ≤ {REPLAN_MEDIAN_S:g} s, max ≤ {REPLAN_MAX_S:g} s wall) {r['replan_targets_met']}")
-    print_profiles(results["shooting"]["rows"])
+    for name in ("shooting", "campaign-tail"):
+        if name in results:
+            print_profiles(name, results[name]["rows"])
     print(f"-> {args.out}")
     shoot = results["shooting"]
     return 0 if shoot["ok"] == shoot["n"] and shoot["within_target"] == shoot["n"] else 1

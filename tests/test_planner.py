@@ -280,3 +280,24 @@ def test_only_the_stpp_last_resort_solves_with_the_last_resort_ipopt_options(mon
         stpp.solve_request(P, req, X0, XT, lo, hi, None, [])
     assert calls == [("consumption", False, ()), ("consumption", True, ()),
                      ("time", False, LAST_RESORT_OPTIONS), ("time", True, LAST_RESORT_OPTIONS)]
+
+
+def test_the_mission_replanner_shooting_grid_solves_with_the_bounded_perturbation(monkeypatch):
+    # replans start wherever the vehicle is, where MUMPS stalled as in the last resort
+    from ground_station.planner import stpp
+    from ground_station.planner.errors import NoConvergenceError
+    from ground_station.planner.solver import LAST_RESORT_OPTIONS
+
+    seen: list[tuple] = []
+
+    def no_plan(prob, *args, **kwargs):
+        seen.append(args[5].solver_options)
+        raise NoConvergenceError("no plan")
+
+    monkeypatch.setattr(stpp, "multistart", no_plan)
+    lo, hi = thrust_bounds(P, (3,))
+    req = PlanRequest(criterion="stpp-min-time", x0=X0, xT=XT, failed=(3,), p=2, transcription="shooting",
+                      n_starts=4, start_iterations=100, enough_converged=2)
+    with pytest.raises(NoConvergenceError):
+        stpp.solve_request(P, req, X0, XT, lo, hi, None, [])
+    assert seen == [LAST_RESORT_OPTIONS]

@@ -56,7 +56,8 @@ IpoptOptions = tuple[tuple[str, Any], ...]
 #: 2 029 s for its 400 iterations. Capping the perturbation (1e4 instead of 1e20; an iterate
 #: that needs more goes to the restoration phase) bounds the factorisations: a start's 400
 #: iterations then took 2–112 s wall. The converging solves measured needed at most ~1e2, so
-#: they run as before. docs/planner.md, "Bounded linear algebra in the last resort".
+#: they run as before. docs/planner.md, "Bounded linear algebra in the last resort". The mission
+#: replanner (STPP on the shooting grid, from wherever the vehicle is) uses them too.
 LAST_RESORT_OPTIONS: IpoptOptions = (("ipopt.max_hessian_perturbation", 1e4),)
 
 #: Iteration cap of one coarse start: a start that has not converged by then is rarely the best.

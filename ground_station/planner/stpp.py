@@ -866,7 +866,11 @@ def solve_request(params: VehicleParams, request: PlanRequest, x0: np.ndarray, x
         longest = max(3.0, 0.8 * ig.estimate_duration(x0, xT) * 1.3)
     else:
         longest = max(3.0, float(request.c_t or 0.0) * params.tmin_reference - p * junction)
-    policy = MultistartPolicy.for_request(request, parallel=False)
+    # The shooting grid is the mission replanner's: it starts from wherever the vehicle is, with
+    # any failure set, and there MUMPS stalled as in the last resort (a 4-start replan of 160 s
+    # CPU in the 1 000-mission campaign; 9.9 s bounded). Replans that needed no large Hessian
+    # perturbation run exactly as before (docs/planner.md, "Bounded linear algebra in the replanner").
+    policy = MultistartPolicy.for_request(request, parallel=False, solver_options=LAST_RESORT_OPTIONS)
     out = multistart(problem(params, p, junction, criterion, replan_grid(longest, junction)), x0, xT, lo, hi,
                      duration, replace(policy, stop_at_bound=True), progress, stages)
     if not out.hit_bound:
