@@ -278,5 +278,114 @@ def test_only_the_stpp_last_resort_solves_with_the_last_resort_ipopt_options(mon
     req = PlanRequest(criterion="stpp-min-consumption", x0=X0, xT=XT, failed=(1, 2, 6), c_t=1.5, p=2)
     with pytest.raises(NoConvergenceError, match=r"minimum time .* did not converge either"):
         stpp.solve_request(P, req, X0, XT, lo, hi, None, [])
+    # the last of them: the widened relaxed search (the request would fail otherwise)
     assert calls == [("consumption", False, ()), ("consumption", True, ()),
-                     ("time", False, LAST_RESORT_OPTIONS), ("time", True, LAST_RESORT_OPTIONS)]
+                     ("time", False, LAST_RESORT_OPTIONS), ("time", True, LAST_RESORT_OPTIONS),
+                     ("time", True, LAST_RESORT_OPTIONS)]
+
+
+class _ContinuedError(Exception):
+    """Raised by the fake consumption problem: the last resort went on to its continuation in T."""
+
+
+def _last_resort(monkeypatch, t_mins, n_starts=4):
+    """``from_min_time`` with fake searches: ``t_mins[(relaxed, first_start)]`` is each one's T_min.
+
+    None: that search converges nowhere. Returns (what happened, the searches run, the stages).
+    """
+    from types import SimpleNamespace
+
+    from ground_station.planner import stpp
+    from ground_station.planner.errors import NoConvergenceError
+
+    runs: list[tuple[bool, int, int, bool]] = []
+
+    class Consumption:
+        def bounds(self, *args):
+            raise _ContinuedError
+
+    def fake_problem(params, p, junction, criterion, grid=stpp.REFERENCE_GRID):
+        return SimpleNamespace(criterion=criterion, grid=grid) if criterion == "time" else Consumption()
+
+    def fake_multistart(prob, x0, xT, lo, hi, duration, policy, progress, stages, initial=None):
+        runs.append((prob.grid.relaxed, policy.first_start, policy.n_starts, policy.homotopy))
+        t_min = t_mins[(prob.grid.relaxed, policy.first_start)]
+        if t_min is None:
+            raise NoConvergenceError("no candidate converged")
+        xi = np.full(3, (t_min - 2 * P.junction_duration) / 3)
+        return stpp.StppSolution(success=True, status="ok", n_variables=0, times=np.zeros(1),
+                                 states=np.zeros((1, 12)), knot_times=np.zeros(0),
+                                 knot_thrusts=np.zeros((0, 8)), durations=xi, levels=np.zeros((3, 8)))
+
+    monkeypatch.setattr(stpp, "problem", fake_problem)
+    monkeypatch.setattr(stpp, "multistart", fake_multistart)
+    lo, hi = thrust_bounds(P, (6, 7, 8))
+    policy = stpp.MultistartPolicy(n_starts=n_starts, homotopy=True)
+    stages: list[dict] = []
+    try:
+        stpp.from_min_time(P, 2, P.junction_duration, X0, XT, lo, hi, 25.962, policy, None, stages, "why")
+    except _ContinuedError:
+        return "continued", runs, stages
+    except NoConvergenceError as exc:
+        return str(exc), runs, stages
+    raise AssertionError("the fake continuation was not reached")
+
+
+def test_stpp_last_resort_widens_its_search_only_when_the_request_would_fail(monkeypatch):
+    from ground_station.planner.stpp import WIDE_STARTS
+
+    # the exact T_min fits T: continued as before, nothing more is searched
+    what, runs, _ = _last_resort(monkeypatch, {(False, 0): 24.0})
+    assert what == "continued" and runs == [(False, 0, 4, True)]
+    # exact too long, relaxed fits: as before
+    what, runs, _ = _last_resort(monkeypatch, {(False, 0): 30.0, (True, 0): 25.5})
+    assert what == "continued" and runs == [(False, 0, 4, True), (True, 0, 4, True)]
+    # both too long: the relaxed search goes on from seeded start 5 (the first 4 are not run
+    # again, nor the homotopy), and a widened T_min that fits T is continued in T
+    what, runs, stages = _last_resort(monkeypatch, {(False, 0): 30.0, (True, 0): 27.0, (True, 4): 25.9})
+    assert what == "continued"
+    assert runs == [(False, 0, 4, True), (True, 0, 4, True), (True, 4, WIDE_STARTS, False)]
+    assert [s.get("t_min") for s in stages if "t_min" in s] == [30.0, 27.0, pytest.approx(25.9)]
+    # the request asked for as many starts as the widened search has: nothing to widen
+    what, runs, _ = _last_resort(monkeypatch, {(False, 0): 30.0, (True, 0): 27.0}, n_starts=WIDE_STARTS)
+    assert "needs T ≥ 27.000 s" in what and len(runs) == 2
+
+
+def test_stpp_last_resort_failure_names_the_widened_search_and_its_minimum(monkeypatch):
+    # nothing converges exactly; the widened relaxed search finds a shorter T_min, still > T:
+    # the failure's headline is the smallest, and every search is listed
+    what, runs, _ = _last_resort(monkeypatch, {(False, 0): None, (True, 0): 35.84, (True, 4): 35.051})
+    assert runs[-1][:2] == (True, 4)
+    assert what.startswith("the best STPP_2 plan found needs T ≥ 35.051 s > T = 25.962 s")
+    assert "35.840 s with the final state within 0.05 of χT; 35.051 s with the final state within 0.05 " \
+           "of χT from seeded starts 5–16" in what
+    # no search converged anywhere: the message says so
+    what, runs, _ = _last_resort(monkeypatch, {(False, 0): None, (True, 0): None, (True, 4): None})
+    assert "did not converge either" in what and len(runs) == 3
+
+
+def test_stpp_multistart_from_a_later_start_runs_only_the_rest_of_the_seeded_sequence():
+    from types import SimpleNamespace
+
+    from ground_station.planner import initial_guess as ig
+    from ground_station.planner import stpp
+    from ground_station.planner.errors import NoConvergenceError
+    from ground_station.planner.solver import SolveOutcome
+
+    guessed: list[ig.Start] = []
+    prob = SimpleNamespace(
+        lay=None, p=2, junction=1.2, grid=stpp.REFERENCE_GRID, nlp=SimpleNamespace(compile_note="fake"),
+        bounds=lambda *a: SimpleNamespace(fixed_T=None),
+        guess=lambda x0, xT, duration, start, lo, hi: guessed.append(start) or np.zeros(1),
+        solver=lambda *a, **k: SimpleNamespace(set_stage=lambda stage: None),
+        run=lambda solver, w0, b: SolveOutcome(w0, w0, w0, 1.0, "Maximum_Iterations_Exceeded", 400, 0.0,
+                                               False))
+    policy = stpp.MultistartPolicy(n_starts=16, first_start=4, parallel=False)
+    stages: list[dict] = []
+    with pytest.raises(NoConvergenceError, match="none of 12 candidates converged"):
+        stpp.multistart(prob, X0, XT, None, None, None, policy, None, stages)
+    want = ig.starts(16)[4:]
+    assert [g.duration_factor for g in guessed] == [w.duration_factor for w in want]
+    np.testing.assert_array_equal([g.excursion for g in guessed], [w.excursion for w in want])
+    assert [s["stage"] for s in stages if s["stage"].startswith("stpp start")] == \
+        [f"stpp start {i}/16" for i in range(5, 17)]

@@ -82,6 +82,12 @@ SHOOTING_RATE_LIMIT = 1.2
 #: Fractions s of the continuation in T from STPP_p's minimum time T_min to a request's T
 #: (:func:`from_min_time`): warm-started solves at T_min + s (T − T_min).
 TIME_HOMOTOPY = (0.1, 0.3, 0.6, 1.0)
+#: Seeded starts, in all, of the last resort's widened search (:func:`from_min_time`): when STPP_p's
+#: minimum time from the request's starts is longer than T (the request would fail), the relaxed
+#: min-time search goes on with the next seeded starts up to this count (the first ones are not run
+#: again). Measured on the three triple failures that fail (docs/planner.md, session 8): 40 seeded
+#: starts find nothing below the best of the first 16.
+WIDE_STARTS = 16
 
 
 @dataclass(frozen=True)
@@ -377,6 +383,7 @@ class MultistartPolicy:
     so the plan does not depend on it); after a batch, the search ends once that many converged
     starts agree (within ``multistart.AGREE_RTOL``) with the best so far. 0 runs every start.
     ``solver_options``: extra IPOPT options of every solve (``solver.LAST_RESORT_OPTIONS``).
+    ``first_start``: the starts run are ``first_start`` … ``n_starts`` − 1 of the seeded sequence.
     """
 
     n_starts: int = N_STARTS
@@ -387,6 +394,8 @@ class MultistartPolicy:
     homotopy: bool = False
     agree_stop: int = 0
     solver_options: IpoptOptions = ()
+    #: the first seeded start to run (0-based): a widened search skips the starts already run
+    first_start: int = 0
 
     @classmethod
     def for_request(cls, request: PlanRequest, **overrides: Any) -> MultistartPolicy:
@@ -624,7 +633,7 @@ def multistart(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray
     b = prob.bounds(x0, xT, lo, hi, duration)
     lay, p, grid = prob.lay, prob.p, prob.grid
     t_guess = duration or ig.estimate_duration(x0, xT) * 1.1 + p * prob.junction
-    n = policy.n_starts
+    n, first = policy.n_starts, policy.first_start
 
     def run_start(i: int, solver: Solver) -> SolveOutcome:
         start = ig.starts(n)[i]
@@ -635,15 +644,17 @@ def multistart(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray
         solver.set_stage(f"stpp start {i + 1}/{n}")
         return prob.run(solver, w0, b)
 
-    n_workers = min(workers(), n) if policy.parallel and policy.enough_converged is None else 1
+    n_workers = min(workers(), n - first) if policy.parallel and policy.enough_converged is None else 1
     hit_bound = False
     outcomes: list[SolveOutcome] = []
-    batches = [range(i, min(i + BATCH, n)) for i in range(0, n, BATCH)] if policy.agree_stop else [range(n)]
+    batches = ([range(i, min(i + BATCH, n)) for i in range(first, n, BATCH)] if policy.agree_stop
+               else [range(first, n)])
 
     stopped: list[bool] = []
 
     def agreed() -> bool:
-        if policy.agree_stop > 0 and choose(outcomes).agreeing >= policy.agree_stop and len(outcomes) < n:
+        agree = choose(outcomes).agreeing >= policy.agree_stop
+        if policy.agree_stop > 0 and agree and len(outcomes) < n - first:
             stopped.append(True)
         return bool(stopped)
 
@@ -663,7 +674,7 @@ def multistart(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray
     else:
         solver = prob.solver(policy.start_iterations, progress=progress, bounds=b,
                              options=policy.solver_options)
-        for i in range(n):
+        for i in range(first, n):
             outcomes.append(run_start(i, solver))
             # converged or not: an iterate pressed against the grid's longest arc says the grid
             # is too short for this manoeuvre (a failed start here is usually just that)
@@ -675,14 +686,14 @@ def multistart(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray
                 stages.append({"stage": "stpp early stop",
                                "reason": f"{enough} starts converged after {i + 1} starts"})
                 break
-            if (i + 1) % BATCH == 0 and agreed():
+            if (i + 1 - first) % BATCH == 0 and agreed():
                 break
     if stopped:
         stages.append({"stage": "stpp early stop", "reason": f"{policy.agree_stop} starts agreed after "
-                       f"{len(outcomes)} of {n} starts"})
+                       f"{len(outcomes)} of {n - first} starts"})
     grid_note = (f"{grid.method}: {grid.arc_nodes} nodes an arc × {grid.substeps} steps"
                  + (" (banded)" if grid.banded else ""))
-    for i, out in enumerate(outcomes):
+    for i, out in enumerate(outcomes, start=first):
         stages.append(_stage(f"stpp start {i + 1}/{n}", out, compiled=prob.nlp.compile_note,
                              workers=n_workers, grid=grid_note))
     chained = None
@@ -750,6 +761,27 @@ def stretched(sol: StppSolution, lay: StppLayout, duration: float, junction: flo
     return replace(sol, durations=xi, times=lay.node_times(xi, junction))
 
 
+def _min_time(params: VehicleParams, p: int, junction: float, x0: np.ndarray, xT: np.ndarray,
+              lo: np.ndarray, hi: np.ndarray, grid: StppGrid, policy: MultistartPolicy,
+              progress: Progress | None, stages: list[dict], how: str,
+              found: list[tuple[float, StppGrid, StppSolution, str]]) -> float | None:
+    """One STPP_p min-time search of the last resort; its T_min (None: nothing converged).
+
+    A converged search is appended to ``found`` as (T_min, grid, plan, ``how``).
+    """
+    label = "relaxed" if grid.relaxed else "exact"
+    try:
+        best = multistart(problem(params, p, junction, "time", grid), x0, xT, lo, hi, None, policy,
+                          progress, stages)
+    except NoConvergenceError as exc:
+        stages.append({"stage": "stpp min-time fallback", "grid": label, "reason": str(exc)})
+        return None
+    t_min = float(best.durations.sum() + p * junction)
+    found.append((t_min, grid, best, how))
+    stages.append({"stage": "stpp min-time fallback", "t_min": t_min, "relaxed": grid.relaxed, "search": how})
+    return t_min
+
+
 def from_min_time(params: VehicleParams, p: int, junction: float, x0: np.ndarray, xT: np.ndarray,
                   lo: np.ndarray, hi: np.ndarray, duration: float, policy: MultistartPolicy,
                   progress: Progress | None, stages: list[dict], why: str) -> tuple[StppSolution, StppGrid]:
@@ -767,26 +799,28 @@ def from_min_time(params: VehicleParams, p: int, junction: float, x0: np.ndarray
     stages.append({"stage": "stpp min-time fallback", "reason": why})
     time_policy = replace(policy, agree_stop=0)
     opts = policy.solver_options
-    found: list[tuple[float, StppGrid, StppSolution]] = []  # (T_min, grid, plan) of each grid that converged
+    # (T_min, grid, plan, how it was found) of each search that converged
+    found: list[tuple[float, StppGrid, StppSolution, str]] = []
     for grid in (REFERENCE_GRID, replace(REFERENCE_GRID, relaxed=True)):
-        try:
-            best = multistart(problem(params, p, junction, "time", grid), x0, xT, lo, hi, None, time_policy,
-                              progress, stages)
-        except NoConvergenceError as exc:
-            stages.append({"stage": "stpp min-time fallback", "grid": "relaxed" if grid.relaxed else "exact",
-                           "reason": str(exc)})
-            continue
-        found.append((float(best.durations.sum() + p * junction), grid, best))
-        stages.append({"stage": "stpp min-time fallback", "t_min": found[-1][0], "relaxed": grid.relaxed})
-        if found[-1][0] <= duration:
+        how = f"with the final state within {TERMINAL_RADIUS:g} of χT" if grid.relaxed else "exactly"
+        t_min = _min_time(params, p, junction, x0, xT, lo, hi, grid, time_policy, progress, stages, how,
+                          found)
+        if t_min is not None and t_min <= duration:
             break  # the exact grid first; the relaxed one only when the exact T_min is too long
+    if not found or min(f[0] for f in found) > duration:
+        # the request would fail: the relaxed search goes on with the next seeded starts
+        wide = replace(time_policy, n_starts=WIDE_STARTS, first_start=time_policy.n_starts, homotopy=False)
+        if wide.first_start < wide.n_starts:
+            how = (f"with the final state within {TERMINAL_RADIUS:g} of χT from seeded starts "
+                   f"{wide.first_start + 1}–{wide.n_starts}")
+            _min_time(params, p, junction, x0, xT, lo, hi, replace(REFERENCE_GRID, relaxed=True), wide,
+                      progress, stages, how, found)
     if not found:
         raise NoConvergenceError(f"{why}; STPP_{p} minimum time (T free, same starts, exact and relaxed) "
                                  "did not converge either")
-    t_min, grid, best = min(found, key=lambda f: f[0])
+    t_min, grid, best, _ = min(found, key=lambda f: f[0])
     if t_min > duration:
-        mins = "; ".join(f"{t:.3f} s" + (f" with the final state within {TERMINAL_RADIUS:g} of χT"
-                                          if g.relaxed else " exactly") for t, g, _ in found)
+        mins = "; ".join(f"{t:.3f} s {how}" for t, _, _, how in found)
         raise NoConvergenceError(
             f"the best STPP_{p} plan found needs T ≥ {t_min:.3f} s > T = {duration:.3f} s (STPP_{p} "
             f"minimum time from the same starts: {mins}; a local optimum, not a certificate that "
