@@ -161,6 +161,11 @@ def test_stpp_last_resort_of_a_triple_failure_finishes_and_says_which_t_it_needs
     # the relaxed STPP_2 minimum time T_min = Σξ + 2δ (measured 26.395 s; no exact candidate)
     assert float(m.group(1)) == float(m.group(2)) == pytest.approx(26.395, abs=1e-3)
     choice = [s for s in stages if s["stage"] == "multistart"]
-    assert [c["converged"] > 0 for c in choice] == [False, True]
+    # exact (nothing), relaxed (26.395 s), then, the request failing, the widened relaxed search over
+    # seeded starts 5–16, which finds nothing shorter (docs/planner.md, session 8)
+    assert [c["converged"] > 0 for c in choice] == [False, True, True]
+    assert choice[2]["starts"] == stpp.WIDE_STARTS - policy.n_starts
+    wide = [s["t_min"] for s in stages if s.get("search", "").endswith("from seeded starts 5–16")]
+    assert wide == [pytest.approx(26.395, abs=1e-3)]
     starts = [s for s in stages if s["stage"].startswith(("stpp start", "stpp homotopy"))]
     assert starts and all(s["iterations"] <= policy.start_iterations for s in starts)
