@@ -137,7 +137,8 @@ def test_stpp_last_resort_of_a_triple_failure_finishes_and_says_which_t_it_needs
     # default MUMPS settings one of them (relaxed grid, start 1) ran 162 iterations in 11 min and a
     # regeneration spent > 60 min in one start. With solver.LAST_RESORT_OPTIONS (the Hessian
     # perturbation capped) every start ends within its iteration cap in seconds (≈ 37 s CPU for
-    # the whole search, measured): the request finishes, failed, with STPP_2's own minimum time.
+    # the first searches, measured; then the widened relaxed search over seeded starts 5–16: 180 s
+    # wall for this test at load 3–5): the request finishes, failed, with STPP_2's own minimum time.
     from dataclasses import replace
 
     from ground_station.planner import stpp
