@@ -90,6 +90,7 @@ def run_case(name: str, request: PlanRequest, repeat: int) -> dict:
         res = solve(request)
         cpu = time.process_time() - cpu0  # this process only
         cpu_all = cpu + _children_cpu() - kids0  # + the multi-start worker processes (reaped at pool exit)
+        profile = planner_profile.phases(res.stages, cpu_all)
         coarse = sum(s.get("seconds", 0.0) for s in res.stages if "start" in s["stage"])
         refine = sum(s.get("seconds", 0.0) for s in res.stages if s["stage"].startswith("refine"))
         runs.append({
@@ -100,8 +101,7 @@ def run_case(name: str, request: PlanRequest, repeat: int) -> dict:
             "coarse_seconds": coarse, "refine_seconds": refine,
             "refine_iterations": [s["iterations"] for s in res.stages if s["stage"].startswith("refine")],
             "load_before": load_before, "load_after": os.getloadavg(),
-            "profile": [ph.as_dict() for ph in planner_profile.phases(res.stages, cpu_all)],
-            "limit": planner_profile.limit(planner_profile.phases(res.stages, cpu_all)),
+            "profile": [ph.as_dict() for ph in profile], "limit": planner_profile.limit(profile),
         })
     med = {k: statistics.median(r[k] for r in runs)
            for k in ("solve_time", "iterations", "duration", "consumption", "final_state_error",

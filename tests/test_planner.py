@@ -259,10 +259,10 @@ def test_stretched_stpp_plan_scales_the_arcs_to_the_new_t_and_keeps_the_node_sta
 
 def test_only_the_stpp_last_resort_solves_with_the_last_resort_ipopt_options(monkeypatch):
     # the exact and relaxed fixed-T searches (the rows that solved before) keep IPOPT's defaults;
-    # the min-time searches of the last resort get solver.LAST_RESORT_OPTIONS
+    # the min-time searches of the last resort get solver.FAR_START_OPTIONS
     from ground_station.planner import stpp
     from ground_station.planner.errors import NoConvergenceError
-    from ground_station.planner.solver import LAST_RESORT_OPTIONS
+    from ground_station.planner.solver import FAR_START_OPTIONS
 
     calls: list[tuple[str, bool, tuple]] = []
 
@@ -280,8 +280,8 @@ def test_only_the_stpp_last_resort_solves_with_the_last_resort_ipopt_options(mon
         stpp.solve_request(P, req, X0, XT, lo, hi, None, [])
     # the last of them: the widened relaxed search (the request would fail otherwise)
     assert calls == [("consumption", False, ()), ("consumption", True, ()),
-                     ("time", False, LAST_RESORT_OPTIONS), ("time", True, LAST_RESORT_OPTIONS),
-                     ("time", True, LAST_RESORT_OPTIONS)]
+                     ("time", False, FAR_START_OPTIONS), ("time", True, FAR_START_OPTIONS),
+                     ("time", True, FAR_START_OPTIONS)]
 
 
 class _ContinuedError(Exception):
@@ -395,7 +395,7 @@ def test_the_mission_replanner_shooting_grid_solves_with_the_bounded_perturbatio
     # replans start wherever the vehicle is, where MUMPS stalled as in the last resort
     from ground_station.planner import stpp
     from ground_station.planner.errors import NoConvergenceError
-    from ground_station.planner.solver import LAST_RESORT_OPTIONS
+    from ground_station.planner.solver import FAR_START_OPTIONS
 
     seen: list[tuple] = []
 
@@ -409,4 +409,4 @@ def test_the_mission_replanner_shooting_grid_solves_with_the_bounded_perturbatio
                       n_starts=4, start_iterations=100, enough_converged=2)
     with pytest.raises(NoConvergenceError):
         stpp.solve_request(P, req, X0, XT, lo, hi, None, [])
-    assert seen == [LAST_RESORT_OPTIONS]
+    assert seen == [FAR_START_OPTIONS]

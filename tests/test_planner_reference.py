@@ -135,7 +135,7 @@ def test_stpp_last_resort_of_a_triple_failure_finishes_and_says_which_t_it_needs
     # STPP_2 {1,2,6} at cT 1.5: the exact and relaxed fixed-T searches fail (docs/planner.md), so
     # the request reaches the last resort. Its min-time starts are far from feasible; with IPOPT's
     # default MUMPS settings one of them (relaxed grid, start 1) ran 162 iterations in 11 min and a
-    # regeneration spent > 60 min in one start. With solver.LAST_RESORT_OPTIONS (the Hessian
+    # regeneration spent > 60 min in one start. With solver.FAR_START_OPTIONS (the Hessian
     # perturbation capped) every start ends within its iteration cap in seconds (≈ 37 s CPU for
     # the first searches, measured; then the widened relaxed search over seeded starts 5–16: 180 s
     # wall for this test at load 3–5): the request finishes, failed, with STPP_2's own minimum time.
@@ -143,14 +143,14 @@ def test_stpp_last_resort_of_a_triple_failure_finishes_and_says_which_t_it_needs
 
     from ground_station.planner import stpp
     from ground_station.planner.api import validate
-    from ground_station.planner.solver import LAST_RESORT_OPTIONS
+    from ground_station.planner.solver import FAR_START_OPTIONS
     from odin_fc.model import thrust_bounds
 
     request = PlanRequest("stpp-min-consumption", X0, XT, failed=(1, 2, 6), p=2, c_t=1.5)
     x0, xT, _ = validate(request, P)
     lo, hi = thrust_bounds(P, (1, 2, 6))
     policy = replace(stpp.MultistartPolicy.for_request(request, homotopy=True, agree_stop=stpp.AGREE_STOP),
-                     parallel=False, solver_options=LAST_RESORT_OPTIONS)
+                     parallel=False, solver_options=FAR_START_OPTIONS)
     stages: list[dict] = []
     with pytest.raises(NoConvergenceError) as info:
         stpp.from_min_time(P, 2, P.junction_duration, x0, xT, lo, hi, 1.5 * P.tmin_reference, policy, None,

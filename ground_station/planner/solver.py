@@ -49,16 +49,17 @@ WARM_OPTIONS: dict[str, Any] = {
 #: Extra IPOPT options of a solve, as hashable (name, value) pairs.
 IpoptOptions = tuple[tuple[str, Any], ...]
 
-#: IPOPT options of the STPP last resort (``stpp.from_min_time``), whose starts are far from
-#: feasible. There, on the reference grid's dense-column KKT systems, the Hessian perturbation of
-#: IPOPT's inertia correction climbed to 1e13–1e15: its Schur pivots (~1/perturbation) fall below
+#: IPOPT options of the solves that start far from feasible: the STPP last resort
+#: (``stpp.from_min_time``) and the mission replanner (the shooting grid). In the last resort, on
+#: the reference grid's dense-column KKT systems, the Hessian perturbation of IPOPT's inertia
+#: correction climbed to 1e13–1e15: its Schur pivots (~1/perturbation) fall below
 #: MUMPS's relative pivot threshold, MUMPS delays them and the fill-in grows, and one start ran
 #: 2 029 s for its 400 iterations. Capping the perturbation (1e4 instead of 1e20; an iterate
 #: that needs more goes to the restoration phase) bounds the factorisations: a start's 400
 #: iterations then took 2–112 s wall. The converging solves measured needed at most ~1e2, so
-#: they run as before. docs/planner.md, "Bounded linear algebra in the last resort". The mission
-#: replanner (STPP on the shooting grid, from wherever the vehicle is) uses them too.
-LAST_RESORT_OPTIONS: IpoptOptions = (("ipopt.max_hessian_perturbation", 1e4),)
+#: they run as before. docs/planner.md, "Bounded linear algebra in the last resort" and "... in the
+#: replanner".
+FAR_START_OPTIONS: IpoptOptions = (("ipopt.max_hessian_perturbation", 1e4),)
 
 #: Iteration cap of one coarse start: a start that has not converged by then is rarely the best.
 COARSE_MAX_ITER = 400
@@ -145,7 +146,7 @@ class Solver:
             opts.update(WARM_OPTIONS)
         if max_iter is not None:
             opts["ipopt.max_iter"] = max_iter
-        opts.update(options)  # e.g. LAST_RESORT_OPTIONS
+        opts.update(options)  # e.g. FAR_START_OPTIONS
         self._callback = None
         if progress is not None:
             lbg_a = np.zeros(nlp.n_g) if lbg is None else lbg

@@ -12,7 +12,7 @@ Two grids are used (the NLP code is the same):
 - :data:`REFERENCE_GRID`, the paper's transcription: an RK2 step per interval, 60 intervals an
   arc. Every node state is a variable, so each arc's level and duration touch ~60 constraints:
   dense columns, ~40 ms an IPOPT iteration for p = 2, and now and then a start that stalls
-  (in MUMPS; the last resort bounds that: ``solver.LAST_RESORT_OPTIONS``).
+  (in MUMPS; the last resort bounds that: ``solver.FAR_START_OPTIONS``).
 - :func:`replan_grid`, multiple shooting: few intervals an arc, each integrated with 4 RK4
   steps. A few hundred variables, a fast and robust solve: what the in-mission replanner uses.
   RK4 at h ≤ :data:`MAX_SUBSTEP` is more accurate than the reference RK2 grid; both are checked
@@ -43,7 +43,7 @@ from ground_station.planner.full import HOMOTOPY, workers
 from ground_station.planner.multistart import choose
 from ground_station.planner.solver import (
     COARSE_MAX_ITER,
-    LAST_RESORT_OPTIONS,
+    FAR_START_OPTIONS,
     IpoptOptions,
     Progress,
     SolveOutcome,
@@ -382,7 +382,7 @@ class MultistartPolicy:
     ``agree_stop``: the starts run in batches of :data:`BATCH` (whatever the number of workers,
     so the plan does not depend on it); after a batch, the search ends once that many converged
     starts agree (within ``multistart.AGREE_RTOL``) with the best so far. 0 runs every start.
-    ``solver_options``: extra IPOPT options of every solve (``solver.LAST_RESORT_OPTIONS``).
+    ``solver_options``: extra IPOPT options of every solve (``solver.FAR_START_OPTIONS``).
     ``first_start``: the starts run are ``first_start`` … ``n_starts`` − 1 of the seeded sequence.
     """
 
@@ -654,8 +654,8 @@ def multistart(prob: StppProblem, x0: np.ndarray, xT: np.ndarray, lo: np.ndarray
     stopped: list[bool] = []
 
     def agreed() -> bool:
-        agree = choose(outcomes).agreeing >= policy.agree_stop
-        if policy.agree_stop > 0 and agree and len(outcomes) < n - first:
+        if (policy.agree_stop > 0 and len(outcomes) < n - first
+                and choose(outcomes).agreeing >= policy.agree_stop):
             stopped.append(True)
         return bool(stopped)
 
@@ -795,7 +795,7 @@ def from_min_time(params: VehicleParams, p: int, junction: float, x0: np.ndarray
     plan is feasible at T_min and is continued in T: warm-started minimum-consumption solves at
     T_min + s (T − T_min) for s in :data:`TIME_HOMOTOPY`. Returns the plan at T and its grid
     (relaxed when the min-time plan was; the caller then shrinks the ball). Every solve here uses
-    ``policy.solver_options`` (:func:`solve_request` passes ``solver.LAST_RESORT_OPTIONS``).
+    ``policy.solver_options`` (:func:`solve_request` passes ``solver.FAR_START_OPTIONS``).
     """
     stages.append({"stage": "stpp min-time fallback", "reason": why})
     time_policy = replace(policy, agree_stop=0)
@@ -882,9 +882,9 @@ def solve_request(params: VehicleParams, request: PlanRequest, x0: np.ndarray, x
             if duration is None:
                 raise NoConvergenceError(why) from None
             # the last resort's starts are far from feasible, where MUMPS's factorisations stalled:
-            # bounded by solver.LAST_RESORT_OPTIONS. Rows that solved before never get here, so
+            # bounded by solver.FAR_START_OPTIONS. Rows that solved before never get here, so
             # their plans do not change
-            policy = replace(policy, solver_options=LAST_RESORT_OPTIONS)
+            policy = replace(policy, solver_options=FAR_START_OPTIONS)
             sol, grid = from_min_time(params, p, junction, x0, xT, lo, hi, duration, policy, progress,
                                       stages, why)
             via = " (from the STPP minimum-time plan, continued in T)"
@@ -904,7 +904,7 @@ def solve_request(params: VehicleParams, request: PlanRequest, x0: np.ndarray, x
     # any failure set, and there MUMPS stalled as in the last resort (a 4-start replan of 160 s
     # CPU in the 1 000-mission campaign; 9.9 s bounded). Replans that needed no large Hessian
     # perturbation run exactly as before (docs/planner.md, "Bounded linear algebra in the replanner").
-    policy = MultistartPolicy.for_request(request, parallel=False, solver_options=LAST_RESORT_OPTIONS)
+    policy = MultistartPolicy.for_request(request, parallel=False, solver_options=FAR_START_OPTIONS)
     out = multistart(problem(params, p, junction, criterion, replan_grid(longest, junction)), x0, xT, lo, hi,
                      duration, replace(policy, stop_at_bound=True), progress, stages)
     if not out.hit_bound:
