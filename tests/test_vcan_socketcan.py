@@ -291,6 +291,9 @@ def _mission(plan_path: Path, iface: str, base: Path,
 
 def _describe(run: MissionRun, iface: str) -> str:
     r = run.report
+    if "position_error_m" not in r:  # no playback result (e.g. a failsafe ended it): say how it ended
+        return (f"mission on {iface} (FC process): exit {run.code}, {run.wall:.1f} s wall, verdict "
+                f"{r.get('verdict')!r}, outcome {r.get('outcome', run.mission.get('outcome'))!r}")
     return (f"mission on {iface} (FC process): exit {run.code}, {run.wall:.1f} s wall, position error "
             f"{r['position_error_m']:.4f} m, attitude error {r['attitude_error_deg']:.3f} deg, consumption "
             f"{r['consumption_actual_As']:.2f} of {r['consumption_planned_As']:.2f} A·s planned, "
@@ -550,8 +553,9 @@ def test_the_fc_survives_a_cangen_flood_and_counts_what_it_refused(flood_mission
     extra = run.extra
     report, mission = run.report, run.mission
     # no crash: the FC flew the mission to its end, and no thruster was flagged
-    assert run.code == 0 and report["outcome"].startswith("completed"), report["outcome"]
     texts = [e["text"] for e in mission["events"]]
+    assert run.code == 0 and report.get("outcome", "").startswith("completed"), \
+        (report.get("outcome", mission.get("outcome")), texts[-10:])
     assert not [t for t in texts if "unusable" in t or "FAULT_HOLD" in t], texts
     assert report["position_error_m"] < 0.5  # it still got where it was going (target tolerance)
     # the flood happened: cangen ran until stopped (it exits 1 on SIGINT), and its frames are on the bus
