@@ -305,6 +305,10 @@ class FlightController:
             self._note_sync(int(signals["Tick"]), int(signals["PeriodUs"]))
         elif name in _OWN_FRAMES:
             self._frame_error("foreign", f"{name} from another node (the FC sends this id)")
+            target = thruster_of(name)
+            if target is not None:  # the ESC obeys it too: the health monitor must know
+                self.health.observe_foreign(target, float(signals["Setpoint"]), bool(signals["Arm"]),
+                                            self.now)
 
     def _note_sync(self, tick: int, period_us: int) -> None:
         """Accept SITL_SYNC only as the lockstep protocol allows (docs/sitl.md)."""

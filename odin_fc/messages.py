@@ -209,6 +209,7 @@ class FaultEvidence(IntFlag):
     CURRENT = 8
     SILENT = 16
     MODEL = 32
+    FOREIGN = 64
 
 
 #: Kinds whose thruster is still commanded (through its model); the others are commanded 0.

@@ -149,6 +149,8 @@ DEFINITIONS: tuple[ParamDef, ...] = (
     _p("HLTH_STUCK_N", 8, 1, 100, "Stuck check: status frames in a row with a flat output", integer=True),
     _p("HLTH_STUCK_EPS", 0.01, 0.0, 5.0, "Stuck check: reported thrust moves less than this (N) a frame"),
     _p("HLTH_STUCK_DLT", 0.025, 0.001, 30.0, "Stuck check: ...while the expected moves this (N) a frame"),
+    _p("HLTH_FOREIGN_N", 10, 1, 1000, "Command frames for one thruster from another node within 1 s "
+       "before the thruster counts as failed (not under our command)", integer=True),
     # failsafes of the recovery (docs/fault-recovery.md)
     _p("FS_ACTION", 1, 0, 1, "Failsafe when no replan comes in FAULT_HOLD: 0 hold, 1 surface",
        integer=True),

@@ -19,14 +19,16 @@ from test_fc_sitl import ScriptLink, manual_plan
 
 from odin_fc.app import FcConfig, FlightController
 from odin_fc.link.plan_store import PlanStore
-from odin_fc.messages import CommandKind, Mode
+from odin_fc.messages import CommandKind, FaultEvidence, Mode
+from odin_fc.model import default_params
 from odin_fc.protocol.can import open_bus
-from odin_fc.protocol.can.codec import SITL_SYNC_ID, load_database
+from odin_fc.protocol.can.codec import SITL_SYNC_ID, encode_thruster_command, load_database
 from sim_bridge.launcher import LaunchConfig, SitlVehicle
 from sim_bridge.simulator import SimConfig
 
 _channels = count()
 SENSOR_IDS = (0x301, 0x311, 0x312, 0x321)
+P = default_params()
 
 
 class Flooder:
@@ -144,3 +146,86 @@ def test_refused_sensors_clear_the_sys_status_health_bits(flooded):
     # The flood ran to the end, so every channel had a refusal within SNS_UNHEALTHY_S (1 s).
     assert not any(h.healthy for h in by_name.values()), by_name
     assert all(h.reason and h.fault is not None for h in by_name.values())
+
+
+# --- thruster commands from another node ------------------------------------------------------------
+
+class CommandSquatter:
+    """The FC's bus, with a second node that slips thruster commands in between the FC's own.
+
+    CAN has no sender address: each simulated ESC obeys a frame on its command id whoever sent it,
+    as a real one would. After a command frame of the FC, with probability ``rate``, the other node
+    (its own bus object on the channel) sends a command for ``thruster`` (random if None) with a
+    random setpoint; it lands before the FC's FC_SYNC, so the ESC follows it for that tick. From
+    vehicle time ``start`` on; seeded, and in the FC's own thread: the same run every time.
+    """
+
+    def __init__(self, bus, spec: str, seed: int, rate: float, thruster: int | None = None,
+                 start: float = 0.0) -> None:
+        self._bus, self._other = bus, open_bus(spec)
+        self.rng, self.rate, self.thruster, self.start = np.random.default_rng(seed), rate, thruster, start
+        self.sent = 0
+
+    def send(self, msg, timeout=None) -> None:
+        self._bus.send(msg, timeout)
+        if 0x101 <= msg.arbitration_id <= 0x108 and msg.timestamp >= self.start \
+                and self.rng.random() < self.rate:
+            i = self.thruster or int(self.rng.integers(1, 9))
+            setpoint = float(self.rng.uniform(P.thrust_min[i - 1], P.thrust_max[i - 1]))
+            self._other.send(encode_thruster_command(i, setpoint, True, int(self.rng.integers(0, 256))))
+            self.sent += 1
+
+    def shutdown(self) -> None:
+        self._other.shutdown()
+        self._bus.shutdown()
+
+    def __getattr__(self, name: str):
+        return getattr(self._bus, name)
+
+
+def fly_squatted(duration: float, rate: float, thruster: int | None = None, seed: int = 3,
+                 start: float = 0.0):
+    store = PlanStore()
+    store.replace(manual_plan())
+    link = ScriptLink([(0.5, CommandKind.ARM), (1.0, CommandKind.START_MISSION)])
+    holder: dict[str, object] = {}
+    spec = f"virtual:squat-{next(_channels)}"
+
+    def factory(bus):
+        squat = CommandSquatter(bus, spec, seed, rate, thruster, start)
+        fc = FlightController(FcConfig(), bus=squat, link=link, plans=store)
+        fc.params.set("SETTLE_HOLD_S", 3.0)
+        holder["fc"], holder["squat"] = fc, squat
+        return fc
+
+    vehicle = SitlVehicle(LaunchConfig(sim=SimConfig(duration=duration, seed=seed), can=spec),
+                          fc_factory=factory)
+    summary = vehicle.run()
+    return holder["fc"], holder["squat"], link, summary
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_stray_commands_from_another_node_do_not_make_a_healthy_thruster_look_failed(seed):
+    """A few foreign commands a second (a cangen flood on a real bus hits the command ids too): the
+    ESCs follow each for a tick, the health monitor widens its envelope instead of flagging."""
+    fc, squat, link, summary = fly_squatted(30.0, rate=0.004, seed=seed)
+    ticks = summary["ticks"]
+    assert squat.sent > 20  # ~1 a second, on random thrusters
+    assert summary["commands_received"] >= 8 * (ticks - 1) + squat.sent  # the ESCs got them all
+    assert fc.frame_errors.get("foreign", 0) >= squat.sent
+    assert fc.health.faults() == {}, fc.health.faults()
+    modes = [m for _, m in link.modes]
+    assert Mode.PLAYBACK in modes and Mode.FAULT_HOLD not in modes and Mode.ABORT not in modes, modes
+
+
+def test_a_thruster_that_another_node_keeps_commanding_is_declared_failed():
+    fc, squat, link, _ = fly_squatted(20.0, rate=0.5, thruster=3, start=6.0)  # from the dive on
+    assert squat.sent > 100  # 4 commands a tick from the other node, on thruster 3
+    faults = fc.health.faults()
+    assert list(faults) == [3] and faults[3].startswith("foreign: "), faults
+    assert "not under this controller's command" in faults[3]
+    assert fc.health.identified()[0].evidence == FaultEvidence.FOREIGN
+    # the fault reaction ran: in the dive, the survivors can hold, so it goes on without thruster 3
+    text = "\n".join(link.events)
+    assert "thruster(s) [3] failed (3 unknown); the survivors can hold" in text, text[-2000:]
+    assert fc.command is not None and fc.command.thrust[2] == 0.0  # the FC no longer drives it

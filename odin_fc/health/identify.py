@@ -69,7 +69,8 @@ BIAS_EPS = 0.15
 
 #: The monitor's FaultKind values (a StrEnum) -> evidence bits.
 _EVIDENCE = {"esc-flags": FaultEvidence.ESC_FLAGS, "stuck": FaultEvidence.STUCK,
-             "thrust": FaultEvidence.THRUST, "current": FaultEvidence.CURRENT, "silent": FaultEvidence.SILENT}
+             "thrust": FaultEvidence.THRUST, "current": FaultEvidence.CURRENT, "silent": FaultEvidence.SILENT,
+             "foreign": FaultEvidence.FOREIGN}
 
 
 @dataclass
@@ -151,6 +152,9 @@ class ThrusterIdentifier:
         if str(h.kind) == "silent":
             return fault(ThrusterFaultKind.SILENT, 0.0, nan, nan, nan, 0.0, 0.0,
                          "silent: delivery unknown, not used")
+        if str(h.kind) == "foreign":  # it delivers whatever the other node asks
+            return fault(ThrusterFaultKind.UNKNOWN, nan, nan, nan, nan, 0.0, 0.0,
+                         "unknown: commanded by another node, not used")
         if s.n < 2:
             return fault(ThrusterFaultKind.UNKNOWN, nan, nan, nan, nan, 0.0, 0.0,
                          f"unknown: {s.n} frame(s) of evidence")

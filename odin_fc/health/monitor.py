@@ -15,7 +15,16 @@ fault kind         evidence                                                     
 ``silent``         no fresh status frame for more than ``HLTH_SILENT_S`` while armed: none   (time)
                    at all, or only frames repeating the previous Counter (a frozen ESC; the
                    driver drops them as stale, :meth:`HealthMonitor.observe_stale`)
+``foreign``        ``HLTH_FOREIGN_N`` command frames from another node within one second      (count)
 =================  ========================================================================  ===============
+
+Commands from another node. CAN has no sender address: an ESC obeys any frame on its command id,
+so a babbling or hostile node (a ``cangen`` flood hits the ids too) can move a thruster for a tick
+before the flight controller's next command takes it back. The flight controller sees those frames
+on the bus (:meth:`HealthMonitor.observe_foreign`); the setpoint of each one joins the lag model's
+envelope for as long as a lost command would (``LOST_COMMANDS`` + 1 ticks), so the thruster's
+brief excursion is not taken for a failure. A thruster that another node keeps commanding is not
+under this controller's command any more, and is declared failed (``foreign``).
 
 Consecutive means consecutive *received* frames: a frame lost on the bus neither confirms nor
 clears the evidence, so frame loss delays a detection by one status period per lost frame but
@@ -35,7 +44,7 @@ command; only the vehicle's motion shows it, and horizontal motion has no onboar
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
 
 from odin_fc.ground_link import ParameterSource
@@ -59,6 +68,7 @@ class FaultKind(StrEnum):
     THRUST = "thrust"
     CURRENT = "current"
     SILENT = "silent"
+    FOREIGN = "foreign"
 
 
 @dataclass(frozen=True)
@@ -87,6 +97,7 @@ class _Track:
     previous: tuple[float, float] | None = None  # (reported, expected) of the previous frame
     fault: ThrusterHealth | None = None
     stale: int = 0  # stale (repeated-counter) frames since the last fresh one
+    foreign: list[float] = field(default_factory=list)  # times of recent commands from another node
 
 
 class HealthMonitor:
@@ -114,6 +125,9 @@ class HealthMonitor:
         self._env_hi = [0.0] * N_THRUSTERS
         self._command = [0.0] * N_THRUSTERS  # setpoint in force since the last command (0 disarmed)
         self._recent = [[0.0] for _ in range(N_THRUSTERS)]  # the last LOST_COMMANDS + 1 setpoints
+        # Setpoints another node sent, with the commands of ours still to come before the ESC
+        # surely follows us again: they widen the envelope like a lost command of ours would.
+        self._foreign_sp: list[list[list[float]]] = [[] for _ in range(N_THRUSTERS)]
         self._command_time: float | None = None
         self._armed_since: float | None = None
         self._now = 0.0
@@ -130,6 +144,24 @@ class HealthMonitor:
         """A status frame of ``thruster`` (1..8) that repeated the previous counter (not used)."""
         self._tracks[thruster - 1].stale += 1
 
+    def observe_foreign(self, thruster: int, setpoint: float, armed: bool, now: float) -> None:
+        """A command frame for ``thruster`` (1..8) that this controller did not send.
+
+        The ESC may have followed ``setpoint`` (0 if the frame disarms it) until our next command
+        reached it: the setpoint widens the envelope of the expected output, and enough of them in
+        one second declare the thruster commanded by another node.
+        """
+        k = thruster - 1
+        sp = min(max(float(setpoint), self._lo[k]), self._hi[k]) if armed and math.isfinite(setpoint) else 0.0
+        self._foreign_sp[k].append([sp, float(LOST_COMMANDS + 1)])
+        tr = self._tracks[k]
+        tr.foreign = [t for t in tr.foreign if now - t < 1.0] + [now]
+        if tr.fault is None and self._armed_since is not None and len(tr.foreign) >= int(
+                self.tunables.get("HLTH_FOREIGN_N")):
+            self._declare(tr, thruster, now, FaultKind.FOREIGN, tr.foreign[0],
+                          f"{len(tr.foreign)} command frames from another node within 1 s: the thruster "
+                          f"is not under this controller's command")
+
     def observe_command(self, cmd: ThrustCommand) -> None:
         """The command sent this tick: the ESC output now moves towards it (first-order lag)."""
         for i in range(N_THRUSTERS):
@@ -139,12 +171,15 @@ class HealthMonitor:
             recent.append(self._command[i])
             if len(recent) > LOST_COMMANDS + 1:
                 del recent[0]
+            if self._foreign_sp[i]:  # one more command of ours sent: a foreign setpoint ages
+                self._foreign_sp[i] = [[f, n - 1.0] for f, n in self._foreign_sp[i] if n > 1.0]
         self._command_time = cmd.time
 
     def reset(self) -> None:
         """Forget every detection (at disarm: the operator may inspect and re-arm)."""
         for k, tr in enumerate(self._tracks):
             self._tracks[k] = _Track(last_frame=tr.last_frame)
+            self._foreign_sp[k] = []
         self.health = tuple(ThrusterHealth(self._now, i + 1, True) for i in range(N_THRUSTERS))
         self.identifier.reset()
 
@@ -225,8 +260,10 @@ class HealthMonitor:
             self._expected[i] = c + (e - c) * decay
             # The lag is monotone in its start: the envelope's ends follow the extreme setpoints.
             lo, hi = self._env_lo[i], self._env_hi[i]
-            self._env_lo[i] = min(r + (lo - r) * decay for r in self._recent[i])
-            self._env_hi[i] = max(r + (hi - r) * decay for r in self._recent[i])
+            targets = self._recent[i] + [f for f, _ in self._foreign_sp[i]] if self._foreign_sp[i] \
+                else self._recent[i]
+            self._env_lo[i] = min(r + (lo - r) * decay for r in targets)
+            self._env_hi[i] = max(r + (hi - r) * decay for r in targets)
         self._command_time = now
 
     def _amps(self, thrust: float) -> float:

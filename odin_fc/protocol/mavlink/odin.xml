@@ -199,6 +199,9 @@
       <entry value="32" name="ODIN_FAULT_EVIDENCE_MODEL">
         <description>The estimator's innovations show a wrench nobody commanded, isolated to this thruster.</description>
       </entry>
+      <entry value="64" name="ODIN_FAULT_EVIDENCE_FOREIGN">
+        <description>Another node on the CAN bus keeps commanding this thruster: it is not under the flight controller's command.</description>
+      </entry>
     </enum>
   </enums>
   <messages>

@@ -525,8 +525,10 @@ ODIN_FAULT_EVIDENCE_SILENT = 16
 enums["ODIN_FAULT_EVIDENCE"][16] = EnumEntry("ODIN_FAULT_EVIDENCE_SILENT", """No fresh status frame (none at all, or only repeated counters).""")
 ODIN_FAULT_EVIDENCE_MODEL = 32
 enums["ODIN_FAULT_EVIDENCE"][32] = EnumEntry("ODIN_FAULT_EVIDENCE_MODEL", """The estimator's innovations show a wrench nobody commanded, isolated to this thruster.""")
-ODIN_FAULT_EVIDENCE_ENUM_END = 33
-enums["ODIN_FAULT_EVIDENCE"][33] = EnumEntry("ODIN_FAULT_EVIDENCE_ENUM_END", """""")
+ODIN_FAULT_EVIDENCE_FOREIGN = 64
+enums["ODIN_FAULT_EVIDENCE"][64] = EnumEntry("ODIN_FAULT_EVIDENCE_FOREIGN", """Another node on the CAN bus keeps commanding this thruster: it is not under the flight controller's command.""")
+ODIN_FAULT_EVIDENCE_ENUM_END = 65
+enums["ODIN_FAULT_EVIDENCE"][65] = EnumEntry("ODIN_FAULT_EVIDENCE_ENUM_END", """""")
 
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
