@@ -14,6 +14,7 @@ from ground_station.mission.runner import (
     EXIT_COMPLETED,
     EXIT_MISSED,
     EXIT_SURFACED,
+    AscentWatch,
     MissionOptions,
     MissionRunner,
 )
@@ -99,3 +100,35 @@ def test_a_mission_outside_its_tolerance_exits_5_and_says_missed(tmp_path, monke
     assert doc["final_position_error_m"] > 0.001
     report = json.loads((out / "report" / "report.json").read_text())
     assert report["verdict"] == "missed" and "MISSED" in (out / "report" / "report.html").read_text()
+
+
+def _ascent(rate: float, seconds: float, start_depth: float = 2.5, step: float = 0.5) -> tuple[str, str]:
+    watch = AscentWatch(0.0, start_depth)
+    t = 0.0
+    while t < seconds:
+        t += step
+        verdict = watch.observe(t, max(start_depth - rate * t, 0.0))
+        if verdict != "rising":
+            return verdict, watch.why
+    return "rising", watch.why
+
+
+def test_a_slow_steady_failsafe_ascent_is_followed_to_the_surface():
+    """A crippled vehicle climbing 1 cm/s (R00014 of the seed-808 campaign: 0.25 N spare thrust)
+    needs ~4 min from 2.5 m: the old fixed 120 s wait called it failed while it was rising."""
+    verdict, why = _ascent(0.0094, 600.0)
+    assert verdict == "surfaced" and why.startswith("at the surface after 2"), why
+
+
+def test_an_ascent_that_stops_or_never_starts_is_a_failure():
+    assert _ascent(0.0005, 600.0) == ("stalled", "stopped rising at 2.47 m: +0.03 m in the last 60 s")
+    assert _ascent(0.0, 600.0)[0] == "stalled"
+    watch = AscentWatch(0.0, float("nan"))  # no depth telemetry at all: no progress either
+    assert [watch.observe(t, float("nan")) for t in (30.0, 61.0)] == ["rising", "stalled"]
+
+
+def test_a_steady_ascent_is_still_bounded_in_time():
+    watch = AscentWatch(0.0, 500.0, limit=1800.0)
+    verdicts = [watch.observe(t, 500.0 - 0.1 * t) for t in range(1, 1801)]
+    assert verdicts[-1] == "stalled" and set(verdicts[:-1]) == {"rising"}
+    assert watch.why == "still at 320.00 m after 1800 s"

@@ -43,6 +43,13 @@ from odin_fc.protocol.faults import FaultEvent
 from odin_fc.protocol.modes import Mode
 
 #: Exit codes of ``odin-gs mission run`` (README "Exit codes", `odin-gs mission run --help`).
+#: A failsafe ascent is followed for as long as it makes progress: at least SURFACING_PROGRESS_M
+#: up in every SURFACING_WINDOW_S of vehicle time (a crippled vehicle rising on 0.25 N spare thrust
+#: climbs about 1 cm/s and needs minutes), and for at most SURFACING_LIMIT_S in all.
+SURFACING_WINDOW_S = 60.0
+SURFACING_PROGRESS_M = 0.05
+SURFACING_LIMIT_S = 1800.0
+
 EXIT_COMPLETED = 0  # verdict "reached": the last plan played to the end, within tolerance of the target
 EXIT_FAILED = 1  # verdict "failed": aborted, no playback, vehicle or link failure, failsafe not surfaced
 EXIT_BAD_INPUT = 2  # the plan file or an option is wrong: nothing was flown
@@ -359,18 +366,21 @@ class MissionRunner:
             return f"{why}; the vehicle refused SURFACE: {gc.last_text()}", EXIT_FAILED
         return self._wait_surfaced(gc, f"surfaced (the ground station gave the target up): {why}")
 
-    def _wait_surfaced(self, gc: GroundConnection, outcome: str, limit: float = 120.0) -> tuple[str, int]:
-        """Follow a failsafe ascent until the vehicle is at the surface (depth telemetry) or ``limit``."""
+    def _wait_surfaced(self, gc: GroundConnection, outcome: str) -> tuple[str, int]:
+        """Follow a failsafe ascent until the vehicle is at the surface (depth telemetry), or it stops
+        rising, or SURFACING_LIMIT_S passes (:class:`AscentWatch`)."""
         mon = self.monitor
-        began = mon.vehicle_time
+        watch = AscentWatch(mon.vehicle_time, mon.depth)
         step = 0.5 if gc.clock.lockstep else 0.05
-        while mon.vehicle_time - began < limit:
+        while True:
             self._pump(gc, step)
-            if not math.isnan(mon.depth) and mon.depth <= SURFACED_DEPTH:
+            verdict = watch.observe(mon.vehicle_time, mon.depth)
+            if verdict == "surfaced":
                 self._pump(gc, 0.3)
-                return outcome, EXIT_SURFACED
+                return outcome + f" ({watch.why})", EXIT_SURFACED
+            if verdict == "stalled":
+                return outcome + f" ({watch.why})", EXIT_FAILED
             self._set_status(f"{_mode(mon)}: rising, depth {mon.depth:.2f} m")
-        return outcome + f" (still at {mon.depth:.2f} m after {limit:g} s)", EXIT_FAILED
 
     def _recover(self, gc: GroundConnection, hold_time: float, plan: Plan,
                  hold: Mode = Mode.FAULT_HOLD) -> RecoveryRecord:
@@ -502,6 +512,35 @@ class MissionRunner:
                                 "upload_s": r.upload_seconds, "total_s": r.total_seconds,
                                 "resumed": r.succeeded, "error": r.error, "notes": r.notes}
                                for r in self.recoveries]}
+
+
+class AscentWatch:
+    """Judges a failsafe ascent from depth telemetry: surfaced, stalled (too little progress in a
+    window, no depth telemetry, or the time limit), or still rising."""
+
+    def __init__(self, start: float, depth: float, window: float = SURFACING_WINDOW_S,
+                 progress: float = SURFACING_PROGRESS_M, limit: float = SURFACING_LIMIT_S) -> None:
+        self.start, self.window, self.progress, self.limit = start, window, progress, limit
+        self._window_start, self._window_depth = start, depth
+        self.why = ""
+
+    def observe(self, now: float, depth: float) -> str:
+        """"surfaced", "stalled" (``why`` says how) or "rising"."""
+        if not math.isnan(depth) and depth <= SURFACED_DEPTH:
+            self.why = f"at the surface after {now - self.start:.0f} s"
+            return "surfaced"
+        if now - self.start >= self.limit:
+            self.why = f"still at {depth:.2f} m after {self.limit:g} s"
+            return "stalled"
+        if math.isnan(self._window_depth):
+            self._window_depth = depth
+        if now - self._window_start >= self.window:
+            rise = self._window_depth - depth
+            if not rise >= self.progress:  # NaN (no depth telemetry) is no progress either
+                self.why = f"stopped rising at {depth:.2f} m: {rise:+.2f} m in the last {self.window:g} s"
+                return "stalled"
+            self._window_start, self._window_depth = now, depth
+        return "rising"
 
 
 def _mode(mon: TelemetryMonitor) -> str:
