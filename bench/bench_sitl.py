@@ -13,7 +13,9 @@ Cases (all on one machine, the numbers go to bench/results/sitl.json):
 4. ``fc-inline/<bus>``: the same in the simulator's thread (``--fc inline``, the default).
 5. ``mission/<bus>``: the full stack flying the pool plan (armed at start), FC inline; ``mission/local``
    (the default bus and FC mode) is the headline.
-6. ``fc-process``: the real flight controller as a separate process over python-can-remote.
+6. ``fc-process``: the real flight controller as a separate process over python-can-remote. Its
+   CPU ratio counts the FC process's start-up (imports, about a CPU second); the row also has
+   ``realtime_multiple_cpu_steady``, without it (from runs of two lengths).
 
 "x rt (CPU)" is vehicle seconds per CPU second of *all* processes of the run (this one and its
 children: the FC process and the python-can-remote server in case 6).
@@ -228,6 +230,17 @@ def fc_process(duration: float) -> dict[str, Any]:
     return _summarise("fc-process/remote", run_sitl(config))
 
 
+def fc_process_steady(duration: float, repeat: int) -> dict[str, Any]:
+    """``--fc process`` without its start-up: the CPU of all processes for ``duration`` more vehicle
+    seconds, from runs of ``duration`` and ``2 * duration`` (each the median of ``repeat``). The
+    process's imports and set-up (about a CPU second) dominate a short run's CPU ratio."""
+    short = statistics.median(_with_cpu(lambda: fc_process(duration))["cpu_all_s"] for _ in range(repeat))
+    long = statistics.median(_with_cpu(lambda: fc_process(2 * duration))["cpu_all_s"] for _ in range(repeat))
+    extra = long - short
+    return {"steady_cpu_s_per_vehicle_s": extra / duration,
+            "realtime_multiple_cpu_steady": duration / extra if extra > 0 else None}
+
+
 def _median_row(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """The run with the median speed, plus the spread of the speed over all runs."""
     ordered = sorted(runs, key=lambda r: r["realtime_multiple"])
@@ -265,6 +278,10 @@ def main() -> int:
         for runs, case in zip(samples, cases, strict=True):
             runs.append(_with_cpu(case))
     rows = [_median_row(runs) for runs in samples]
+    steady = fc_process_steady(d / 2, repeat)
+    for r in rows:
+        if r["case"] == "fc-process/remote":
+            r.update(steady)
     rows.append(fc_thread(rt, "virtual", speedup=1.0, case="realtime", mode="inline"))
     rows.append(pacer_only(rt))
     load_after = os.getloadavg()
@@ -289,6 +306,11 @@ def main() -> int:
               f"{head['realtime_multiple_cpu']:.1f}x real time in CPU terms (all processes), "
               f"{head['realtime_multiple']:.1f}x wall; simulator alone "
               f"{alone['realtime_multiple_cpu']:.1f}x CPU, {alone['realtime_multiple']:.1f}x wall")
+    proc = by_case.get("fc-process/remote")
+    if proc and proc.get("realtime_multiple_cpu_steady"):
+        print(f"--fc process over python-can-remote: {proc['realtime_multiple']:.1f}x wall, "
+              f"{proc['realtime_multiple_cpu']:.1f}x CPU with the FC process's start-up, "
+              f"{proc['realtime_multiple_cpu_steady']:.1f}x CPU without it (target >= 50x)")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     meta = {"machine": platform.platform(), "python": platform.python_version(), "cpu_count": os.cpu_count(),
             "load_average": load_after, "load_average_before": load_before, "repeat": repeat,
