@@ -127,7 +127,7 @@ class HealthMonitor:
         self._recent = [[0.0] for _ in range(N_THRUSTERS)]  # the last LOST_COMMANDS + 1 setpoints
         # Setpoints another node sent, with the commands of ours still to come before the ESC
         # surely follows us again: they widen the envelope like a lost command of ours would.
-        self._foreign_sp: list[list[list[float]]] = [[] for _ in range(N_THRUSTERS)]
+        self._foreign_sp: list[list[tuple[float, int]]] = [[] for _ in range(N_THRUSTERS)]
         self._command_time: float | None = None
         self._armed_since: float | None = None
         self._now = 0.0
@@ -153,7 +153,7 @@ class HealthMonitor:
         """
         k = thruster - 1
         sp = min(max(float(setpoint), self._lo[k]), self._hi[k]) if armed and math.isfinite(setpoint) else 0.0
-        self._foreign_sp[k].append([sp, float(LOST_COMMANDS + 1)])
+        self._foreign_sp[k].append((sp, LOST_COMMANDS + 1))
         tr = self._tracks[k]
         tr.foreign = [t for t in tr.foreign if now - t < 1.0] + [now]
         if tr.fault is None and self._armed_since is not None and len(tr.foreign) >= int(
@@ -172,7 +172,7 @@ class HealthMonitor:
             if len(recent) > LOST_COMMANDS + 1:
                 del recent[0]
             if self._foreign_sp[i]:  # one more command of ours sent: a foreign setpoint ages
-                self._foreign_sp[i] = [[f, n - 1.0] for f, n in self._foreign_sp[i] if n > 1.0]
+                self._foreign_sp[i] = [(f, n - 1) for f, n in self._foreign_sp[i] if n > 1]
         self._command_time = cmd.time
 
     def reset(self) -> None:
