@@ -47,8 +47,11 @@ class Run:
 
 def fly(seconds: float, faults: list[tuple[float, int, FaultSpec]] = (), drop: float = 0.0, seed: int = 0,
         command=mission_like_command, params: Parameters | None = None,
-        lose_status: tuple[int, float, float] | None = None) -> Run:
-    """Fly the rig; ``lose_status`` = (thruster, t0, t1) loses that ESC's status frames in [t0, t1)."""
+        lose_status: tuple[int, float, float] | None = None,
+        foreign: dict[int, tuple[int, float]] | None = None, tell_monitor: bool = True) -> Run:
+    """Fly the rig; ``lose_status`` = (thruster, t0, t1) loses that ESC's status frames in [t0, t1);
+    ``foreign`` = {tick: (thruster, setpoint)}: another node's command reaches that ESC after ours
+    in that tick (the monitor hears of it in the next one, if ``tell_monitor``)."""
     config = EscConfig()
     esc = EscBank(P, config, PERIOD, SUB)
     status_every = round(1.0 / (PERIOD * config.status_rate))
@@ -59,9 +62,13 @@ def fly(seconds: float, faults: list[tuple[float, int, FaultSpec]] = (), drop: f
     rng = np.random.default_rng(seed)
     run = Run(monitor=mon)
     now_rx = 0.0  # the FC stamps frames with its previous tick time, as odin_fc.app does
+    heard: tuple[int, float] | None = None
     for k in range(round(seconds / PERIOD)):
         t = k * PERIOD
         fa = inj.update(t)
+        if heard is not None and tell_monitor:
+            mon.observe_foreign(heard[0], heard[1], True, now_rx)
+        heard = None
         if k % status_every == 0:
             for frame in esc.status_frames(t, fa):
                 run.frames += 1
@@ -89,9 +96,32 @@ def fly(seconds: float, faults: list[tuple[float, int, FaultSpec]] = (), drop: f
                 continue
             esc.command(i, float(thrust[i]), int(armed), k & 0xFF, t)
         mon.observe_command(cmd)
+        if foreign and k in foreign:
+            heard = foreign[k]
+            esc.command(heard[0] - 1, heard[1], 1, (k + 128) & 0xFF, t)
         esc.advance(t, fa)
         now_rx = t
     return run
+
+
+def test_another_nodes_command_is_expected_output_not_a_failure():
+    """Foreign commands (full thrust, the other way) on thrusters 2 and 5, each obeyed for a tick:
+    told about them, the monitor widens its envelope; not told, it declares healthy ESCs failed."""
+    ticks = {300: (2, float(P.thrust_max[1])), 420: (5, float(P.thrust_min[4])),
+             421: (5, float(P.thrust_min[4])), 600: (2, float(P.thrust_min[1]))}
+    assert fly(16.0, foreign=ticks).detections == {}
+    blind = fly(16.0, foreign=ticks, tell_monitor=False)
+    assert set(blind.detections) == {2, 5}, blind.detections
+    assert {kind for _, kind, _ in blind.detections.values()} == {FaultKind.THRUST}
+
+
+def test_a_thruster_another_node_keeps_commanding_is_declared_foreign():
+    every_tick = {k: (6, 1.0) for k in range(400, 420)}  # 10 within 0.2 s: HLTH_FOREIGN_N
+    run = fly(16.0, foreign=every_tick)
+    assert set(run.detections) == {6}
+    when, kind, reason = run.detections[6]
+    assert kind == FaultKind.FOREIGN and "another node" in reason
+    assert when == pytest.approx(409 * PERIOD)  # the 10th, heard a tick after it was sent
 
 
 FAULT_AT = 12.0  # during a manoeuvre: every thruster is asked > 0.5 N then
