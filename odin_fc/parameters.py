@@ -170,6 +170,8 @@ DEFINITIONS: tuple[ParamDef, ...] = (
     _p("PHAN_REISO_S", 10.0, 1.0, 600.0,
        "Phantom re-isolation: least time (s) of samples before moving the fault to a same-torque thruster"),
     _p("PHAN_REISO_MAX", 2, 0, 10, "Phantom re-isolation: most moves of the fault an arming", integer=True),
+    _p("PHAN_AMBIG", 1, 0, 1, "Phantom: torque twins it cannot tell apart stay one ambiguous fault, "
+       "weighted by likelihood, until one wins by PHAN_GLR: 1 on, 0 off (commit to the best)", integer=True),
     _p("PHAN_MAX", 3, 1, 8, "Phantom detection: most thrusters latched at once (each found on what the "
        "ones before leave unexplained)", integer=True),
     _p("PHAN_ID_MEMORY_S", 30.0, 2.0, 600.0, "Phantom gain/bias fit after the latch: forgetting time (s)"),

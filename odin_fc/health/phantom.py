@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
@@ -75,6 +75,17 @@ NUISANCE_PRIOR = np.array([0.15, 0.15, 0.15])
 #: leaves the window's normal equations well posed.
 LATCHED_BIAS_SIGMA = 5.0
 LATCHED_GAIN_SIGMA = 1.0
+#: Rows of the unexplained wrench the fits after a latch use (with PHAN_AMBIG): all but the horizontal
+#: force. x, y have no sensor, so the estimator's horizontal velocity follows whatever model it is
+#: driven with and its accelerometer innovation stays near zero under that model, right or wrong: every
+#: other hypothesis then looks off by its whole force difference, for ever (measured on the Monte
+#: Carlo's R00262: the true thruster fell behind the latched twin by a likelihood ratio of 0.4 a
+#: second). A constant horizontal force shows in the accelerometer only for the drag time constant
+#: (~7 s) after it starts: that evidence is in the detection window, not later.
+FIT_ROWS = np.array([0.0, 0.0, 1.0, 1.0, 1.0, 1.0])
+#: A twin ambiguity's published weights move only in steps at least this large (each move is a
+#: refinement of the models the executor, the allocator and the dead reckoning use).
+WEIGHT_STEP = 0.1
 
 
 @dataclass
@@ -89,7 +100,15 @@ class _Track:
     twin_since: float  # vehicle time the twins' fits began
     exclude: frozenset[int]  # thrusters already faulty at the latch (never a twin)
     reisolations: int = 0
-    reckoned: ThrusterFault | None = None  # the model the dead-reckoning log accounts for
+    # Torque twins the evidence could not tell from ``fault`` (PHAN_AMBIG): their full models, every
+    # candidate's log-likelihood from the detection window, and the weights published.
+    rivals: dict[int, ThrusterFault] = field(default_factory=dict)
+    prior: dict[int, float] = field(default_factory=dict)
+    weights: dict[int, float] = field(default_factory=dict)
+    # What the allocator, the estimator and the executor get: ``fault`` alone, or each candidate's
+    # model scaled by its weight (the torque they share in full, the force as the posterior mean).
+    parts: tuple[ThrusterFault, ...] = ()
+    reckoned: tuple[ThrusterFault, ...] = ()  # the parts the dead-reckoning log accounts for
 
 
 class PhantomDetector:
@@ -126,13 +145,19 @@ class PhantomDetector:
 
     @property
     def faults(self) -> tuple[ThrusterFault, ...]:
-        """Every latched phantom identification, in the order they were found."""
-        return tuple(t.fault for t in self._tracks)
+        """Every latched phantom identification, in the order they were found (an ambiguous one as
+        one weighted model per torque twin it may be)."""
+        return tuple(p for t in self._tracks for p in t.parts)
 
     @property
     def fault(self) -> ThrusterFault | None:
         """The first latched phantom identification, if any."""
-        return self._tracks[0].fault if self._tracks else None
+        return self._tracks[0].parts[0] if self._tracks else None
+
+    @property
+    def ambiguous(self) -> tuple[dict[int, float], ...]:
+        """Per latched phantom still ambiguous between torque twins: each candidate's weight."""
+        return tuple(dict(t.weights) for t in self._tracks if t.rivals)
 
     @property
     def reisolations(self) -> int:
@@ -188,7 +213,7 @@ class PhantomDetector:
         if len(self._tracks) < round(self.tunables.get("PHAN_MAX")):
             self._test(est.time, exclude)
         for key, track in enumerate(self._tracks):
-            if track.fault is not track.reckoned:
+            if track.parts is not track.reckoned:
                 self._redo_reckoning(key, track, est)
         return self.fault
 
@@ -200,20 +225,25 @@ class PhantomDetector:
         thruster's own detection on (a latch, or a re-isolation: before it, it was not this model's
         thruster; seen in the Monte Carlo: a second phantom on the twin of the first moved the fault
         to it, and refinements of the new thruster, applied back to the first one's latch, shifted
-        the estimate by 1.7 m). Each latched phantom has its own column of the log."""
-        f, old = track.fault, track.reckoned
-        track.reckoned = f
+        the estimate by 1.7 m). Each thruster of a latched phantom (one, or the torque twins of an
+        ambiguous one) has its own column of the log; a twin given up or taken on is, like a
+        re-isolation, redone over every kept tick."""
+        old = {f.thruster: f for f in track.reckoned}
+        new = {f.thruster: f for f in track.parts}
+        track.reckoned = track.parts
         if self.tunables.get("PHAN_RECKON") < 0.5:
             return
         window = self.tunables.get("PHAN_WINDOW_S")
-        since = -math.inf
-        if old is None:
-            since = f.evidence_since - window
-        elif old.thruster == f.thruster:
-            since = f.detected_at - window
-        dx = self.reckoning.correct(f, since, est.state, key)
-        if dx is not None:
-            self.correction = dx if self.correction is None else self.correction + dx
+        for j in sorted(set(old) | set(new)):
+            f = new.get(j)
+            since = -math.inf
+            if not old and f is not None:
+                since = f.evidence_since - window
+            elif f is not None and j in old:
+                since = f.detected_at - window
+            dx = self.reckoning.correct(f, since, est.state, key * N_THRUSTERS + j - 1)
+            if dx is not None:
+                self.correction = dx if self.correction is None else self.correction + dx
 
     # --- internals ----------------------------------------------------------------------------
 
@@ -226,25 +256,31 @@ class PhantomDetector:
         base[:3, 1] = drag[:3, 0]  # linear drag wrench: a drag error scales it
         base[3:, 2] = drag[3:, 0]  # angular drag
         commands = np.array(thrust, dtype=float)
-        # Each latched phantom may still be off in bias and gain: two more nuisance columns each, so
-        # what is left to find is what none of them can explain.
-        nuisance = np.zeros((6, 3 + 2 * len(self._tracks)))
+        # Each latched phantom may still be off in bias and gain: two more nuisance columns each (each
+        # twin of an ambiguous one), so what is left to find is what none of them can explain.
+        nuisance = np.zeros((6, 3 + 2 * len(self.faults)))
         nuisance[:, :3] = base
-        for n, track in enumerate(self._tracks):
-            f = track.fault
-            col = self._tcm[:, f.thruster - 1]
-            # What the FC commanded (through the lag): the estimator's thrust inverted through the model.
-            modelled = float(thrust[f.thruster - 1])
-            command = (modelled - f.bias) / f.gain
-            commands[f.thruster - 1] = command
-            nuisance[:, 3 + 2 * n] = col
-            nuisance[:, 4 + 2 * n] = col * command
-            track.fit.add(est.time, q, base, command, modelled)
-            # "Thruster k, not i": i then delivered its command, so the model's i error is explained,
-            # and k (modelled at its command) is the one to fit.
+        n = 0
+        for track in self._tracks:
+            shift = np.zeros(6)
+            for f in track.parts:
+                col = self._tcm[:, f.thruster - 1]
+                # What the FC commanded (through the lag): the estimator's thrust inverted through the model.
+                modelled = float(thrust[f.thruster - 1])
+                command = (modelled - f.bias) / f.gain
+                commands[f.thruster - 1] = command
+                shift += col * (modelled - command)
+                nuisance[:, 3 + 2 * n] = col
+                nuisance[:, 4 + 2 * n] = col * command
+                n += 1
+            # Every hypothesis "thruster k alone, at gain·command + bias": the model's phantom part
+            # is taken back out of the sample (the others delivered their commands), and k's own
+            # thrust (modelled at its command) is the one to fit.
+            absolute = q + shift
+            i = track.fault.thruster
+            track.fit.add(est.time, absolute, base, float(commands[i - 1]), float(commands[i - 1]))
             for k, twin in track.twins.items():
-                c_k = float(thrust[k - 1])
-                twin.add(est.time, q - col * (command - modelled), base, c_k, c_k)
+                twin.add(est.time, absolute, base, float(commands[k - 1]), float(commands[k - 1]))
         if est.time >= self._search_from:
             self._window.append((q, nuisance))
         n = max(2, round(self.tunables.get("PHAN_WINDOW_S") / inn.dt))
@@ -261,7 +297,7 @@ class PhantomDetector:
         if n < max(2, round(0.5 * g("PHAN_WINDOW_S") / 0.02)):
             return
         sums = self._sums()
-        latched = {t.fault.thruster for t in self._tracks}
+        latched = {f.thruster for f in self.faults}
         allowed = [i for i in range(N_THRUSTERS) if i + 1 not in exclude and i + 1 not in latched]
         t_all, b_all, sig_all = _glr(sums, self._tcm * np.sqrt(self._w)[:, None], n, self._prior())
         best, best_t, best_b, best_sig = None, 0.0, 0.0, math.inf
@@ -299,22 +335,106 @@ class PhantomDetector:
         self._since = None
         self._chunk_samples = 0
         self._search_from = now + g("PHAN_HOLDOFF_S")
-        track = _Track(fault, GainBiasFit(self._tcm[:, i - 1], self._w, NUISANCE_PRIOR), {}, now, exclude)
+        track = _Track(fault, self._new_fit(i), {}, now, exclude)
+        # Torque twins (same torque signature: told apart by force alone) whose likelihood is within
+        # PHAN_GLR of the best stay candidates: no commitment the evidence does not support.
+        track.prior = {i: 0.5 * best_t}
+        if g("PHAN_AMBIG") >= 0.5:
+            for k in self._ambiguous[i]:
+                if k - 1 in allowed and best_t - float(t_all[k - 1]) < g("PHAN_GLR"):
+                    b_k, sig_k = float(b_all[k - 1]), float(sig_all[k - 1])
+                    track.rivals[k] = replace(fault, thruster=k, bias=b_k, bias_sigma=sig_k,
+                                              thrust_min=self._bound(k, "lo", 1.0, b_k),
+                                              thrust_max=self._bound(k, "hi", 1.0, b_k),
+                                              reason=fault.reason.replace(f"thruster {i} ", f"thruster {k} "))
+                    track.prior[k] = 0.5 * float(t_all[k - 1])
+        track.weights = _softmax(track.prior)
         self._tracks.append(track)
         self._start_twins(track, now)
+        self._publish(track)
 
     def _prior(self) -> FloatArray:
         """Prior information of the window's nuisance coefficients: the model's errors, then each
         latched phantom's remaining bias and gain error (weak: they are what its fit has not settled)."""
-        extra = np.tile([1.0 / LATCHED_BIAS_SIGMA**2, 1.0 / LATCHED_GAIN_SIGMA**2], len(self._tracks))
+        extra = np.tile([1.0 / LATCHED_BIAS_SIGMA**2, 1.0 / LATCHED_GAIN_SIGMA**2], len(self.faults))
         return np.concatenate([1.0 / NUISANCE_PRIOR**2, extra])
 
+    def _new_fit(self, thruster: int) -> GainBiasFit:
+        """A (gain, bias) fit of one thruster after a latch: without the horizontal-force rows when
+        twins are compared fairly (PHAN_AMBIG; FIT_ROWS says why)."""
+        w = self._w * FIT_ROWS if self.tunables.get("PHAN_AMBIG") >= 0.5 else self._w
+        return GainBiasFit(self._tcm[:, thruster - 1], w, NUISANCE_PRIOR)
+
+    def _others(self, track: _Track) -> set[int]:
+        """Thrusters the other latched phantoms are modelled on."""
+        return {f.thruster for t in self._tracks if t is not track for f in t.parts}
+
     def _start_twins(self, track: _Track, now: float) -> None:
-        latched = {t.fault.thruster for t in self._tracks if t is not track}
-        track.twins = {k: GainBiasFit(self._tcm[:, k - 1], self._w, NUISANCE_PRIOR)
-                       for k in self._ambiguous[track.fault.thruster]
+        latched = self._others(track)
+        track.twins = {k: self._new_fit(k) for k in self._ambiguous[track.fault.thruster]
                        if k not in track.exclude and k not in latched}
         track.twin_since = now
+
+    def _publish(self, track: _Track) -> None:
+        """The models the rest of the FC gets for this phantom: its fault, or, while ambiguous, each
+        candidate k at weight p: gain 1 + p·(g_k − 1), bias p·b_k. Twins share the torque, so the
+        weighted models add up to the whole torque; the force is the posterior mean (a tie between
+        opposite forces models none: a wrong pick would model the opposite one, twice the error)."""
+        if not track.rivals:
+            track.weights = {track.fault.thruster: 1.0}
+            track.parts = (track.fault,)
+            return
+        models = {track.fault.thruster: track.fault, **track.rivals}
+        names = ", ".join(str(k) for k in sorted(models))
+        parts = []
+        for k, f in models.items():
+            p = track.weights[k]
+            gain, bias = 1.0 + p * (f.gain - 1.0), p * f.bias
+            parts.append(replace(
+                f, gain=gain, bias=bias, gain_sigma=p * f.gain_sigma, bias_sigma=p * f.bias_sigma,
+                thrust_min=self._bound(k, "lo", gain, bias), thrust_max=self._bound(k, "hi", gain, bias),
+                reason=(f"{f.reason}; ambiguous between torque twins {names} (same torque, told apart by "
+                        f"force alone): weight {p:.2f} of this model")))
+        track.parts = tuple(parts)
+
+    def _weigh(self, track: _Track, now: float) -> None:
+        """An ambiguous phantom, once a window: each candidate's likelihood (detection window plus
+        its fit since the latch). One ahead of every other by PHAN_GLR over at least PHAN_REISO_S
+        of samples wins (the others are withdrawn); else the weights are the posterior, published
+        when one moved by WEIGHT_STEP."""
+        g = self.tunables.get
+        memory, sig = g("PHAN_ID_MEMORY_S"), g("PHAN_GAIN_SIG")
+        fits = {track.fault.thruster: track.fit, **{k: track.twins[k] for k in track.rivals}}
+        logl = dict(track.prior)
+        for k, fit in fits.items():
+            r = fit.residual(now, memory, sig)
+            if r is None:
+                return
+            logl[k] -= 0.5 * r[0]
+        order = sorted(logl, key=lambda k: -logl[k])
+        lead = 2.0 * (logl[order[0]] - logl[order[1]])
+        if lead > g("PHAN_GLR") and now - track.twin_since >= g("PHAN_REISO_S"):
+            self._resolve(track, order[0], lead, now)
+            return
+        weights = _softmax(logl)
+        if max(abs(weights[k] - track.weights[k]) for k in weights) >= WEIGHT_STEP:
+            track.weights = weights
+
+    def _resolve(self, track: _Track, winner: int, lead: float, now: float) -> None:
+        """An ambiguous phantom is the ``winner``'s: the others are withdrawn (their fits stay, as
+        twins: a later re-isolation may still move it)."""
+        names = ", ".join(str(k) for k in sorted({track.fault.thruster, *track.rivals}))
+        if winner != track.fault.thruster:
+            old = track.fault
+            track.twins[old.thruster] = track.fit
+            track.fit = track.twins.pop(winner)
+            track.fault = replace(track.rivals[winner], detected_at=old.detected_at)
+        head = track.fault.reason.split("; identified", 1)[0]
+        track.fault = replace(track.fault, reason=(
+            f"{head}; told apart from its torque twins ({names}) by a likelihood ratio of {lead:.0f} > "
+            f"PHAN_GLR {self.tunables.get('PHAN_GLR'):g} over {now - track.twin_since:.0f} s"))
+        track.rivals = {}
+        self.restart(now)  # the model changed: the window's column count too
 
     def _drop_since(self, track: _Track, time: float) -> None:
         track.fit.drop_since(time)
@@ -334,11 +454,19 @@ class PhantomDetector:
             for twin in track.twins.values():
                 twin.close_chunk()
         for track in list(self._tracks):
-            if self._reisolate(track, now):
+            if not track.rivals and self._reisolate(track, now):
+                self._publish(track)
                 return
             sol = track.fit.solve(now, g("PHAN_ID_MEMORY_S"), track.fault.gain, g("PHAN_GAIN_SIG"))
             if sol is not None:
                 track.fault = self._identified(track.fault, now, sol)
+            for k, rival in track.rivals.items():
+                sol = track.twins[k].solve(now, g("PHAN_ID_MEMORY_S"), rival.gain, g("PHAN_GAIN_SIG"))
+                if sol is not None:
+                    track.rivals[k] = self._identified(rival, now, sol)
+            if track.rivals:
+                self._weigh(track, now)
+            self._publish(track)
 
     def _reisolate(self, track: _Track, now: float) -> bool:
         """Move the fault to a thruster of the same torque signature when, over at least
@@ -352,7 +480,7 @@ class PhantomDetector:
         mine = track.fit.residual(now, memory, sig)
         if mine is None:
             return False
-        latched = {t.fault.thruster for t in self._tracks if t is not track}
+        latched = self._others(track)
         best, best_gain = None, 0.0
         for k, twin in track.twins.items():
             theirs = twin.residual(now, memory, sig)
@@ -375,7 +503,7 @@ class PhantomDetector:
                     "the command")), now, sol)
         # Every fit starts again, after the hold-off (the estimator now corrects the state error the
         # wrong model built up): hypotheses are compared over the same samples only.
-        track.fit = GainBiasFit(self._tcm[:, best - 1], self._w, NUISANCE_PRIOR)
+        track.fit = self._new_fit(best)
         self.restart(now)
         self._start_twins(track, now + g("PHAN_HOLDOFF_S"))  # i among them: undoable
         return True
@@ -400,6 +528,14 @@ class PhantomDetector:
         """Delivered-thrust bound: the command's Table II bound through gain and bias."""
         v = self.vehicle.thrust_min[i - 1] if which == "lo" else self.vehicle.thrust_max[i - 1]
         return gain * float(v) + bias
+
+
+def _softmax(logl: dict[int, float]) -> dict[int, float]:
+    """Normalised weights from log-likelihoods."""
+    top = max(logl.values())
+    w = {k: math.exp(v - top) for k, v in logl.items()}
+    total = sum(w.values())
+    return {k: v / total for k, v in w.items()}
 
 
 def _nuisance_function(vehicle: VehicleParams, inertia: FloatArray) -> BufferedFunction:
