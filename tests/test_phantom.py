@@ -33,7 +33,10 @@ def test_phantom_bias_is_detected_and_isolated_within_2_s_of_playback(thruster, 
     assert f.evidence == FaultEvidence.MODEL
     assert f.detected_at - playback_start(link) <= 2.0
     assert abs(f.bias - bias) <= 0.2, f  # refined once the hold runs with the first estimate
-    assert set(fc.reporter.published) == {thruster}  # nobody else accused
+    assert len(fc.phantom.leading) == 1
+    # Nobody else accused; its torque twins (told apart by force alone) may still be candidates.
+    assert thruster in fc.reporter.published
+    assert set(fc.reporter.published) <= {thruster, *fc.phantom._ambiguous[thruster]}
     assert Mode.FAULT_HOLD in [m for _, m in link.modes]  # the plan was open-loop on a wrong thruster
     assert any(m.thruster == thruster and m.kind == 5 for m in link.faults)  # ODIN_THRUSTER_FAULT PHANTOM
 

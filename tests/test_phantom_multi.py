@@ -17,7 +17,7 @@ from sim_bridge.faults import Anchor, FaultEvent, FaultSpec
 
 
 def _latched(fc) -> dict[int, float]:
-    return {f.thruster: f.bias for f in fc.phantom.faults}
+    return {f.thruster: f.bias for f in fc.phantom.leading}
 
 
 @pytest.mark.parametrize(("first", "second", "seed"), [((2, 0.8), (5, -0.8), 11), ((6, -0.8), (4, 0.8), 12)])
@@ -29,10 +29,12 @@ def test_a_second_phantom_is_found_on_its_own_thruster(first, second, seed):
     latched = _latched(fc)
     assert set(latched) == {i, j}, fc.phantom.faults
     assert abs(latched[i] - bi) <= 0.3 and abs(latched[j] - bj) <= 0.3, latched
-    assert set(fc.reporter.published) == {i, j}  # nobody else accused
+    # Nobody else accused; their torque twins (told apart by force alone) may still be candidates.
+    assert {i, j} <= set(fc.reporter.published)
+    assert set(fc.reporter.published) <= {i, j, *fc.phantom._ambiguous[i], *fc.phantom._ambiguous[j]}
     assert all(f.kind == ThrusterFaultKind.PHANTOM for f in fc.phantom.faults)
     assert sum(m.kind == 5 for m in link.faults if m.thruster == j) >= 1  # ODIN_THRUSTER_FAULT PHANTOM
-    assert fc.phantom.faults[1].detected_at > fc.phantom.faults[0].detected_at
+    assert fc.phantom.leading[1].detected_at > fc.phantom.leading[0].detected_at
 
 
 def test_with_phan_max_1_only_the_first_is_latched():
@@ -51,5 +53,7 @@ def test_one_phantom_with_a_gain_error_raises_no_second_one(seed):
     fc, _, _, _ = fly(40.0, [FaultEvent(0.0, thruster, FaultSpec.phantom(0.6, 0.5), Anchor.PLAYBACK)],
                       seed=seed, mismatch=CORNERS[seed % 4])
     latched = _latched(fc)
-    assert thruster in latched or fc.phantom.reisolations, fc.phantom.faults
+    # On it, or still ambiguous between it and its torque twins (PHAN_AMBIG), or moved to it.
+    candidates = {k for w in fc.phantom.ambiguous for k in w}
+    assert thruster in latched or thruster in candidates or fc.phantom.reisolations, fc.phantom.faults
     assert len(latched) == 1, fc.phantom.faults

@@ -151,8 +151,14 @@ class PhantomDetector:
 
     @property
     def fault(self) -> ThrusterFault | None:
-        """The first latched phantom identification, if any."""
-        return self._tracks[0].parts[0] if self._tracks else None
+        """The first latched phantom's most likely thruster, with its whole model, if any."""
+        return self.leading[0] if self._tracks else None
+
+    @property
+    def leading(self) -> tuple[ThrusterFault, ...]:
+        """Per latched phantom, its most likely thruster with its whole (unweighted) model."""
+        return tuple(t.fault if not t.rivals else {t.fault.thruster: t.fault, **t.rivals}[
+            max(t.weights, key=lambda k: t.weights[k])] for t in self._tracks)
 
     @property
     def ambiguous(self) -> tuple[dict[int, float], ...]:
