@@ -306,10 +306,10 @@ class PhantomDetector:
         latched = {f.thruster for f in self.faults}
         allowed = [i for i in range(N_THRUSTERS) if i + 1 not in exclude and i + 1 not in latched]
         t_all, b_all, sig_all = _glr(sums, self._tcm * np.sqrt(self._w)[:, None], n, self._prior())
-        best, best_t, best_b, best_sig = None, 0.0, 0.0, math.inf
+        best, best_t, best_b = None, 0.0, 0.0
         for i in allowed:
             if t_all[i] > best_t:
-                best, best_t, best_b, best_sig = i + 1, float(t_all[i]), float(b_all[i]), float(sig_all[i])
+                best, best_t, best_b = i + 1, float(t_all[i]), float(b_all[i])
         self.statistic = best_t
         self.peak = max(self.peak, best_t)
         over = best is not None and best_t > g("PHAN_GLR") and abs(best_b) >= g("PHAN_MIN_N")
@@ -326,12 +326,18 @@ class PhantomDetector:
         i = best
         others = (f"; besides the phantom{'s' if len(latched) > 1 else ''} on "
                   f"{', '.join(str(k) for k in sorted(latched))}" if latched else "")
-        fault = ThrusterFault(
-            now, i, ThrusterFaultKind.PHANTOM, FaultEvidence.MODEL, 1.0, math.nan, best_b, best_sig,
-            self._bound(i, "lo", 1.0, best_b), self._bound(i, "hi", 1.0, best_b), now, self._since,
-            f"model: the motion shows {best_b:+.2f} +/- {best_sig:.2f} N on thruster {i} that nobody "
-            f"commanded (GLR {best_t:.0f} > PHAN_GLR {g('PHAN_GLR'):g} for {now - self._since:.2f} s"
-            f"{others}; its ESC status agrees with the command)")
+        since = self._since
+
+        def latch(k: int) -> ThrusterFault:
+            b, sig, t = float(b_all[k - 1]), float(sig_all[k - 1]), float(t_all[k - 1])
+            return ThrusterFault(
+                now, k, ThrusterFaultKind.PHANTOM, FaultEvidence.MODEL, 1.0, math.nan, b, sig,
+                self._bound(k, "lo", 1.0, b), self._bound(k, "hi", 1.0, b), now, since,
+                f"model: the motion shows {b:+.2f} +/- {sig:.2f} N on thruster {k} that nobody "
+                f"commanded (GLR {t:.0f}, PHAN_GLR {g('PHAN_GLR'):g}, for {now - since:.2f} s"
+                f"{others}; its ESC status agrees with the command)")
+
+        fault = latch(i)
         for track in self._tracks:  # their fits saw this one unexplained since its evidence began
             self._drop_since(track, self._since - g("PHAN_WINDOW_S"))
         # From now on the window measures what the identified ones leave, after the hold-off: the
@@ -348,11 +354,7 @@ class PhantomDetector:
         if g("PHAN_AMBIG") >= 0.5:
             for k in self._ambiguous[i]:
                 if k - 1 in allowed and best_t - float(t_all[k - 1]) < g("PHAN_GLR"):
-                    b_k, sig_k = float(b_all[k - 1]), float(sig_all[k - 1])
-                    track.rivals[k] = replace(fault, thruster=k, bias=b_k, bias_sigma=sig_k,
-                                              thrust_min=self._bound(k, "lo", 1.0, b_k),
-                                              thrust_max=self._bound(k, "hi", 1.0, b_k),
-                                              reason=fault.reason.replace(f"thruster {i} ", f"thruster {k} "))
+                    track.rivals[k] = latch(k)
                     track.prior[k] = 0.5 * float(t_all[k - 1])
         track.weights = _softmax(track.prior)
         self._tracks.append(track)
