@@ -45,7 +45,10 @@ def test_a_re_isolated_phantom_has_its_dead_reckoning_redone(sitl_home):
     replan starts from there and the mission reaches the target."""
     s = fly(sitl_home, 202606160, "2:silent@48", "5:phantom=0.92,-0.98@4.16")
     texts = [e["text"] for e in s["events"]]
-    assert any("re-isolated from thruster 3" in t for t in texts), texts
+    # Moved from 3, or kept ambiguous between the twins (PHAN_AMBIG) and resolved to 5.
+    assert any("re-isolated from thruster 3" in t or "ambiguous between torque twins 1, 3, 5, 7" in t
+               for t in texts), texts
+    assert any("thruster 3: phantom identification withdrawn" in t for t in texts), texts
     redone = [t for t in texts if t.startswith("dead reckoning redone for the phantom model (thruster 5)")]
     assert redone, texts
     assert s["verdict"] == "reached" and s["final_position_error_m"] < 0.5, s["outcome"]

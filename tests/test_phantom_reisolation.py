@@ -73,8 +73,12 @@ def test_a_phantom_latched_on_the_wrong_thruster_moves_to_the_right_one(tmp_path
                              faults=faults, end_hold=2.0, seed=700021)
     s = MissionRunner(options).run().summary
     texts = [e["text"] for e in s["events"]]
-    assert any("re-isolated from thruster 3" in t and "thruster 5 degraded" in t for t in texts), texts
+    # Moved from 3 (PHAN_AMBIG 0, or a latch that committed), or kept ambiguous between the twins
+    # and resolved to 5 (the others withdrawn).
+    assert any(("re-isolated from thruster 3" in t and "thruster 5 degraded" in t)
+               or "ambiguous between torque twins 1, 3, 5, 7" in t for t in texts), texts
     assert any("thruster 3: phantom identification withdrawn" in t for t in texts)
+    assert s["identifications"][-1]["thruster"] == 5, s["identifications"][-1]
     five = [f for f in s["identifications"] if f["thruster"] == 5 and f["kind"] == "phantom"]
     assert five and abs(five[-1]["gain"] - 0.65) < 0.15 and abs(five[-1]["bias_N"] - 0.75) < 0.3
     assert s["final_position_error_m"] < 1.0, s["outcome"]
