@@ -30,6 +30,13 @@ every sample, in absolute terms (the model's part added back), joins a forgettin
 of (bias, gain, nuisance) with a prior on the gain (a steady command says nothing about it); the
 fit is published once a window as delivered = gain·command + bias, bounds gain × Table II + bias.
 
+Torque twins (thrusters whose torque columns are parallel or opposite: the four horizontal ones, 2
+and 6, 4 and 8) are told apart by force alone. With ``PHAN_AMBIG`` the latch does not pick one on
+evidence that cannot decide: every twin within ``PHAN_GLR`` of the best stays a candidate, each
+published at its posterior weight p (gain 1 + p·(g − 1), bias p·b): the shared torque in full, the
+force as the posterior mean. The candidates' fits leave out the horizontal-force rows (``FIT_ROWS``
+says why), and one that gets ahead of the others by ``PHAN_GLR`` takes the fault.
+
 What cannot be seen: a wrench with no sensor. Horizontal *position* has none; horizontal force is
 seen only through the accelerometer (0.8 N on 197 kg is 0.004 m/s², against 0.02 m/s² of noise per
 sample), and a horizontal force along the commanded force or the velocity is, by construction,
