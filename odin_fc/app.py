@@ -440,8 +440,7 @@ class FlightController:
             return
         active = (g("PHAN_DETECT") >= 0.5 and g("FAULT_DETECT") >= 0.5 and est is not None
                   and float(est.state[2]) > g("PHAN_MIN_DEPTH") and ex.mode in _PHANTOM_MODES)
-        self.phantom.update(est, self._est_thrust, active, frozenset(ex.faulted),
-                            frozenset(f.thruster for f in self.health.identified()))
+        self.phantom.update(est, self._est_thrust, active, frozenset(ex.faulted))
         dx = self.phantom.take_correction()
         if dx is not None:
             # The phantom's model changed: x, y (and u, v) as the new model would have reckoned them.

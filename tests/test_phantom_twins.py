@@ -28,11 +28,9 @@ INERTIA = np.concatenate([P.mass_matrix_diag, P.inertia_diag])
 DT = 0.02
 
 
-def fly(truth, commands, seconds: float, seed: int, params: dict | None = None,
-        esc: tuple[float, frozenset[int]] = (float("inf"), frozenset())) -> PhantomDetector:
+def fly(truth, commands, seconds: float, seed: int, params: dict | None = None) -> PhantomDetector:
     """``truth(c)`` the thrust the thrusters deliver for commands ``c``; ``commands(t)`` the FC's commands.
-    The estimator is driven with the published fault models (as odin_fc.app does); ``esc``: from
-    that time on, those thrusters are identified faulty by the ESC-side monitor."""
+    The estimator is driven with the published fault models (as odin_fc.app does)."""
     tunables = Parameters()
     for name, value in (params or {}).items():
         tunables.set(name, value)
@@ -52,8 +50,7 @@ def fly(truth, commands, seconds: float, seed: int, params: dict | None = None,
         correction = np.zeros(12)
         correction[9:12] = q[3:] * DT / INERTIA[3:]
         inn = EstimatorInnovation(t, DT, correction, q[:3] / INERTIA[:3])
-        found = esc[1] if t >= esc[0] else frozenset()
-        det.update(StateEstimate(t, state, np.ones(12), innovation=inn), modelled, True, found, found)
+        det.update(StateEstimate(t, state, np.ones(12), innovation=inn), modelled, True)
     return det
 
 
@@ -138,19 +135,3 @@ def test_vertical_twins_are_told_apart_by_the_heave_the_depth_sensor_keeps_hones
     det = fly(truth, steady, 40.0, 5)
     assert det.ambiguous == () and [f.thruster for f in det.faults] == [6], det.faults
     assert abs(det.faults[0].bias + 2.0) < 0.3
-
-
-def test_a_candidate_the_esc_side_finds_faulty_leaves_the_ambiguity():
-    """Seen in the Monte Carlo: a twin candidate later found stuck kept its phantom weight and won."""
-    def truth(c):
-        d = c.copy()
-        d[4] += 0.8
-        return d
-
-    det = fly(truth, steady, 20.0, 6, esc=(12.0, frozenset({3})))
-    (weights,) = det.ambiguous
-    assert set(weights) == {1, 5, 7} and sum(weights.values()) == pytest.approx(1.0)
-    assert {f.thruster for f in det.faults} == {1, 5, 7}
-    assert published_wrench(det, steady(0.0))[5] == pytest.approx(TCM[5, 4] * 0.8, rel=0.15)
-    det = fly(truth, steady, 20.0, 6, esc=(12.0, frozenset({1, 3, 7})))
-    assert det.ambiguous == () and [f.thruster for f in det.faults] == [5]

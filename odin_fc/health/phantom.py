@@ -207,16 +207,10 @@ class PhantomDetector:
         return c
 
     def update(self, est: StateEstimate | None, thrust: FloatArray, active: bool,
-               exclude: frozenset[int] = frozenset(),
-               esc: frozenset[int] = frozenset()) -> ThrusterFault | None:
+               exclude: frozenset[int] = frozenset()) -> ThrusterFault | None:
         """One tick: the estimate (with its innovation), the thrust the estimator was driven with over
         the step, whether to watch (armed, away from the surface), thrusters not to consider (already
-        faulty), thrusters the ESC-side monitor has identified (no longer a twin candidate: their
-        delivery is that fault's). Returns the first latched phantom identification, if any (all:
-        ``faults``)."""
-        for track in self._tracks:
-            if track.rivals and esc & {track.fault.thruster, *track.rivals}:
-                self._drop_candidates(track, esc)
+        faulty). Returns the first latched phantom identification, if any (all: ``faults``)."""
         inn = est.innovation if est is not None else None
         if not active or est is None or inn is None or inn.accel is None or inn.dt <= 0.0:
             if not active:
@@ -440,32 +434,6 @@ class PhantomDetector:
         weights = _softmax(logl)
         if max(abs(weights[k] - track.weights[k]) for k in weights) >= WEIGHT_STEP:
             track.weights = weights
-
-    def _drop_candidates(self, track: _Track, esc: frozenset[int]) -> None:
-        """Twin candidates the ESC side has found faulty another way leave the ambiguity (seen in the
-        Monte Carlo: a candidate then found stuck kept its phantom weight, and won, hidden by the
-        stuck model); the rest share the weight. One left: it is the fault."""
-        models = {track.fault.thruster: track.fault, **track.rivals}
-        keep = [k for k in models if k not in esc]
-        if not keep:
-            return
-        weights = {k: track.weights[k] for k in keep}
-        lead = max(keep, key=lambda k: weights[k])
-        if lead != track.fault.thruster:
-            old = track.fault
-            track.twins[old.thruster] = track.fit
-            track.fit = track.twins.pop(lead)
-            track.fault = replace(models[lead], detected_at=old.detected_at)
-        track.rivals = {k: models[k] for k in keep if k != lead}
-        track.prior = {k: v for k, v in track.prior.items() if k in keep}
-        for k in models:
-            if k in esc:
-                track.twins.pop(k, None)
-        total = sum(weights.values())
-        track.weights = {k: w / total for k, w in weights.items()} if total > 0 else _softmax(track.prior)
-        self._publish(track)
-        self._window.clear()  # the window's columns follow the published models
-        self._since = None
 
     def _resolve(self, track: _Track, winner: int, lead: float, now: float) -> None:
         """An ambiguous phantom is the ``winner``'s: the others are withdrawn (their fits stay, as
