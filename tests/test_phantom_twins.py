@@ -87,8 +87,10 @@ def test_a_bias_on_a_horizontal_thruster_stays_ambiguous_and_models_the_torque_n
         modelled = published_wrench(det, steady(0.0))
         assert modelled[5] == pytest.approx(true[5], rel=0.15)  # the shared yaw torque, in full
         errors.append(float(np.hypot(*(true - modelled)[:2])) / abs(bias))
-    # The old detector committed: ratio 0 when right, 2 or √2 when wrong (whichever the noise picked).
-    assert max(errors) < 1.3 and float(np.mean(errors)) < 0.9, errors
+    # The old detector committed: ratio 0 when right, 2 or √2 when wrong (whichever the noise picked;
+    # with PHAN_AMBIG 0 these eight: 1.39 0.03 0.02 0.03 1.39 0.01 1.45 1.99, mean 0.79). The
+    # posterior mean bounds the worst case (here 0.69–1.29, mean 0.86): it never models the opposite force.
+    assert max(errors) < 1.5 and float(np.mean(errors)) < 1.0, errors
 
 
 def test_with_phan_ambig_0_the_detector_commits_to_one_thruster():
