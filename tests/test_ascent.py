@@ -8,7 +8,14 @@ import pytest
 
 from ground_station.mission.outlook import outlook, true_bounds
 from odin_fc.model import default_params
-from odin_fc.model.ascent import _rest_wrench, best_ascent, level_ascent, tilted_ascent
+from odin_fc.model.ascent import (
+    _rest_wrench,
+    _rollout,
+    _rollout_start,
+    best_ascent,
+    level_ascent,
+    tilted_ascent,
+)
 from odin_fc.protocol.faults import FaultSpec
 
 P = default_params()
@@ -29,12 +36,36 @@ def test_when_the_level_ascent_sinks_a_steady_tilted_attitude_rises():
     torque = np.asarray(P.tcm, dtype=float)[3:5] @ tilted.gamma + rest[3:5]
     assert np.abs(torque).max() < 1e-6
     gamma, net = best_ascent(P, lo, hi)
-    assert net == pytest.approx(tilted.net_n) and np.array_equal(gamma, tilted.gamma)
+    assert net < -5.0 and np.all(gamma >= lo - 1e-9) and np.all(gamma <= hi + 1e-9)
+    # the one it takes climbs in the model, at least as much as the LP's best attitude
+    x0 = _rollout_start(None)
+    assert _rollout(P, gamma, x0)[0] >= max(_rollout(P, tilted.gamma, x0)[0], 1.0)
 
 
 def test_a_level_ascent_that_rises_is_kept():
     lo, hi = true_bounds(P, [(6, FaultSpec.stuck(-4.0))])
-    assert best_ascent(P, lo, hi)[1] == level_ascent(P, lo, hi)[1] < 0.0
+    gamma, net = best_ascent(P, lo, hi)
+    level_gamma, level_net = level_ascent(P, lo, hi)
+    assert np.array_equal(gamma, level_gamma) and net == pytest.approx(level_net, abs=0.05) and net < 0.0
+
+
+def test_the_ascent_is_judged_where_the_vehicle_settles_not_at_the_lps_attitude():
+    """R00131 of the seed-1216 campaign (2 stuck at -8.88 N, 7 dead): the LP's best steady attitude
+    (60°/60°) promised 20 N up; the vehicle settled at -20°/37° and sank a metre a minute."""
+    lo, hi = np.array(P.thrust_min, dtype=float), np.array(P.thrust_max, dtype=float)
+    lo[1] = hi[1] = -8.88
+    lo[6] = hi[6] = 0.0
+    x0 = _rollout_start(None)
+    lp_best = tilted_ascent(P, lo, hi)
+    assert lp_best is not None and lp_best.net_n < -15.0
+    assert _rollout(P, lp_best.gamma, x0)[0] < 0.0  # it sinks
+    gamma, net = best_ascent(P, lo, hi)
+    climb = _rollout(P, gamma, x0)[0]
+    assert climb > 5.0 and net < 0.0  # 5 m up in a minute, and the settled force points up
+    # from the state the campaign's vehicle was in (rolled -55°, rising), the same choice
+    tumbling = x0.copy()
+    tumbling[3], tumbling[4], tumbling[8] = np.radians(-55.0), np.radians(11.0), -0.25
+    assert np.array_equal(best_ascent(P, lo, hi, tumbling)[0], gamma)
 
 
 def test_outlook_tells_a_defect_from_what_physics_does_not_allow():

@@ -416,7 +416,8 @@ class Executor:
         if passive <= -self.tunables.get("FS_PASSIVE_MIN_N"):
             self._failsafe_passive(now, off)
             return
-        gamma, net = best_ascent(self.vehicle, lo, hi)
+        start = self._estimate.state if self._estimate is not None else None
+        gamma, net = best_ascent(self.vehicle, lo, hi, start)  # flown in the model from where it is
         if passive < 0.0 and net >= passive:  # the survivors rise no faster than buoyancy alone
             self._failsafe_passive(now, off)
             return

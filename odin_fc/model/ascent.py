@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linprog
 
-from odin_fc.model.dynamics import dynamics_function
+from odin_fc.model.dynamics import VehicleModel, dynamics_function
 from odin_fc.model.frames import down_in_body
 from odin_fc.model.params import N_STATES, N_THRUSTERS, FloatArray, VehicleParams
 from odin_fc.model.thrusters import hold_wrench
@@ -22,6 +22,17 @@ from odin_fc.model.thrusters import hold_wrench
 ASCENT_TORQUE_WEIGHT = 10.0
 #: Roll and pitch (deg) of the steady attitudes a tilted ascent may take (15° grid, 81 LPs, ≈ 0.25 s).
 ASCENT_TILTS_DEG = np.arange(-60.0, 60.1, 15.0)
+#: Each candidate ascent is flown in the model for this long (s) from the vehicle's state, and the
+#: one that climbs most is taken: without attitude control the vehicle settles wherever the constant
+#: thrust and the restoring moment balance, which need not be the LP's grid attitude. (R00131 of the
+#: seed-1216 campaign: the LP's best, rolled and pitched 60°, settled at −20°/37° and sank 1 m a
+#: minute; other candidates climb 14 m a minute.) One rollout costs about 4 ms.
+ASCENT_ROLLOUT_S = 60.0
+ASCENT_ROLLOUT_DT = 0.05
+#: A level ascent is kept when its rollout climbs at least this much (m) over ASCENT_ROLLOUT_S.
+ASCENT_LEVEL_MIN_CLIMB_M = 0.05
+#: Start of the rollouts when the vehicle's state is not known: at rest, level, this deep (m).
+ASCENT_ROLLOUT_DEPTH = 5.0
 
 
 def passive_vertical_force(vehicle: VehicleParams, lo: FloatArray, hi: FloatArray) -> float:
@@ -34,21 +45,56 @@ def passive_vertical_force(vehicle: VehicleParams, lo: FloatArray, hi: FloatArra
     return float(vehicle.net_weight + np.asarray(vehicle.tcm)[2] @ stuck)
 
 
-def best_ascent(vehicle: VehicleParams, lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, float]:
+def best_ascent(vehicle: VehicleParams, lo: FloatArray, hi: FloatArray,
+                start: FloatArray | None = None) -> tuple[FloatArray, float]:
     """Delivered thrusts (8) for the failsafe ascent, and the net downward force (N, earth vertical)
-    they leave (negative: the vehicle rises).
+    they leave at the attitude the vehicle settles at (negative: the vehicle rises).
 
-    The level ascent first (:func:`level_ascent`); when it sinks, the best steady tilted attitude
-    (:func:`tilted_ascent`) if that rises or sinks less: a vehicle that surfaces rolled over is
-    better than a level one that sinks (a thruster stuck pushing down, seen in the Monte Carlo).
+    The level ascent (:func:`level_ascent`) when it climbs; else the candidate that climbs most
+    when each is flown in the model from ``start`` (the vehicle's state; None: at rest, level) for
+    ASCENT_ROLLOUT_S: the level one and the steady tilted attitudes of the grid
+    (:func:`tilted_candidates`). A vehicle that surfaces rolled over is better than a level one
+    that sinks (a thruster stuck pushing down, seen in the Monte Carlo).
     """
-    gamma, net = level_ascent(vehicle, lo, hi)
-    if net < 0.0:
-        return gamma, net
-    tilted = tilted_ascent(vehicle, lo, hi)
-    if tilted is not None and tilted.net_n < net:
-        return tilted.gamma, tilted.net_n
-    return gamma, net
+    x0 = _rollout_start(start)
+    gamma, _ = level_ascent(vehicle, lo, hi)
+    climb, end = _rollout(vehicle, gamma, x0)
+    if climb < ASCENT_LEVEL_MIN_CLIMB_M:
+        for tilted in tilted_candidates(vehicle, lo, hi):
+            c, e = _rollout(vehicle, tilted.gamma, x0)
+            if c > climb:
+                gamma, climb, end = tilted.gamma, c, e
+    return gamma, settled_net_force(vehicle, gamma, float(end[3]), float(end[4]))
+
+
+def settled_net_force(vehicle: VehicleParams, gamma: FloatArray, roll: float, pitch: float) -> float:
+    """Net downward force (N, earth vertical) of thrusts ``gamma``, weight and buoyancy at this attitude."""
+    tcm = np.asarray(vehicle.tcm, dtype=float)
+    down = np.asarray(down_in_body(roll, pitch), dtype=float)
+    return float(down @ (tcm[0:3] @ gamma + _rest_wrench(vehicle, roll, pitch)[0:3]))
+
+
+def _rollout_start(start: FloatArray | None) -> FloatArray:
+    x0 = np.zeros(N_STATES)
+    if start is None:
+        x0[2] = ASCENT_ROLLOUT_DEPTH
+    else:
+        x0[:] = np.asarray(start, dtype=float)
+        x0[0:2] = 0.0  # where it is in the horizontal plane does not matter
+    return x0
+
+
+def _rollout(vehicle: VehicleParams, gamma: FloatArray, x0: FloatArray) -> tuple[float, FloatArray]:
+    """Climb (m, positive: up) of the model over ASCENT_ROLLOUT_S at constant ``gamma``, and the end state."""
+    model = _MODELS.get(vehicle.sha256)
+    if model is None:
+        model = _MODELS[vehicle.sha256] = VehicleModel(vehicle)
+    g = np.asarray(gamma, dtype=float)
+    _, states = model.simulate(x0, lambda _t: g, ASCENT_ROLLOUT_S, ASCENT_ROLLOUT_DT)
+    return float(x0[2] - states[-1, 2]), states[-1]
+
+
+_MODELS: dict[str, VehicleModel] = {}
 
 
 @dataclass(frozen=True)
@@ -62,13 +108,19 @@ class TiltedAscent:
 
 
 def tilted_ascent(vehicle: VehicleParams, lo: FloatArray, hi: FloatArray) -> TiltedAscent | None:
-    """The steady attitude (roll, pitch on a grid of ±60°) and thrusts within ``lo``, ``hi`` that
-    rise fastest: per attitude an LP, minimise the earth-vertical force of thrust, weight and
-    buoyancy with the thrusts' roll and pitch torques cancelling the restoring moment there (both
-    from the model's own dynamics at rest). None if no attitude of the grid can be held."""
+    """The steady attitude of the grid (:func:`tilted_candidates`) whose LP rises fastest; None if
+    no attitude of the grid can be held."""
+    return min(tilted_candidates(vehicle, lo, hi), key=lambda t: t.net_n, default=None)
+
+
+def tilted_candidates(vehicle: VehicleParams, lo: FloatArray, hi: FloatArray) -> list[TiltedAscent]:
+    """Per steady attitude (roll, pitch on a grid of ±60°) that can be held, the thrusts within
+    ``lo``, ``hi`` that rise fastest there: an LP, minimise the earth-vertical force of thrust,
+    weight and buoyancy with the thrusts' roll and pitch torques cancelling the restoring moment
+    there (both from the model's own dynamics at rest)."""
     tcm = np.asarray(vehicle.tcm, dtype=float)
     box = [(float(lo[i]), float(hi[i])) for i in range(N_THRUSTERS)]
-    best: TiltedAscent | None = None
+    found: list[TiltedAscent] = []
     for roll in np.radians(ASCENT_TILTS_DEG):
         for pitch in np.radians(ASCENT_TILTS_DEG):
             rest = _rest_wrench(vehicle, float(roll), float(pitch))
@@ -78,9 +130,8 @@ def tilted_ascent(vehicle: VehicleParams, lo: FloatArray, hi: FloatArray) -> Til
                 continue
             gamma = np.clip(np.asarray(res.x, dtype=float), lo, hi)
             net = float(down @ (tcm[0:3] @ gamma + rest[0:3]))
-            if best is None or net < best.net_n:
-                best = TiltedAscent(gamma, float(roll), float(pitch), net)
-    return best
+            found.append(TiltedAscent(gamma, float(roll), float(pitch), net))
+    return found
 
 
 def _rest_wrench(vehicle: VehicleParams, roll: float, pitch: float) -> FloatArray:
