@@ -72,9 +72,9 @@ def campaign_run(base: Path) -> dict[str, Any]:
     out = base / "campaign"
     wall = _odin_gs(["campaign", "--workers", "2"], out)
     summary = json.loads((out / "campaign.json").read_text())
-    cases = summary.get("cases") or summary.get("rows") or []
-    print(f"26-case campaign, 2 workers: {wall:.1f} s wall ({len(cases)} cases)", flush=True)
-    return {"command_wall_s": wall, "cases": len(cases)}
+    cases, safe = int(summary["cases"]), int(summary["safe"])
+    print(f"26-case campaign, 2 workers: {wall:.1f} s wall ({cases} cases, {safe} safe)", flush=True)
+    return {"command_wall_s": wall, "cases": cases, "safe": safe}
 
 
 def main() -> int:
