@@ -351,6 +351,20 @@ def test_stpp_last_resort_widens_its_search_only_when_the_request_would_fail(mon
     assert "needs T ≥ 27.000 s" in what and len(runs) == 2
 
 
+def test_a_failed_stpp_request_says_when_its_switches_are_spent():
+    """planner9 (session 9): {1,2,6} cT 1.5's shortest STPP_2 plan has arcs (23.902, 0.093, 0) s,
+    one constant arc and the two junctions back to back; STPP_3 reaches T there."""
+    from types import SimpleNamespace
+
+    from ground_station.planner.stpp import _switch_hint
+
+    spent = _switch_hint(SimpleNamespace(durations=np.array([23.902, 0.093, 0.0])), 2, 1.2)
+    assert spent == ("2 of its 3 arcs are shorter than half a junction, so its switches are spent; "
+                     "one more switching time (--p 3) may reach T")
+    assert _switch_hint(SimpleNamespace(durations=np.array([8.0, 7.0, 9.0, 1.0])), 3, 1.2) == \
+        "one more switching time (--p 4) may reach T"
+
+
 def test_stpp_last_resort_failure_names_the_widened_search_and_its_minimum(monkeypatch):
     # nothing converges exactly; the widened relaxed search finds a shorter T_min, still > T:
     # the failure's headline is the smallest, and every search is listed
@@ -359,6 +373,8 @@ def test_stpp_last_resort_failure_names_the_widened_search_and_its_minimum(monke
     assert what.startswith("the best STPP_2 plan found needs T ≥ 35.051 s > T = 25.962 s")
     assert "35.840 s with the final state within 0.05 of χT; 35.051 s with the final state within 0.05 " \
            "of χT from seeded starts 5–16" in what
+    # ... with the arcs of the shortest plan and what they suggest (the fake's arcs are equal)
+    assert "its arcs are (10.884, 10.884, 10.884) s: one more switching time (--p 3) may reach T" in what
     # no search converged anywhere: the message says so
     what, runs, _ = _last_resort(monkeypatch, {(False, 0): None, (True, 0): None, (True, 4): None})
     assert "did not converge either" in what and len(runs) == 3

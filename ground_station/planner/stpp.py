@@ -783,6 +783,15 @@ def _min_time(params: VehicleParams, p: int, junction: float, x0: np.ndarray, xT
     return t_min
 
 
+def _switch_hint(plan: StppSolution, p: int, junction: float) -> str:
+    """What the shortest STPP_p plan's arcs say about p: arcs shorter than half a junction mean
+    its switching times are spent on junctions, not on thrust levels."""
+    short = int(np.sum(plan.durations < 0.5 * junction))
+    spent = (f"{short} of its {p + 1} arcs are shorter than half a junction, so its switches are "
+             "spent; " if short else "")
+    return f"{spent}one more switching time (--p {p + 1}) may reach T"
+
+
 def from_min_time(params: VehicleParams, p: int, junction: float, x0: np.ndarray, xT: np.ndarray,
                   lo: np.ndarray, hi: np.ndarray, duration: float, policy: MultistartPolicy,
                   progress: Progress | None, stages: list[dict], why: str) -> tuple[StppSolution, StppGrid]:
@@ -822,10 +831,12 @@ def from_min_time(params: VehicleParams, p: int, junction: float, x0: np.ndarray
     t_min, grid, best, _ = min(found, key=lambda f: f[0])
     if t_min > duration:
         mins = "; ".join(f"{t:.3f} s {how}" for t, _, _, how in found)
+        arcs = ", ".join(f"{x:.3f}" for x in best.durations)
         raise NoConvergenceError(
             f"the best STPP_{p} plan found needs T ≥ {t_min:.3f} s > T = {duration:.3f} s (STPP_{p} "
             f"minimum time from the same starts: {mins}; a local optimum, not a certificate that "
-            f"T = {duration:.3f} s is infeasible); {why}")
+            f"T = {duration:.3f} s is infeasible); its arcs are ({arcs}) s: "
+            f"{_switch_hint(best, p, junction)}; {why}")
     ball = f" (final state within {TERMINAL_RADIUS:g} of χT)" if grid.relaxed else ""
     prob = problem(params, p, junction, "consumption", grid)
     out: SolveOutcome | None = None
