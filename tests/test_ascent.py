@@ -14,7 +14,7 @@ from odin_fc.model.ascent import (
     _rollout_start,
     best_ascent,
     level_ascent,
-    tilted_ascent,
+    tilted_candidates,
 )
 from odin_fc.protocol.faults import FaultSpec
 
@@ -25,10 +25,15 @@ STUCK_DOWN = [(3, FaultSpec.dead()), (8, FaultSpec.stuck(-13.36))]
 HOPELESS = [(4, FaultSpec.stuck(-13.3)), (8, FaultSpec.stuck(-14.4))]
 
 
+def tilted_ascent(lo, hi):
+    """The grid attitude whose LP promises the fastest rise (None: no attitude can be held)."""
+    return min(tilted_candidates(P, lo, hi), key=lambda t: t.net_n, default=None)
+
+
 def test_when_the_level_ascent_sinks_a_steady_tilted_attitude_rises():
     lo, hi = true_bounds(P, STUCK_DOWN)
     assert level_ascent(P, lo, hi)[1] > 10.0  # level: sinks hard
-    tilted = tilted_ascent(P, lo, hi)
+    tilted = tilted_ascent(lo, hi)
     assert tilted is not None and tilted.net_n < -5.0
     assert np.all(tilted.gamma >= lo - 1e-9) and np.all(tilted.gamma <= hi + 1e-9)
     # steady: the thrusts cancel the restoring moment's roll and pitch torque at that attitude
@@ -56,7 +61,7 @@ def test_the_ascent_is_judged_where_the_vehicle_settles_not_at_the_lps_attitude(
     lo[1] = hi[1] = -8.88
     lo[6] = hi[6] = 0.0
     x0 = _rollout_start(None)
-    lp_best = tilted_ascent(P, lo, hi)
+    lp_best = tilted_ascent(lo, hi)
     assert lp_best is not None and lp_best.net_n < -15.0
     assert _rollout(P, lp_best.gamma, x0)[0] < 0.0  # it sinks
     gamma, net = best_ascent(P, lo, hi)

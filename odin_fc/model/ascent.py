@@ -107,12 +107,6 @@ class TiltedAscent:
     net_n: float  # net downward force along the earth's vertical (negative: rises)
 
 
-def tilted_ascent(vehicle: VehicleParams, lo: FloatArray, hi: FloatArray) -> TiltedAscent | None:
-    """The steady attitude of the grid (:func:`tilted_candidates`) whose LP rises fastest; None if
-    no attitude of the grid can be held."""
-    return min(tilted_candidates(vehicle, lo, hi), key=lambda t: t.net_n, default=None)
-
-
 def tilted_candidates(vehicle: VehicleParams, lo: FloatArray, hi: FloatArray) -> list[TiltedAscent]:
     """Per steady attitude (roll, pitch on a grid of ±60°) that can be held, the thrusts within
     ``lo``, ``hi`` that rise fastest there: an LP, minimise the earth-vertical force of thrust,
