@@ -152,3 +152,15 @@ def test_the_checker_sees_every_kind_of_import(tmp_path, monkeypatch):
     assert "sim_bridge.physics" in names and "ground_station" in names and "sim_bridge.esc" in names
     assert "odin_fc.ok" in names  # relative import resolved to its package
     assert len(_violations("odin_fc")) == 4  # import, from-import and its name, import_module
+
+
+def test_the_flight_controller_loads_its_lp_solver_at_start_not_at_its_first_fault():
+    """odin_fc.model imports scipy.optimize on first use (the ground station rarely needs it); the
+    FC must still have it once started, so the LPs of a fault reaction never wait for an import."""
+    import subprocess
+    import sys
+
+    probe = ("import sys; import odin_fc.model.thrusters; before = 'scipy.optimize' in sys.modules; "
+             "import odin_fc.app; print(before, 'scipy.optimize' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "True"], out.stdout + out.stderr

@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import math
+import signal
 from types import SimpleNamespace
 
 import numpy as np
@@ -247,6 +248,17 @@ def test_replan_service_answers_from_its_own_process_and_reports_a_dead_worker(t
             service.make(np.zeros(12), TARGET, (6,))
     finally:
         service.close()
+
+
+def test_closing_a_replan_service_ends_its_worker_even_while_it_prepares(tmp_path):
+    """The mission's end does not wait for a worker still building its NLP: it is terminated."""
+    from ground_station.mission.replan_service import ReplanService
+
+    service = ReplanService("stpp", tmp_path / "replanner.log")
+    service.close()  # at once: the worker is still importing or preparing
+    assert service.dead() and service._proc.returncode == -signal.SIGTERM
+    with pytest.raises(ReplanError, match="replanner process ended"):
+        service.make(np.zeros(12), TARGET, (6,))
 
 
 def _fault(thruster: int, kind: str, bias: float, gain: float = 1.0):

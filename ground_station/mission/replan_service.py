@@ -16,6 +16,7 @@ A subprocess rather than multiprocessing: it also works inside daemonic Dask wor
 
 from __future__ import annotations
 
+import contextlib
 import json
 import pickle
 import subprocess
@@ -69,28 +70,41 @@ class ReplanService:
             pickle.dump(request, proc.stdin)
             proc.stdin.flush()
             return pickle.load(proc.stdout)
-        except (OSError, EOFError, pickle.UnpicklingError) as exc:
+        except (OSError, ValueError, EOFError, pickle.UnpicklingError) as exc:  # ValueError: closed pipe
             code = proc.poll()
             state = f"ended (exit {code})" if code is not None else "failed"
             raise ReplanError(f"the replanner process {state}: {exc or type(exc).__name__}") from None
 
+    def stop(self) -> None:
+        """Tell the worker to end now, without waiting for it (:meth:`close` waits).
+
+        SIGTERM, not a "quit" request: the worker reads requests only once it has prepared (up to
+        a second and a half of CPU after its start), and it keeps nothing worth a clean exit (every
+        request and reply is already in its log, flushed line by line). A request still waiting
+        for its reply then fails as a dead worker, which :meth:`make` reports.
+        """
+        if self._proc.poll() is None:
+            self._proc.terminate()
+
     def close(self) -> None:
-        """Stop the worker (politely, then by force)."""
+        """Stop the worker and wait for it to end (by force if it does not)."""
         proc = self._proc
+        self.stop()
         try:
-            if proc.poll() is None and proc.stdin is not None:
-                pickle.dump(("quit",), proc.stdin)
-                proc.stdin.close()
             proc.wait(timeout=5)
-        except (OSError, subprocess.TimeoutExpired):
+        except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+        for pipe in (proc.stdin, proc.stdout):
+            if pipe is not None:
+                with contextlib.suppress(OSError):
+                    pipe.close()
         if self._log is not None:
             self._log.close()
 
 
 def serve(name: str, requests: IO[bytes], replies: IO[bytes]) -> int:
-    """The worker's loop: prepare, then answer ``("replan", x0, xT, failed, bounds)`` until ``("quit",)``."""
+    """The worker's loop: prepare, then answer ``("replan", x0, xT, failed, bounds)`` until its input ends."""
     replanner = make_replanner(name)
     try:
         replanner.prepare()
@@ -100,8 +114,6 @@ def serve(name: str, requests: IO[bytes], replies: IO[bytes]) -> int:
         try:
             request = pickle.load(requests)
         except EOFError:
-            return 0
-        if request[0] == "quit":
             return 0
         _, x0, xT, failed, bounds = request
         # One JSON line a request in the log, before solving (a replan that never ends is still on

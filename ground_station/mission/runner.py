@@ -188,6 +188,8 @@ class MissionRunner:
                 outcome += f"\nvehicle log (last lines):\n{tail}"
         finally:
             self._set_status("stopping the vehicle")
+            if self._own_replanner:  # ends while the vehicle writes its folder
+                self._replanner.stop()
             vehicle.stop()
             if self._own_replanner:
                 self._replanner.close()

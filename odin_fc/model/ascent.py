@@ -11,12 +11,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import linprog
 
 from odin_fc.model.dynamics import VehicleModel, dynamics_function
 from odin_fc.model.frames import down_in_body
 from odin_fc.model.params import N_STATES, N_THRUSTERS, FloatArray, VehicleParams
-from odin_fc.model.thrusters import hold_wrench
+from odin_fc.model.thrusters import hold_wrench, linprog
 
 #: Weight of the roll/pitch torque error (per N·m) against upward force (per N) in the best ascent.
 ASCENT_TORQUE_WEIGHT = 10.0

@@ -17,9 +17,9 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from scipy.optimize import linprog
 
 from odin_fc.model.params import N_THRUSTERS, FloatArray, VehicleParams
 
@@ -28,6 +28,18 @@ from odin_fc.model.params import N_THRUSTERS, FloatArray, VehicleParams
 AXIS_NAMES = ("surge", "sway", "heave", "roll", "pitch", "yaw")
 TRANSLATION_TESTS = (("+surge", 0, 1.0), ("-surge", 0, -1.0), ("+sway", 1, 1.0),
                      ("-sway", 1, -1.0), ("+heave", 2, 1.0), ("-heave", 2, -1.0))
+
+
+def linprog(*args: Any, **kwargs: Any) -> Any:
+    """``scipy.optimize.linprog``, imported on first use.
+
+    scipy.optimize costs ≈ 0.4 s to import, and most programs that read the thruster geometry
+    (the ground station flying a mission, the plan tools) never solve an LP. The flight controller
+    imports it at start anyway (its allocator), so a fault never waits for this import.
+    """
+    from scipy.optimize import linprog as scipy_linprog
+
+    return scipy_linprog(*args, **kwargs)
 
 
 def check_thruster_numbers(failed: Iterable[int]) -> tuple[int, ...]:
