@@ -204,6 +204,25 @@ def test_thruster_fault_in_playback_holds_then_resumes_with_a_replan(params):
     assert ex.mode == Mode.PLAYBACK and out.request.thrust[4] == 0.0
 
 
+@pytest.mark.parametrize("plan_failed, holds", [((), True), ((2, 3), False)])
+def test_the_hold_test_counts_only_thrusters_the_allocator_may_use(params, plan_failed, holds):
+    """The stored plan's failed thrusters are commanded 0 in every mode: with 2 and 3 failed in the
+    plan and 6 failing now, the survivors cannot hold (capability 0), so the vehicle surfaces at once
+    instead of a FAULT_HOLD it cannot keep (seen in a pool-plan campaign; 6 alone can be held)."""
+    ex = armed_in_dive(params, make_plan(failed=plan_failed))
+    ex.step(1.0, est_at(1.0))
+    ex.step(2.1, est_at(2.1))
+    assert ex.mode == Mode.PLAYBACK
+    ex.report_faults({6: "ESC reports mismatch"}, 3.0)
+    out = ex.step(3.0, est_at(3.0))
+    assert ex.hold_test().can_hold is holds
+    if holds:
+        assert ex.mode == Mode.FAULT_HOLD
+    else:
+        assert ex.mode in (Mode.ABORT, Mode.SURFACE) and "cannot hold" in ex.reason, ex.reason
+    assert set(plan_failed) | {6} <= set(out.unusable)
+
+
 def test_relative_state_rotates_into_the_start_heading():
     start = np.zeros(12)
     start[:3] = (10.0, 5.0, 1.5)

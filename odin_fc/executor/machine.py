@@ -339,9 +339,16 @@ class Executor:
                                threshold=self.tunables.get("FS_CTRL_MARGIN"), bounds=(lo, hi))
 
     def fault_bounds(self) -> tuple[FloatArray, FloatArray]:
-        """Delivered-thrust bounds of the eight thrusters with the identified faults."""
+        """Delivered-thrust bounds of the eight thrusters with the identified faults, as the allocator
+        may use them: the stored plan's failed thrusters are commanded 0 in every mode
+        (:meth:`unusable`), so they count only with what they deliver at zero command (a stuck
+        thrust, a phantom's bias, else nothing). The hold test and the failsafe ascent judge these."""
         models = {i: f for i, f in self.fault_models.items() if i in self.faulted}
-        return fault_bounds(self.vehicle, models, self.pinned())
+        lo, hi = fault_bounds(self.vehicle, models, self.pinned())
+        for i in self.mission.plan.failed if self.mission is not None else ():
+            model = models.get(i)
+            lo[i - 1] = hi[i - 1] = model.delivered(0.0) if model is not None else 0.0
+        return lo, hi
 
     def _stuck(self, i: int) -> bool:
         f = self.fault_models.get(i)
