@@ -223,6 +223,19 @@ def test_the_hold_test_counts_only_thrusters_the_allocator_may_use(params, plan_
     assert set(plan_failed) | {6} <= set(out.unusable)
 
 
+def test_start_is_refused_when_the_plans_failed_thrusters_leave_no_hold(params):
+    """A plan made for 6, 7 and 8 failed cannot be flown from a dive: the others cannot hold depth
+    and attitude (capability 0), so START says so instead of diving out of control."""
+    ex = Executor(params, Plans(make_plan(failed=(6, 7, 8))))
+    ex.step(0.0, est_at(0.0, depth=0.0))
+    assert ex.command(cmd(CommandKind.ARM), 0.0).accepted
+    r = ex.command(cmd(CommandKind.START_MISSION), 0.1)
+    assert not r.accepted and "[6, 7, 8]" in r.reason and "cannot hold" in r.reason, r.reason
+    assert ex.mode == Mode.ARMED and ex.mission is None
+    ex.plans = Plans(make_plan(failed=(2, 3)))  # the pool experiment's set holds
+    assert ex.command(cmd(CommandKind.START_MISSION), 0.2).accepted and ex.mode == Mode.DIVE
+
+
 def test_relative_state_rotates_into_the_start_heading():
     start = np.zeros(12)
     start[:3] = (10.0, 5.0, 1.5)

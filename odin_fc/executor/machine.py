@@ -599,7 +599,14 @@ class Executor:
         est = self._estimate
         if est is None or now - est.time > ESTIMATE_TIMEOUT:
             return CommandResult(False, "no state estimate (sensors silent)")
-        self.mission = _Mission(plan=plan, started=now)
+        mission, self.mission = self.mission, _Mission(plan=plan, started=now)
+        ctrl = self.hold_test()  # with the plan's failed thrusters commanded 0, as in the dive
+        if not ctrl.can_hold:
+            self.mission = mission
+            return CommandResult(False, f"the dive and settle are closed-loop, and without thrusters "
+                                 f"{sorted(set(plan.failed) | self.pinned())} (failed in the plan or on the "
+                                 f"vehicle) the others cannot hold depth and attitude (hold capability "
+                                 f"{max(ctrl.hold, 0.0):.2f} of the hold wrench)")
         self.controller.reset()
         self.setpoint = Setpoint(depth=self.tunables.get("DIVE_DEPTH"), yaw=float(est.state[5]))
         self._settle_since = None
