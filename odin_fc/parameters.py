@@ -159,8 +159,8 @@ DEFINITIONS: tuple[ParamDef, ...] = (
     _p("FS_REPLAN_S", 120.0, 1.0, 3600.0, "Failsafe: FAULT_HOLD this long (s, vehicle) without a resume"),
     _p("FS_LINK_S", 10.0, 1.0, 600.0, "Link-loss failsafe: no GCS heartbeat for this long (s, link clock)"),
     _p("FS_CTRL_MARGIN", 0.1, 0.0, 50.0, "Controllability: least force (N) left in each direction (sec 2.5)"),
-    _p("FS_IDENT_S", 0.5, 0.0, 10.0, "Uncontrollable only if a thruster read stuck under a steady "
-       "command is stuck: hold this long (s) for its new command to tell stuck from weak"),
+    _p("FS_IDENT_S", 0.5, 0.0, 10.0, "Cannot-hold verdict on a stuck or dead reading (new, or under a "
+       "steady command): hold this long (s) first, for its new command to tell it from weak"),
     _p("FS_PASSIVE_MIN_N", 1.5, 0.0, 50.0, "Uncontrollable failsafe: thrusters off only if that rises with "
        "this net force (N); less, the survivors' best ascent when it rises more"),
     _p("PHAN_DETECT", 1, 0, 1, "Model-based (phantom thrust) detection: 1 on, 0 off", integer=True),

@@ -87,7 +87,7 @@ def test_a_command_that_never_moved_is_still_no_excitation():
 def test_the_fixed_best_ascent_becomes_closed_loop_when_the_stuck_thruster_turns_out_weak():
     # 4 dead, 2 "stuck" at -3.7 N (read while its command was steady): off, it sinks, the
     # survivors cannot hold: the fixed best ascent. Then 2 is re-identified weak 0.34 (case R00121).
-    ex = in_playback()
+    ex = in_playback(ident_wait=0.0)
     ex.report_identified([dead(4), stuck(2, -3.7)], 3.0)
     out = ex.step(3.0, estimate(3.0))
     assert ex.mode == Mode.SURFACE and isinstance(out.request, ThrustRequest)
@@ -102,7 +102,7 @@ def test_the_fixed_best_ascent_becomes_closed_loop_when_the_stuck_thruster_turns
 
 
 def test_a_new_fault_during_the_fixed_ascent_makes_a_new_ascent():
-    ex = in_playback()
+    ex = in_playback(ident_wait=0.0)
     ex.report_identified([dead(4), dead(6), stuck(2, -10.0)], 3.0)
     first = ex.step(3.0, estimate(3.0)).request
     assert isinstance(first, ThrustRequest)
@@ -116,7 +116,7 @@ def test_a_new_fault_during_the_fixed_ascent_makes_a_new_ascent():
 
 
 def _passive_failsafe():
-    ex = in_playback()
+    ex = in_playback(ident_wait=0.0)
     ex.report_identified([dead(4), dead(6), stuck(2, -0.5)], 3.0)  # 2.5 N up with thrusters off
     out = ex.step(3.0, estimate(3.0))
     assert ex.mode == Mode.ABORT and not out.armed
@@ -156,7 +156,7 @@ def test_after_the_operators_abort_a_new_fault_is_only_reported():
 
 def test_passive_thresholds_follow_the_parameter():
     # With FS_PASSIVE_MIN_N = 0 the old rule: off whenever it rises at all.
-    ex = in_playback()
+    ex = in_playback(ident_wait=0.0)
     ex.tunables.set("FS_PASSIVE_MIN_N", 0.0)
     ex.report_identified([dead(4), dead(6), stuck(2, -2.9)], 3.0)
     ex.step(3.0, estimate(3.0))
@@ -225,6 +225,31 @@ def test_an_unexcited_stuck_reading_that_stays_stuck_takes_the_failsafe_after_th
     assert ex.mode == Mode.FAULT_HOLD
     ex.step(3.5, estimate(3.5))
     assert ex.mode == Mode.SURFACE and "FAILSAFE ascent" in ex.reason
+
+
+@pytest.mark.parametrize("first", ["dead", "stuck"])
+def test_a_dead_or_stuck_reading_just_made_waits_and_goes_on_when_it_turns_out_weak(first):
+    """Excited or not, a weak thruster under a small command reads dead or stuck from its first
+    frames (pool plan, 6 weak 0.19 read dead): the cannot-hold verdict waits FS_IDENT_S."""
+    ex = in_playback()
+    reading = dead(2) if first == "dead" else stuck(2, -3.7)
+    ex.report_identified([dead(4, 2.0), reading], 3.0)  # 4 known for a second: 2 is the new one
+    ex.step(3.0, estimate(3.0))
+    assert ex.mode == Mode.FAULT_HOLD and any("FS_IDENT_S" in e.text for e in ex.drain_events())
+    ex.report_identified([dead(4, 2.0), weak(2, 0.34, 3.1)], 3.1)
+    for t in (3.2, 3.6, 4.0):
+        ex.step(t, estimate(t))
+    assert ex.mode == Mode.FAULT_HOLD and not ex.failsafe_reason
+
+
+def test_a_dead_reading_that_stays_dead_takes_the_failsafe_after_the_wait():
+    ex = in_playback()
+    ex.report_identified([dead(4, 2.0), dead(2)], 3.0)
+    ex.step(3.0, estimate(3.0))
+    ex.step(3.3, estimate(3.3))
+    assert ex.mode == Mode.FAULT_HOLD
+    ex.step(3.6, estimate(3.6))
+    assert ex.mode in (Mode.ABORT, Mode.SURFACE) and "cannot hold" in ex.failsafe_reason
 
 
 def test_without_the_wait_an_unexcited_stuck_reading_surfaces_at_once():

@@ -206,10 +206,15 @@ def dead(i: int, t: float = 3.0) -> ThrusterFault:
                          t, t, "dead")
 
 
-def in_playback() -> Executor:
+def in_playback(ident_wait: float | None = None) -> Executor:
+    """An executor in PLAYBACK; ``ident_wait``: FS_IDENT_S (0 for tests of what follows a cannot-hold
+    verdict, which otherwise first waits FS_IDENT_S on a stuck or dead reading just made)."""
     store = PlanStore()
     store.replace(manual_plan())
-    ex = Executor(Parameters(), store)
+    params = Parameters()
+    if ident_wait is not None:
+        params.set("FS_IDENT_S", ident_wait)
+    ex = Executor(params, store)
     ex.step(0.0, estimate(0.0))
     for kind in (CommandKind.ARM, CommandKind.START_MISSION):
         assert ex.command(OperatorCommand(0.0, kind)).accepted
@@ -228,7 +233,7 @@ def test_stuck_thrust_the_survivors_can_cancel_is_held_with_the_disturbance():
 
 def test_thruster_stuck_pushing_down_that_the_survivors_cannot_hold_takes_the_best_ascent():
     # 4 and 6 dead, 2 stuck at -10 N (10 N down, more than the 3 N of buoyancy): off, ODIN would sink.
-    ex = in_playback()
+    ex = in_playback(ident_wait=0.0)
     ex.report_identified([dead(4), dead(6), stuck(2, -10.0)], 3.0)
     out = ex.step(3.0, estimate(3.0))
     assert ex.mode == Mode.SURFACE and out.armed and isinstance(out.request, ThrustRequest)
@@ -246,7 +251,7 @@ def test_thruster_stuck_pushing_down_that_the_survivors_cannot_hold_takes_the_be
 
 
 def test_stuck_thruster_the_survivors_cannot_hold_but_buoyancy_beats_surfaces_passively():
-    ex = in_playback()
+    ex = in_playback(ident_wait=0.0)
     ex.report_identified([dead(4), dead(6), stuck(2, -1.0)], 3.0)  # 1 N down < 3 N of buoyancy
     out = ex.step(3.0, estimate(3.0))
     assert ex.mode == Mode.ABORT and not out.armed

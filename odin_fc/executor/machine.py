@@ -382,28 +382,37 @@ class Executor:
             return "every pure direction left"
         return f"no pure {', '.join(missing)}: the replan decides"
 
-    def _ambiguous_stuck(self) -> list[int]:
-        """Thrusters read stuck while their command was steady (no slope fitted): possibly weak."""
-        return sorted(i for i in self.faulted
-                      if self._stuck(i) and math.isnan(self.fault_models[i].gain_sigma))
+    def _ambiguous_inert(self, now: float, wait: float) -> list[int]:
+        """Thrusters read stuck or dead that may still turn out weak: read under a steady command (no
+        slope fitted), or detected less than ``wait`` s ago (a weak thruster under a small command
+        reads as either from its first frames, and is re-identified a few frames later)."""
+        out = []
+        for i in sorted(self.faulted):
+            f = self.fault_models.get(i)
+            if f is None or f.kind not in (ThrusterFaultKind.STUCK, ThrusterFaultKind.DEAD):
+                continue
+            if (f.kind == ThrusterFaultKind.STUCK and math.isnan(f.gain_sigma)) or now - f.detected_at < wait:
+                out.append(i)
+        return out
 
     def _await_excitation(self, now: float) -> bool:
-        """True while the cannot-hold verdict waits (FS_IDENT_S) on a stuck reading that may be weak.
+        """True while the cannot-hold verdict waits (FS_IDENT_S) on a stuck or dead reading that may be weak.
 
-        A weak thruster under a steady command looks stuck (odin_fc.health.identify); being read
-        stuck it is commanded 0, and that change tells the two apart within a few status frames.
+        A weak thruster under a steady or small command looks stuck or dead (odin_fc.health.identify);
+        being read so it is commanded 0, and that change tells them apart within a few status frames.
         Surfacing at once gave the mission up for a thruster the survivors could use (the Monte
-        Carlo's most common needless surfacing). Meanwhile the vehicle holds closed-loop.
+        Carlo's most common needless surfacing; with the pool plan's 2 and 3 failed, a weak 6 first
+        read dead). Meanwhile the vehicle holds closed-loop.
         """
         if self._ident_wait_until is not None:
             return now < self._ident_wait_until
-        ambiguous = self._ambiguous_stuck()
         wait = self.tunables.get("FS_IDENT_S")
+        ambiguous = self._ambiguous_inert(now, wait)
         if not ambiguous or wait <= 0.0 or self.mode not in _HOLDS | {Mode.PLAYBACK, Mode.DIVE, Mode.SETTLE}:
             return False
         self._ident_wait_until = now + wait
-        why = (f"the survivors cannot hold if thruster(s) {ambiguous} are stuck, but the command was steady "
-               f"(could be weak): holding up to FS_IDENT_S = {wait:g} s while the new command tells")
+        why = (f"the survivors cannot hold if thruster(s) {ambiguous} are stuck or dead as first read, but "
+               f"they could be weak: holding up to FS_IDENT_S = {wait:g} s while the new command tells")
         if self.mode == Mode.PLAYBACK:
             self._finish_playback(now, completed=False)
             self._enter_hold(Mode.FAULT_HOLD, now, why)
