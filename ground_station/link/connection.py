@@ -30,6 +30,10 @@ DEFAULT_VEHICLE_URL = "tcp:127.0.0.1:5760"
 DEFAULT_FAULT_URL = "udpout:127.0.0.1:14560"
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
+#: A chunked STATUSTEXT longer than this many chunks (chunk_seq is a uint8) is cut and kept.
+MAX_TEXT_CHUNKS = 256
+#: Unfinished chunked texts kept at once (the oldest is completed as it stands when one more starts).
+MAX_PENDING_TEXT_CHUNKS = 16
 
 
 class LinkError(Exception):
@@ -165,11 +169,19 @@ class GroundConnection:
         if ident:
             text = self._chunks.pop(ident, "") + text
             # pymavlink decodes the char[50] as ASCII with one replacement character per bad
-            # byte, so the length in characters is the length on the wire.
-            if len(str(msg.text)) >= 50:
+            # byte, so the length in characters is the length on the wire. A text that never ends
+            # (a broken or hostile vehicle) is cut at MAX_TEXT_CHUNKS, and at most
+            # MAX_PENDING_TEXT_CHUNKS are pending: memory stays bounded whatever arrives.
+            if len(str(msg.text)) >= 50 and len(text) < MAX_TEXT_CHUNKS * 50:
+                if len(self._chunks) >= MAX_PENDING_TEXT_CHUNKS:
+                    oldest = next(iter(self._chunks))
+                    self._append_text(int(msg.severity), self._chunks.pop(oldest))
                 self._chunks[ident] = text
                 return
-        self.texts.append((self.clock.stamp(), int(msg.severity), text))
+        self._append_text(int(msg.severity), text)
+
+    def _append_text(self, severity: int, text: str) -> None:
+        self.texts.append((self.clock.stamp(), severity, text))
         self.text_count += 1
 
     def wait(

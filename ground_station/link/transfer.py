@@ -5,7 +5,9 @@ Upload: MISSION_COUNT â†’ the vehicle requests each knot (MISSION_REQUEST_INT) â
 ODIN_PLAN_STATUS naming the plan now on board (pymavlink's common.xml has no
 MISSION_ACK.opaque_id): the upload succeeded when that status says ACCEPTED with our identity.
 The ground answers every request it gets, in any order and as often as asked; when it hears
-nothing for 1.5 s it sends MISSION_COUNT again (5 retries). A transfer the vehicle gave up on
+nothing for 1.5 s it sends MISSION_COUNT again (5 retries); only requests for knots of the plan
+count as hearing the vehicle, and one attempt never outlasts :func:`attempt_deadline`, so a
+broken vehicle that keeps asking (or acknowledges another plan) cannot hold it. A transfer the vehicle gave up on
 (lossy link) is started again, up to ``attempts`` times; the vehicle keeps its old plan until a
 complete, valid one is in, so a retry is always safe.
 
@@ -84,6 +86,13 @@ def prepare_upload(plan: Plan, params: VehicleParams | None = None) -> WirePlan:
     return wire
 
 
+def attempt_deadline(n_knots: int, retries: int = MAX_RETRIES) -> float:
+    """Longest one upload attempt of ``n_knots`` may take (s): the vehicle gives a transfer up when no
+    new knot reached it for OVERALL_TIMEOUT, so a live one needs at most that per knot, plus the
+    silences the ``retries`` cover. Past it the vehicle is not following the protocol."""
+    return (n_knots + max(retries, 0) + 1) * OVERALL_TIMEOUT
+
+
 def _result_name(d: Any, result: int) -> str:
     entry = d.enums["MAV_MISSION_RESULT"].get(result)
     return entry.name if entry is not None else str(result)
@@ -152,25 +161,36 @@ def _upload_once(gc: GroundConnection, wire: WirePlan, progress: Callable[[int, 
     retries = 0
     sent = 0
     answered: set[int] = set()
+    other_plan: int | None = None  # an ACCEPTED status naming a plan that is not ours
     last_heard = gc.clock.now()
+    deadline = last_heard + attempt_deadline(wire.n_knots, max_retries)
+
+    def failure(what: str) -> LinkError:
+        other = "" if other_plan is None else \
+            f"; the vehicle acknowledged plan {other_plan:#010x}, not ours {wire.plan_id:#010x}"
+        return LinkError(f"plan upload: {what} ({len(answered)}/{wire.n_knots} knots asked for{other})")
+
     while True:
         msg = gc.wait(("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "ODIN_PLAN_STATUS"), 0.05,
                       for_us)
         now = gc.clock.now()
+        if now > deadline:
+            raise failure(f"not acknowledged within {attempt_deadline(wire.n_knots, max_retries):g} s")
         if msg is None:
             if now - last_heard > OVERALL_TIMEOUT:
                 retries += 1
                 if retries > max_retries:
-                    raise LinkError(f"plan upload: no answer from the vehicle ({max_retries} retries)")
+                    raise failure(f"no answer from the vehicle ({max_retries} retries)")
                 send_count()
                 last_heard = now
             continue
-        last_heard = now
         if msg.get_type() == "ODIN_PLAN_STATUS":
             # Sent right after the vehicle's MISSION_ACK: it names the plan the ack is about. If it
             # is lost, the count is re-sent after 1.5 s and the vehicle acks again at the first item.
             if msg.result == d.MAV_MISSION_ACCEPTED and msg.plan_id == wire.plan_id:
                 return sent
+            if msg.result == d.MAV_MISSION_ACCEPTED:
+                other_plan = int(msg.plan_id)
             continue  # an error result comes with the MISSION_ACK; otherwise a late status
         if msg.get_type() == "MISSION_ACK":
             if msg.type == d.MAV_MISSION_ACCEPTED:
@@ -178,7 +198,8 @@ def _upload_once(gc: GroundConnection, wire: WirePlan, progress: Callable[[int, 
             raise PlanRejectedError(int(msg.type), _result_name(d, int(msg.type)), gc.last_text(began))
         seq = int(msg.seq)
         if not 0 <= seq < wire.n_knots:
-            continue
+            continue  # not a knot of this plan: not an answer either
+        last_heard = now
         _send_item(gc, wire, seq)
         sent += 1
         answered.add(seq)
