@@ -51,11 +51,13 @@ sys.path.insert(0, str(ROOT / "tests"))  # the fake executor and plan maker live
 from test_mavlink_fixtures import FakeExecutor, make_plan  # noqa: E402
 
 from odin_fc.link import LinkConfig, MavlinkLink, PlanStore  # noqa: E402
-from odin_fc.link.udp import MAX_DATAGRAMS_PER_POLL, UdpEndpoint  # noqa: E402
+from odin_fc.link.command_handler import MAX_STREAM_RATE_HZ  # noqa: E402
+from odin_fc.link.telemetry import DEFAULT_RATES  # noqa: E402
+from odin_fc.link.udp import MAX_DATAGRAMS_PER_POLL, MAX_PEERS, UdpEndpoint  # noqa: E402
 from odin_fc.messages import CommandKind, Mode  # noqa: E402
 from odin_fc.parameters import Parameters  # noqa: E402
 from odin_fc.protocol.mavlink import dialect as load_dialect  # noqa: E402
-from odin_fc.protocol.mavlink.plan_items import PLAN_MISSION_TYPE  # noqa: E402
+from odin_fc.protocol.mavlink.plan_items import CRITERION_CODES, PLAN_MISSION_TYPE, WirePlan, wire_plan  # noqa: E402
 from odin_fc.protocol.mavlink.signing import key_from_passphrase, signing_timestamp  # noqa: E402
 
 D = load_dialect()
@@ -74,6 +76,7 @@ class MemoryEndpoint(UdpEndpoint):
     def __init__(self, spec: str, make_parser: Callable[[], Any], clock: Callable[[], float]) -> None:
         super().__init__("udpin:127.0.0.1:0", make_parser, clock)
         self.inbox: deque[tuple[tuple[str, int], bytes]] = deque()
+        self.outbox: deque[bytes] = deque(maxlen=2000)  # the newest packets sent (tests read them)
         self.sent = 0
 
     def receive(self) -> list[tuple[Any, bytes]]:
@@ -86,6 +89,7 @@ class MemoryEndpoint(UdpEndpoint):
 
     def write(self, buf: bytes) -> None:
         self.sent += 1
+        self.outbox.append(bytes(buf))
 
 
 class ErrorLog(logging.Handler):
@@ -178,6 +182,13 @@ class Fuzzer:
             executed += 1
         self.link.publish(self.executor.telemetry(self.now))
         return executed
+
+    def replies(self) -> list[Any]:
+        """The messages the link sent since the last call (oldest first)."""
+        parser = D.MAVLink(None, 255, 190)
+        out = [m for buf in self.endpoint.outbox for m in parser.parse_buffer(buf) or []]
+        self.endpoint.outbox.clear()
+        return out
 
     def legit_send(self, msg: Any, capture: bool = True) -> None:
         buf = msg.pack(self.legit)
@@ -389,6 +400,277 @@ def run(packets: int, signed: bool, armed: bool, seed: int, deadline: float) -> 
         result.legit_command_after = bool(got) and got[-1] in (CommandKind.ARM, CommandKind.DISARM)
         c = fz.link.counters
         result.counters = {k: int(v) for k, v in asdict(c).items()}
+    finally:
+        link_log.removeHandler(errors)
+        link_log.propagate = True
+        fz.link.close()
+    return result
+
+
+# --- stateful sequences ---------------------------------------------------------------------------
+
+STATEFUL_CLASSES = ("upload", "interleaved", "commands", "params", "intervals", "signing")
+#: Source (system, component) of the fuzz traffic: the legit GCS's ids, a second GCS, the vehicle's own.
+SOURCES = ((255, 190), (255, 191), (254, 190), (1, 1), (0, 0), (200, 1))
+#: What a poll sees of the executor: the fuzzer moves it through every mode, as a mission would.
+PHASES = tuple(Mode)
+
+
+@dataclass
+class StatefulResult:
+    """The figures of one stateful run (unsigned link: every packet reaches the handlers)."""
+
+    packets: int = 0
+    datagrams: int = 0
+    seconds: float = 0.0
+    per_class: dict[str, int] = field(default_factory=dict)
+    crashes: int = 0
+    handler_errors: int = 0
+    plans_stored: int = 0  # plan changes by complete, valid fuzz uploads (intended)
+    violations: list[str] = field(default_factory=list)  # invariants broken, with the batch number
+    max_transfer_items: int = 0
+    max_pending_commands: int = 0
+    legit_upload_after: bool = False
+    legit_command_after: bool = False
+    crash_samples: list[str] = field(default_factory=list)
+
+
+class StatefulFuzzer(Fuzzer):
+    """Protocol *sequences* at an unsigned link: uploads complete, partial, repeated, out of order,
+    interleaved by several ground stations, during every executor mode; commands, PARAM_SETs and
+    message intervals with edge values for every command, parameter and stream; SETUP_SIGNING.
+
+    One datagram holds several packets (UDP allows it), so a sequence lands within one poll or
+    across polls as the batch splits. Items are sent unrequested: the vehicle takes any knot of the
+    running transfer, so the fuzzer needs no round trip. After every batch the invariants are checked
+    (:meth:`check`); the plan pool says which plans a fuzz upload may legitimately store.
+    """
+
+    def __init__(self, seed: int) -> None:
+        super().__init__(signed=False, armed=False, seed=seed)
+        self.senders: dict[tuple[int, int], Any] = {}
+        self.leftover: bytes | None = None  # the tail of a split upload, sent in a later batch
+        # Valid plans of several lengths, and broken variants of one (must never be stored).
+        self.valid = {w.plan_id: w for w in (wire_plan(make_plan(n, seed=s)) for n, s in ((2, 11), (5, 12), (33, 13)))}
+        self.valid[self.store.current().plan_id] = wire_plan(self.store.current())
+        base = wire_plan(make_plan(7, seed=14))
+        thrusts = base.thrusts.copy()
+        thrusts[3, 0] = 1e6  # hashes right, far outside the thrust bounds
+        times = base.times.copy()
+        times[4] = times[2]  # non-increasing time
+        self.broken = [
+            WirePlan(base.times, thrusts, base.failed, base.criterion, base.params_hash),
+            WirePlan(times, base.thrusts, base.failed, base.criterion, base.params_hash),
+            WirePlan(base.times, base.thrusts, base.failed, base.criterion, 0),  # params_hash 0
+            WirePlan(base.times * math.nan, base.thrusts, base.failed, base.criterion, base.params_hash),
+        ]
+        self.names = [n.encode() for n in self.params.names()] + [b"", b"NOT_A_PARAM", b"\xff" * 16]
+        self.stream_ids = sorted({getattr(D, f"MAVLINK_MSG_ID_{n}") for n in DEFAULT_RATES})
+        self.commands_handled = sorted(c for c in D.enums["MAV_CMD"] if c < 1000) + [31000, 42000, 65535]
+
+    def sender(self, source: tuple[int, int] | None = None) -> Any:
+        source = source or self.rng.choice(SOURCES)
+        if source not in self.senders:
+            self.senders[source] = D.MAVLink(None, *source)
+        return self.senders[source]
+
+    def items(self, mav: Any, wire: WirePlan, seqs: list[int], plan_id: int | None = None) -> list[Any]:
+        pid = wire.plan_id if plan_id is None else plan_id
+        return [mav.odin_plan_item_encode(1, 1, s, PLAN_MISSION_TYPE, pid, float(wire.times[s % wire.n_knots]),
+                                          [float(x) for x in wire.thrusts[s % wire.n_knots]], wire.failed_mask,
+                                          CRITERION_CODES[wire.criterion], wire.params_hash) for s in seqs]
+
+    def pack(self, mav: Any, msgs: list[Any]) -> bytes:
+        return b"".join(bytes(m.pack(mav)) for m in msgs)
+
+    def seq_upload(self) -> bytes:
+        """One ground station's upload: whole, partial, shuffled, duplicated, with a wrong count or id."""
+        r, mav = self.rng, self.sender()
+        wire = r.choice(list(self.valid.values()) + self.broken) if r.random() < 0.9 else self.broken[0]
+        n = wire.n_knots
+        count = r.choice((n, n, n, n + 1, n - 1, 0, 1, 65535, 10_001))
+        seqs = list(range(n))
+        how = r.randrange(6)
+        if how == 1:
+            r.shuffle(seqs)
+        elif how == 2:
+            seqs = seqs[: r.randint(0, n)]  # stops half way
+        elif how == 3:
+            seqs = seqs + [r.randrange(n) for _ in range(3)] + [n, 65535]  # duplicates, beyond the plan
+        elif how == 4:
+            seqs = [r.randrange(max(count, 1)) for _ in range(n)]
+        msgs = [mav.mission_count_encode(1, r.choice((1, 1, 0)), count, PLAN_MISSION_TYPE)]
+        plan_id = None if r.random() < 0.85 else r.choice((0, r.getrandbits(32)))
+        msgs += self.items(mav, wire, seqs, plan_id)
+        if r.random() < 0.2:
+            msgs.insert(r.randrange(len(msgs) + 1), mav.mission_ack_encode(
+                1, 1, r.choice((D.MAV_MISSION_OPERATION_CANCELLED, D.MAV_MISSION_ACCEPTED, 255)), PLAN_MISSION_TYPE))
+        if r.random() < 0.2:
+            msgs.insert(r.randrange(len(msgs) + 1), mav.mission_clear_all_encode(1, 1, PLAN_MISSION_TYPE))
+        if self.leftover is not None and r.random() < 0.5:
+            tail, self.leftover = self.leftover, None
+            return tail  # the rest of an earlier upload, perhaps in another mode by now
+        if len(msgs) > 2 and r.random() < 0.3:
+            cut = r.randrange(1, len(msgs))
+            self.leftover = self.pack(mav, msgs[cut:])  # finished in a later batch
+            msgs = msgs[:cut]
+        return self.pack(mav, msgs)
+
+    def seq_interleaved(self) -> bytes:
+        """Two ground stations uploading at once, their packets merged in random order."""
+        r = self.rng
+        a, b = self.sender((255, 190)), self.sender(r.choice(SOURCES[1:]))
+        streams = []
+        for mav in (a, b):
+            wire = r.choice(list(self.valid.values()) + self.broken)
+            msgs = [mav.mission_count_encode(1, 1, wire.n_knots, PLAN_MISSION_TYPE)]
+            msgs += self.items(mav, wire, list(range(wire.n_knots)))
+            streams.append([bytes(m.pack(mav)) for m in msgs])
+        out = []
+        while any(streams):
+            s = r.choice([s for s in streams if s])
+            out.append(s.pop(0))
+        return b"".join(out)
+
+    def seq_commands(self) -> bytes:
+        """Every command id we know of, long and int, with edge parameters (NaN, inf, huge)."""
+        r, mav = self.rng, self.sender()
+        msgs = []
+        for _ in range(r.randint(1, 4)):
+            cmd = r.choice(self.commands_handled)
+            p = [r.choice(EDGE) for _ in range(7)]
+            if r.random() < 0.7:
+                msgs.append(mav.command_long_encode(1, 1, cmd, r.randrange(256), *p))
+            else:
+                msgs.append(mav.command_int_encode(1, 1, r.randrange(256), cmd, 0, 0, *p[:4],
+                                                   r.randint(-2**31, 2**31 - 1), r.randint(-2**31, 2**31 - 1), p[6]))
+        return self.pack(mav, msgs)
+
+    def seq_params(self) -> bytes:
+        """PARAM_SET of every parameter with edge values; reads by name and index, list requests."""
+        r, mav = self.rng, self.sender()
+        msgs = []
+        for _ in range(r.randint(1, 4)):
+            value = r.choice(EDGE + (-1e9, 1e9, 0.49999, 255.5, 256.0))
+            msgs.append(mav.param_set_encode(1, 1, r.choice(self.names), value, r.randrange(256)))
+        msgs.append(mav.param_request_read_encode(1, 1, r.choice(self.names), r.randint(-32768, 32767)))
+        if r.random() < 0.2:
+            msgs.append(mav.param_request_list_encode(1, 1))
+        return self.pack(mav, msgs)
+
+    def seq_intervals(self) -> bytes:
+        """SET/GET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM, for every message id, with edge intervals."""
+        r, mav = self.rng, self.sender()
+        mid = r.choice(self.stream_ids) if r.random() < 0.6 else r.choice((0.0, -1.0, 1e9, math.nan, r.randrange(2**24)))
+        interval = r.choice((0.0, -1.0, -2.0, 1.0, 1e-45, 3.4e38, math.nan, math.inf, -math.inf, 1e6, 20_000.0))
+        msgs = [mav.command_long_encode(1, 1, D.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, interval, *[r.choice(EDGE)] * 5),
+                mav.command_long_encode(1, 1, D.MAV_CMD_GET_MESSAGE_INTERVAL, 0, mid, *[0.0] * 6),
+                mav.request_data_stream_encode(1, 1, r.randrange(256), r.randrange(65536), r.randrange(3))]
+        return self.pack(mav, msgs)
+
+    def seq_signing(self) -> bytes:
+        """SETUP_SIGNING over the unsigned link: a key offered by anyone must not turn signing on."""
+        r, mav = self.rng, self.sender()
+        return self.pack(mav, [mav.setup_signing_encode(1, 1, r.randbytes(32), r.getrandbits(48))])
+
+    # --- invariants ------------------------------------------------------------------------------
+
+    def check(self, batch: int, before_plan: int | None, mode: Mode, result: StatefulResult) -> None:
+        """The invariants after one batch (violations are recorded with the batch number)."""
+        bad = result.violations
+        plan = self.store.current()
+        pid = None if plan is None else plan.plan_id
+        if pid != before_plan:
+            if pid not in self.valid:
+                bad.append(f"batch {batch}: stored plan {pid} is none of the valid plans offered")
+            if mode == Mode.PLAYBACK:
+                bad.append(f"batch {batch}: plan replaced during PLAYBACK ({before_plan} -> {pid})")
+            result.plans_stored += 1
+        t = self.link._mission._receiver._transfer
+        if t is not None:
+            result.max_transfer_items = max(result.max_transfer_items, len(t.items))
+            if len(t.items) > t.count or len(t.requested) > self.link._mission._receiver.window:
+                bad.append(f"batch {batch}: transfer holds {len(t.items)} items / {len(t.requested)} requests")
+        pending = len(self.link._commands._pending)
+        result.max_pending_commands = max(result.max_pending_commands, pending)
+        if pending > 0:
+            bad.append(f"batch {batch}: {pending} commands pending after the executor answered all")
+        if len(self.link._params._queue) > len(self.params.names()):
+            bad.append(f"batch {batch}: parameter queue {len(self.link._params._queue)}")
+        for name, rate in self.link._telemetry.rates.items():
+            if name not in DEFAULT_RATES or not (math.isfinite(rate) and 0 <= rate <= MAX_STREAM_RATE_HZ):
+                bad.append(f"batch {batch}: stream {name} at {rate}")
+        if len(self.endpoint._peers) > MAX_PEERS:
+            bad.append(f"batch {batch}: {len(self.endpoint._peers)} peers")
+        if self.link.signing is not None:
+            bad.append(f"batch {batch}: SETUP_SIGNING turned signing on")
+        for name in self.params.names():
+            d, v = self.params.definition(name), self.params.get(name)
+            if not (math.isfinite(v) and d.minimum <= v <= d.maximum):
+                bad.append(f"batch {batch}: {name} = {v}")
+
+    def legit_upload(self) -> bool:
+        """The legit ground station (255/190) uploads a fresh plan in order and gets it stored."""
+        self.executor.mode = Mode.DISARMED
+        for _ in range(int(2.0 / TICK)):  # let any transfer the fuzz left running time out
+            self.poll()
+        wire = wire_plan(make_plan(9, seed=99))
+        mav = self.legit
+        buf = self.pack(mav, [mav.mission_count_encode(1, 1, wire.n_knots, PLAN_MISSION_TYPE)]
+                        + self.items(mav, wire, list(range(wire.n_knots))))
+        self.deliver([(("127.0.0.1", 40000), buf)])
+        for _ in range(5):
+            self.poll()
+        plan = self.store.current()
+        return plan is not None and plan.plan_id == wire.plan_id
+
+
+def run_stateful(packets: int, seed: int, deadline: float = math.inf) -> StatefulResult:
+    """One stateful run of about ``packets`` MAVLink packets (datagrams of several each)."""
+    fz = StatefulFuzzer(seed)
+    errors = ErrorLog()
+    link_log = logging.getLogger("odin_fc.link.mavlink_link")
+    link_log.addHandler(errors)
+    link_log.propagate = False
+    result = StatefulResult()
+    parser = D.MAVLink(None, 9, 9)
+    try:
+        fz.setup()
+        t0 = time.perf_counter()
+        sent: Counter[str] = Counter()
+        batch = 0
+        while result.packets < packets and time.monotonic() < deadline:
+            name = STATEFUL_CLASSES[batch % len(STATEFUL_CLASSES)]
+            mode = fz.rng.choice(PHASES)
+            fz.executor.mode = mode  # every phase of a mission: the handlers see it in the telemetry
+            fz.poll()
+            before = fz.store.current()
+            datagrams = [(fz.rng.choice((("127.0.0.1", 40000), fz.addr())), getattr(fz, f"seq_{name}")())
+                         for _ in range(20)]
+            try:
+                fz.deliver(datagrams)
+                for _ in range(fz.rng.choice((0, 1, 5, 20))):  # let timeouts and re-requests run
+                    fz.poll()
+            except Exception:
+                result.crashes += 1
+                if len(result.crash_samples) < 5:
+                    result.crash_samples.append(traceback.format_exc(limit=4))
+                fz.endpoint.inbox.clear()
+            fz.link._mission._check_saving()
+            fz.check(batch, None if before is None else before.plan_id, mode, result)
+            n = sum(len(parser.parse_buffer(d) or []) for _, d in datagrams)
+            sent[name] += n
+            result.packets += n
+            result.datagrams += len(datagrams)
+            batch += 1
+        result.seconds = time.perf_counter() - t0
+        result.per_class = dict(sent)
+        result.handler_errors = len(errors.records)
+        result.crash_samples += errors.records[:5]
+        result.legit_upload_after = fz.legit_upload()
+        handled = len(fz.executor.handled)
+        fz.legit_send(fz.legit.command_long_encode(1, 1, D.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, *[0] * 6), False)
+        result.legit_command_after = fz.executor.handled[handled:] == [CommandKind.ARM]
     finally:
         link_log.removeHandler(errors)
         link_log.propagate = True

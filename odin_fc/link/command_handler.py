@@ -23,6 +23,9 @@ log = logging.getLogger(__name__)
 COMMAND_REPLY_TIMEOUT = 5.0
 #: Fastest stream rate a ground station may ask for (Hz): the control tick.
 MAX_STREAM_RATE_HZ = 50.0
+#: Longest interval (µs) SET_MESSAGE_INTERVAL may ask for: MESSAGE_INTERVAL.interval_us is an
+#: int32, so a longer one could not be reported back (GET_MESSAGE_INTERVAL would fail to pack).
+MAX_INTERVAL_US = 2**31 - 1
 
 #: MAV_DATA_STREAM groups -> our telemetry streams (ArduPilot's grouping, where one exists).
 _DATA_STREAMS: dict[int, tuple[str, ...]] = {
@@ -165,7 +168,7 @@ class CommandHandler:
             rates[name] = 0.0
         elif interval_us == 0:
             rates[name] = self.default_rates.get(name, DEFAULT_RATES[name])
-        elif math.isfinite(interval_us) and interval_us > 0:
+        elif math.isfinite(interval_us) and 0 < interval_us <= MAX_INTERVAL_US:
             rates[name] = min(1e6 / interval_us, MAX_STREAM_RATE_HZ)  # no faster than the control tick
         else:
             return d.MAV_RESULT_DENIED
@@ -188,7 +191,8 @@ class CommandHandler:
         if name is None:
             return self.ctx.d.MAV_RESULT_UNSUPPORTED
         rate = self.ctx.telemetry.rates.get(name, 0.0)
-        self.ctx.mav.message_interval_send(int(message_id), round(1e6 / rate) if rate > 0 else -1)
+        interval = min(round(1e6 / rate), MAX_INTERVAL_US) if rate > 0 else -1
+        self.ctx.mav.message_interval_send(int(message_id), interval)
         return self.ctx.d.MAV_RESULT_ACCEPTED
 
     def _send_autopilot_version(self) -> None:

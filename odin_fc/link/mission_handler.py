@@ -55,6 +55,9 @@ class MissionHandler:
     def tick(self) -> None:
         """Time out / re-request items of a running upload; acknowledge a plan that reached the disk."""
         partner = self._receiver.partner()
+        if partner is not None and self._playback_running():
+            self._refuse_during_playback(*partner)
+            return
         try:
             self._receiver.tick()
         except UploadError as exc:
@@ -76,8 +79,7 @@ class MissionHandler:
         if msg.mission_type != PLAN_MISSION_TYPE:
             self._mission_ack(system, component, d.MAV_MISSION_UNSUPPORTED, msg.mission_type)
             return
-        latest = self.ctx.telemetry.latest
-        if latest is not None and latest.status.mode == Mode.PLAYBACK:
+        if self._playback_running():
             self.ctx.statustext(d.MAV_SEVERITY_WARNING, "plan upload refused: playback running")
             self._mission_ack(system, component, d.MAV_MISSION_DENIED)
             return
@@ -99,8 +101,21 @@ class MissionHandler:
         except UploadError as exc:
             self._upload_failed(system, component, exc)
 
+    def _playback_running(self) -> bool:
+        latest = self.ctx.telemetry.latest
+        return latest is not None and latest.status.mode == Mode.PLAYBACK
+
+    def _refuse_during_playback(self, system: int, component: int) -> None:
+        """A transfer begun before playback must not complete during it (the rule MISSION_COUNT keeps)."""
+        self._receiver.cancel()
+        self._upload_failed(system, component, UploadError(
+            self.ctx.d.MAV_MISSION_DENIED, "plan upload refused: playback started; previous plan kept"))
+
     def _on_odin_plan_item(self, msg: Any, commands: list[OperatorCommand]) -> None:
         system, component = msg.get_srcSystem(), msg.get_srcComponent()
+        if self._receiver.partner() == (system, component) and self._playback_running():
+            self._refuse_during_playback(system, component)
+            return
         if self._already_have(msg, system, component):
             return
         try:
