@@ -120,8 +120,12 @@ class RunResult:
     unintended_state_changes: list[str] = field(default_factory=list)
     accepted_forged_or_replayed: int = 0
     legit_command_after: bool = False
+    legit_peer_lost: int = 0  # batches after which the legit ground station was out of the peer table
     counters: dict[str, int] = field(default_factory=dict)
     crash_samples: list[str] = field(default_factory=list)
+
+
+LEGIT_ADDR = ("127.0.0.1", 40000)
 
 
 class Fuzzer:
@@ -194,7 +198,7 @@ class Fuzzer:
         buf = msg.pack(self.legit)
         if capture:
             self.captured.append(buf)
-        self.deliver([(("127.0.0.1", 40000), buf)])
+        self.deliver([(LEGIT_ADDR, buf)])
 
     def setup(self) -> None:
         """The legit ground station talks; its packets become the replay pool."""
@@ -361,6 +365,8 @@ def run(packets: int, signed: bool, armed: bool, seed: int, deadline: float) -> 
                 fz.endpoint.inbox.clear()
             sent[name] += n
             result.packets += n
+            if LEGIT_ADDR not in fz.endpoint.peers:
+                result.legit_peer_lost += 1  # it would miss its telemetry and command acks
         fz._count_handled = False
         result.seconds = time.perf_counter() - t0
         result.per_class = dict(sent)
@@ -618,7 +624,7 @@ class StatefulFuzzer(Fuzzer):
         mav = self.legit
         buf = self.pack(mav, [mav.mission_count_encode(1, 1, wire.n_knots, PLAN_MISSION_TYPE)]
                         + self.items(mav, wire, list(range(wire.n_knots))))
-        self.deliver([(("127.0.0.1", 40000), buf)])
+        self.deliver([(LEGIT_ADDR, buf)])
         for _ in range(5):
             self.poll()
         plan = self.store.current()
@@ -645,7 +651,7 @@ def run_stateful(packets: int, seed: int, deadline: float = math.inf) -> Statefu
             fz.executor.mode = mode  # every phase of a mission: the handlers see it in the telemetry
             fz.poll()
             before = fz.store.current()
-            datagrams = [(fz.rng.choice((("127.0.0.1", 40000), fz.addr())), getattr(fz, f"seq_{name}")())
+            datagrams = [(fz.rng.choice((LEGIT_ADDR, fz.addr())), getattr(fz, f"seq_{name}")())
                          for _ in range(20)]
             try:
                 fz.deliver(datagrams)

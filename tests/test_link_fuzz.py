@@ -30,6 +30,7 @@ def test_short_fuzz_run_finds_nothing():
     assert all(r["accepted_forged_or_replayed"] == 0 for r in signed)
     for r in signed:
         assert r["counters"]["rejected_replay"] > 0 and r["counters"]["rejected_bad_signature"] > 0
+        assert r["legit_peer_lost"] == 0  # junk from many ports never evicts the signed ground station
     # The unsigned link really was exercised: its handlers saw the packets of every class.
     assert all(sum(r["reached_handlers"].values()) > 1000 for r in runs if not r["signed"])
 

@@ -145,6 +145,8 @@ class MavlinkLink:
                     continue
                 if not self._authentic(msg):
                     continue
+                if hasattr(parser, "trusted"):
+                    parser.trusted = True  # this peer speaks for a ground station (udp.DatagramParser)
                 try:
                     self._handle(msg, commands)
                 except Exception:

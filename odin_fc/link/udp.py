@@ -42,6 +42,9 @@ class DatagramParser:
     def __init__(self, parser: Any) -> None:
         self.parser = parser
         self._initial_length = parser.expected_length  # a fresh parser's: waiting for a header
+        #: Set by the link once this peer sent a message it accepted (signed with the key, when
+        #: signing is on): such peers are the last evicted from a full peer table.
+        self.trusted = False
 
     def parse_buffer(self, data: bytes) -> list[Any] | None:
         """The packets of one datagram (pymavlink's ``parse_buffer``), then a clean framing state."""
@@ -123,8 +126,14 @@ class UdpEndpoint:
         parser = entry[1] if entry is not None else None
         if parser is None:
             if len(self._peers) >= MAX_PEERS:
-                oldest = min(self._peers, key=lambda a: self._peers[a][0])
-                del self._peers[oldest]
+                # Evict the oldest peer that never sent an accepted message (or went silent): a
+                # flood of junk from many ports must not push the ground station out of the table
+                # (it would lose its telemetry and command acks).
+                def rank(a: tuple[str, int]) -> tuple[bool, float]:
+                    seen, p = self._peers[a]
+                    return bool(getattr(p, "trusted", False)) and now - seen <= self._peer_timeout, seen
+
+                del self._peers[min(self._peers, key=rank)]
             parser = DatagramParser(self._make_parser())
             self.new_peer = True
         self._peers[addr] = (now, parser)
