@@ -1,6 +1,7 @@
 """A candump-format (``candump -L``) log of the CAN bus, readable by ``python -m cantools decode``.
 
-Each line is ``(seconds) channel ID#DATA T|R``, the format of python-can's ``CanutilsLogWriter``
+Each line is ``(seconds) channel ID#DATA T|R`` (``ID##<flags>DATA`` for CAN FD, the error flag id
+for error frames), the format of python-can's ``CanutilsLogWriter``
 (what ``can.Logger('x.log')`` returns) and of ``candump -L``; T is a frame this node sent, R one it
 received (can-utils' ``log2asc`` writes them as Tx/Rx). The seconds are ``epoch + time``: in SITL
 the run's start (UNIX time) plus the vehicle clock, so the stamps are real dates (``log2asc`` writes
@@ -18,6 +19,10 @@ from types import TracebackType
 from typing import TextIO
 
 import can
+
+# SocketCAN's flags, as python-can's canutils writer uses them (linux/can.h, linux/can/error.h).
+_ERROR_FRAME_ID = 0x20000000 | 0x00000080  # CAN_ERR_FLAG | CAN_ERR_BUSERROR
+_CANFD_BRS, _CANFD_ESI = 0x01, 0x02
 
 
 class CandumpLogger:
@@ -39,10 +44,23 @@ class CandumpLogger:
         """Log ``msg`` at ``epoch + time`` seconds; ``received`` marks it R (else T: sent by this node)."""
         if self._file is None:
             raise ValueError(f"candump log {self.path} is closed")
+        stamp = f"({self.epoch + time:f}) {self.channel}"
+        if msg.is_error_frame:
+            # As python-can writes it: the error flag id, no direction. Written as a data frame of its
+            # arbitration id, a hostile node's error frame would read back as a command nobody sent.
+            self._file.write(f"{stamp} {_ERROR_FRAME_ID:08X}#{msg.data.hex().upper()}\n")
+            self.frames += 1
+            return
         ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
-        body = "R" if msg.is_remote_frame else msg.data.hex().upper()
+        if msg.is_remote_frame:
+            body = "R"
+        elif msg.is_fd:  # candump's ID##<flags><data>: a 64-byte FD frame is not a classic frame
+            flags = (_CANFD_BRS if msg.bitrate_switch else 0) | (_CANFD_ESI if msg.error_state_indicator else 0)
+            body = f"#{flags:X}{msg.data.hex().upper()}"
+        else:
+            body = msg.data.hex().upper()
         direction = "R" if received else "T"
-        self._file.write(f"({self.epoch + time:f}) {self.channel} {ident}#{body} {direction}\n")
+        self._file.write(f"{stamp} {ident}#{body} {direction}\n")
         self.frames += 1
 
     def close(self) -> None:
