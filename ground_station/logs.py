@@ -42,22 +42,45 @@ def tlog_path(run: str | Path) -> Path:
     return path
 
 
+def _open_log(path: Path) -> Any:
+    """pymavlink's reader of ``path``: its indexed (mmap) reader as mavlogdump uses it, or, when that
+    one fails on a corrupt or truncated log (it raises from its index), the sequential reader with
+    robust parsing, which skips what does not parse and keeps the rest."""
+    try:
+        return mavlink_connection(str(path))
+    except Exception:  # noqa: BLE001 - pymavlink raises assorted errors on corrupt logs
+        from pymavlink import mavutil  # the dialect is registered by mavlink_connection above
+
+        return mavutil.mavlogfile(str(path), robust_parsing=True)
+
+
 def messages(run: str | Path, types: Sequence[str] = ()) -> Iterator[Any]:
-    """Every valid message of the log (only ``types``, if given), each with its ``_timestamp``."""
-    conn = mavlink_connection(str(tlog_path(run)))
+    """Every valid message of the log (only ``types``, if given), each with its ``_timestamp``.
+
+    A corrupt or truncated log gives the messages that still parse (pymavlink skips the rest as
+    BAD_DATA); :class:`LogError` if its reader fails all the same."""
+    path = tlog_path(run)
+    conn = _open_log(path)
     wanted = {t.upper() for t in types}
+    count = 0
     try:
         while True:
-            msg = conn.recv_match(type=sorted(wanted) if wanted else None, blocking=False)
+            try:
+                msg = conn.recv_match(type=sorted(wanted) if wanted else None, blocking=False)
+            except Exception as exc:  # noqa: BLE001 - a reader error on corrupt bytes: say where
+                raise LogError(f"{path}: unreadable after {count} messages ({exc!r})") from exc
             if msg is None:
                 return
             if msg.get_type() != "BAD_DATA":
+                count += 1
                 yield msg
     finally:
         conn.close()
 
 
 def _plain(value: Any) -> Any:
+    if isinstance(value, bytearray):  # a uint8_t[] field: its numbers
+        return list(value)
     if isinstance(value, bytes):
         return value.decode("ascii", errors="replace").rstrip("\x00")
     if isinstance(value, float) and not math.isfinite(value):
@@ -75,8 +98,15 @@ def describe(msg: Any, form: str = "text") -> str:
         return json.dumps({"meta": {"type": msg.get_type(), "timestamp": stamp,
                                     "srcSystem": msg.get_srcSystem(), "srcComponent": msg.get_srcComponent()},
                            "data": fields})
-    when = datetime.fromtimestamp(stamp, UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
-    return f"{when}: {msg}"
+    return f"{_when(stamp)}: {msg}"
+
+
+def _when(stamp: float) -> str:
+    """The UTC date of a log stamp; the bare number when no date has it (a corrupt stamp)."""
+    try:
+        return datetime.fromtimestamp(stamp, UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+    except (ValueError, OverflowError, OSError):
+        return f"{stamp:.3f}"
 
 
 @dataclass(frozen=True)
@@ -111,15 +141,27 @@ def series(run: str | Path, fields: Sequence[str]) -> list[Series]:
             known.add(name)
             if field not in msg.get_fieldnames():
                 raise LogError(f"{want} has no field {field!r} (fields: {', '.join(msg.get_fieldnames())})")
-            value = getattr(msg, field)
-            if index is not None:
-                value = value[index]
+            value = _number(name, getattr(msg, field), index)
             out[name].time.append(stamp - first)
-            out[name].value.append(float(value))
+            out[name].value.append(value)
     missing = [name for name, *_ in specs if name not in known]
     if missing:
         raise LogError(f"no {', '.join(missing)} in {tlog_path(run)}")
     return list(out.values())
+
+
+def _number(name: str, value: Any, index: int | None) -> float:
+    """The plotted number of one field value; LogError when it is text, or not the array asked for."""
+    if index is not None:
+        if isinstance(value, str | bytes) or not hasattr(value, "__getitem__"):
+            raise LogError(f"{name}: the field is not an array (drop the [{index}])")
+        if not 0 <= index < len(value):
+            raise LogError(f"{name}: index {index} outside the field's {len(value)} elements")
+        value = value[index]
+    if isinstance(value, str | bytes) or hasattr(value, "__len__"):
+        raise LogError(f"{name}: not a number (a text or array field cannot be plotted"
+                       f"{'; pick an element, e.g. ' + name + '[0]' if not isinstance(value, str | bytes) else ''})")
+    return float(value)
 
 
 def plot(run: str | Path, fields: Sequence[str], out: Path, title: str | None = None) -> Path:
