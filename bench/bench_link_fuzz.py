@@ -457,7 +457,8 @@ class StatefulFuzzer(Fuzzer):
         self.senders: dict[tuple[int, int], Any] = {}
         self.leftover: bytes | None = None  # the tail of a split upload, sent in a later batch
         # Valid plans of several lengths, and broken variants of one (must never be stored).
-        self.valid = {w.plan_id: w for w in (wire_plan(make_plan(n, seed=s)) for n, s in ((2, 11), (5, 12), (33, 13)))}
+        plans = (wire_plan(make_plan(n, seed=s)) for n, s in ((2, 11), (5, 12), (33, 13)))
+        self.valid = {w.plan_id: w for w in plans}
         self.valid[self.store.current().plan_id] = wire_plan(self.store.current())
         base = wire_plan(make_plan(7, seed=14))
         thrusts = base.thrusts.copy()
@@ -472,7 +473,7 @@ class StatefulFuzzer(Fuzzer):
         ]
         self.names = [n.encode() for n in self.params.names()] + [b"", b"NOT_A_PARAM", b"\xff" * 16]
         self.stream_ids = sorted({getattr(D, f"MAVLINK_MSG_ID_{n}") for n in DEFAULT_RATES})
-        self.commands_handled = sorted(c for c in D.enums["MAV_CMD"] if c < 1000) + [31000, 42000, 65535]
+        self.commands_handled = [*sorted(c for c in D.enums["MAV_CMD"] if c < 1000), 31000, 42000, 65535]
 
     def sender(self, source: tuple[int, int] | None = None) -> Any:
         source = source or self.rng.choice(SOURCES)
@@ -482,8 +483,9 @@ class StatefulFuzzer(Fuzzer):
 
     def items(self, mav: Any, wire: WirePlan, seqs: list[int], plan_id: int | None = None) -> list[Any]:
         pid = wire.plan_id if plan_id is None else plan_id
-        return [mav.odin_plan_item_encode(1, 1, s, PLAN_MISSION_TYPE, pid, float(wire.times[s % wire.n_knots]),
-                                          [float(x) for x in wire.thrusts[s % wire.n_knots]], wire.failed_mask,
+        n = wire.n_knots
+        return [mav.odin_plan_item_encode(1, 1, s, PLAN_MISSION_TYPE, pid, float(wire.times[s % n]),
+                                          [float(x) for x in wire.thrusts[s % n]], wire.failed_mask,
                                           CRITERION_CODES[wire.criterion], wire.params_hash) for s in seqs]
 
     def pack(self, mav: Any, msgs: list[Any]) -> bytes:
@@ -509,8 +511,8 @@ class StatefulFuzzer(Fuzzer):
         plan_id = None if r.random() < 0.85 else r.choice((0, r.getrandbits(32)))
         msgs += self.items(mav, wire, seqs, plan_id)
         if r.random() < 0.2:
-            msgs.insert(r.randrange(len(msgs) + 1), mav.mission_ack_encode(
-                1, 1, r.choice((D.MAV_MISSION_OPERATION_CANCELLED, D.MAV_MISSION_ACCEPTED, 255)), PLAN_MISSION_TYPE))
+            result = r.choice((D.MAV_MISSION_OPERATION_CANCELLED, D.MAV_MISSION_ACCEPTED, 255))
+            msgs.insert(r.randrange(len(msgs) + 1), mav.mission_ack_encode(1, 1, result, PLAN_MISSION_TYPE))
         if r.random() < 0.2:
             msgs.insert(r.randrange(len(msgs) + 1), mav.mission_clear_all_encode(1, 1, PLAN_MISSION_TYPE))
         if self.leftover is not None and r.random() < 0.5:
@@ -548,8 +550,8 @@ class StatefulFuzzer(Fuzzer):
             if r.random() < 0.7:
                 msgs.append(mav.command_long_encode(1, 1, cmd, r.randrange(256), *p))
             else:
-                msgs.append(mav.command_int_encode(1, 1, r.randrange(256), cmd, 0, 0, *p[:4],
-                                                   r.randint(-2**31, 2**31 - 1), r.randint(-2**31, 2**31 - 1), p[6]))
+                x, y = r.randint(-2**31, 2**31 - 1), r.randint(-2**31, 2**31 - 1)
+                msgs.append(mav.command_int_encode(1, 1, r.randrange(256), cmd, 0, 0, *p[:4], x, y, p[6]))
         return self.pack(mav, msgs)
 
     def seq_params(self) -> bytes:
@@ -557,7 +559,7 @@ class StatefulFuzzer(Fuzzer):
         r, mav = self.rng, self.sender()
         msgs = []
         for _ in range(r.randint(1, 4)):
-            value = r.choice(EDGE + (-1e9, 1e9, 0.49999, 255.5, 256.0))
+            value = r.choice((*EDGE, -1000000000.0, 1000000000.0, 0.49999, 255.5, 256.0))
             msgs.append(mav.param_set_encode(1, 1, r.choice(self.names), value, r.randrange(256)))
         msgs.append(mav.param_request_read_encode(1, 1, r.choice(self.names), r.randint(-32768, 32767)))
         if r.random() < 0.2:
@@ -567,9 +569,11 @@ class StatefulFuzzer(Fuzzer):
     def seq_intervals(self) -> bytes:
         """SET/GET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM, for every message id, with edge intervals."""
         r, mav = self.rng, self.sender()
-        mid = r.choice(self.stream_ids) if r.random() < 0.6 else r.choice((0.0, -1.0, 1e9, math.nan, r.randrange(2**24)))
-        interval = r.choice((0.0, -1.0, -2.0, 1.0, 1e-45, 3.4e38, math.nan, math.inf, -math.inf, 1e6, 20_000.0))
-        msgs = [mav.command_long_encode(1, 1, D.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, interval, *[r.choice(EDGE)] * 5),
+        mid = r.choice(self.stream_ids) if r.random() < 0.6 else \
+            r.choice((0.0, -1.0, 1e9, math.nan, r.randrange(2**24)))
+        interval = r.choice((0.0, -1.0, -2.0, 1.0, 1e-45, 3.4e38, math.nan, math.inf, -math.inf, 1e6, 2e4))
+        rest = [r.choice(EDGE)] * 5
+        msgs = [mav.command_long_encode(1, 1, D.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, interval, *rest),
                 mav.command_long_encode(1, 1, D.MAV_CMD_GET_MESSAGE_INTERVAL, 0, mid, *[0.0] * 6),
                 mav.request_data_stream_encode(1, 1, r.randrange(256), r.randrange(65536), r.randrange(3))]
         return self.pack(mav, msgs)
@@ -596,7 +600,7 @@ class StatefulFuzzer(Fuzzer):
         if t is not None:
             result.max_transfer_items = max(result.max_transfer_items, len(t.items))
             if len(t.items) > t.count or len(t.requested) > self.link._mission._receiver.window:
-                bad.append(f"batch {batch}: transfer holds {len(t.items)} items / {len(t.requested)} requests")
+                bad.append(f"batch {batch}: transfer holds {len(t.items)} items, {len(t.requested)} requests")
         pending = len(self.link._commands._pending)
         result.max_pending_commands = max(result.max_pending_commands, pending)
         if pending > 0:
@@ -622,8 +626,8 @@ class StatefulFuzzer(Fuzzer):
             self.poll()
         wire = wire_plan(make_plan(9, seed=99))
         mav = self.legit
-        buf = self.pack(mav, [mav.mission_count_encode(1, 1, wire.n_knots, PLAN_MISSION_TYPE)]
-                        + self.items(mav, wire, list(range(wire.n_knots))))
+        count = mav.mission_count_encode(1, 1, wire.n_knots, PLAN_MISSION_TYPE)
+        buf = self.pack(mav, [count, *self.items(mav, wire, list(range(wire.n_knots)))])
         self.deliver([(LEGIT_ADDR, buf)])
         for _ in range(5):
             self.poll()
@@ -675,7 +679,8 @@ def run_stateful(packets: int, seed: int, deadline: float = math.inf) -> Statefu
         result.crash_samples += errors.records[:5]
         result.legit_upload_after = fz.legit_upload()
         handled = len(fz.executor.handled)
-        fz.legit_send(fz.legit.command_long_encode(1, 1, D.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, *[0] * 6), False)
+        arm = fz.legit.command_long_encode(1, 1, D.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, *[0] * 6)
+        fz.legit_send(arm, False)
         result.legit_command_after = fz.executor.handled[handled:] == [CommandKind.ARM]
     finally:
         link_log.removeHandler(errors)

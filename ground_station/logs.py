@@ -48,7 +48,7 @@ def _open_log(path: Path) -> Any:
     robust parsing, which skips what does not parse and keeps the rest."""
     try:
         return mavlink_connection(str(path))
-    except Exception:  # noqa: BLE001 - pymavlink raises assorted errors on corrupt logs
+    except Exception:
         from pymavlink import mavutil  # the dialect is registered by mavlink_connection above
 
         return mavutil.mavlogfile(str(path), robust_parsing=True)
@@ -67,7 +67,7 @@ def messages(run: str | Path, types: Sequence[str] = ()) -> Iterator[Any]:
         while True:
             try:
                 msg = conn.recv_match(type=sorted(wanted) if wanted else None, blocking=False)
-            except Exception as exc:  # noqa: BLE001 - a reader error on corrupt bytes: say where
+            except Exception as exc:
                 raise LogError(f"{path}: unreadable after {count} messages ({exc!r})") from exc
             if msg is None:
                 return
@@ -158,9 +158,10 @@ def _number(name: str, value: Any, index: int | None) -> float:
         if not 0 <= index < len(value):
             raise LogError(f"{name}: index {index} outside the field's {len(value)} elements")
         value = value[index]
-    if isinstance(value, str | bytes) or hasattr(value, "__len__"):
-        raise LogError(f"{name}: not a number (a text or array field cannot be plotted"
-                       f"{'; pick an element, e.g. ' + name + '[0]' if not isinstance(value, str | bytes) else ''})")
+    if isinstance(value, str | bytes):
+        raise LogError(f"{name}: not a number (a text field cannot be plotted)")
+    if hasattr(value, "__len__"):
+        raise LogError(f"{name}: not a number (an array field: pick an element, e.g. {name}[0])")
     return float(value)
 
 

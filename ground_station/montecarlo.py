@@ -18,9 +18,7 @@ time per thruster.
 
 from __future__ import annotations
 
-import json
 import math
-import os
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -29,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from ground_station.campaign import CampaignCase, CampaignError, CampaignSettings, CaseResult
+from ground_station.jsonl import SkippedLine, append_record, parse_line, read_records
 from odin_fc.model import VehicleParams, default_params
 from odin_fc.plan import Plan
 
@@ -125,14 +124,18 @@ def reproduce_command(case: CampaignCase, settings: CampaignSettings) -> str:
 
 
 def _case_from_json(doc: dict[str, Any]) -> CampaignCase:
-    return CampaignCase(doc["name"], tuple(doc["thrusters"]), float(doc["at"]), doc["kind"],
-                        tuple(doc.get("specs", ())), doc.get("seed"))
+    if not isinstance(doc["name"], str) or not isinstance(doc["kind"], str):
+        raise TypeError("case name and kind must be text")
+    return CampaignCase(doc["name"], tuple(int(i) for i in doc["thrusters"]), float(doc["at"]), doc["kind"],
+                        tuple(str(s) for s in doc.get("specs", ())), doc.get("seed"))
 
 
 def result_from_json(doc: dict[str, Any]) -> CaseResult:
-    """A :class:`CaseResult` back from its journal line."""
+    """A :class:`CaseResult` back from its journal line (KeyError/TypeError/ValueError if it is not one)."""
     fields = {k: v for k, v in doc.items() if k in CaseResult.__dataclass_fields__ and k != "case"}
     fields["fault_onsets"] = [tuple(f) for f in fields.get("fault_onsets", [])]
+    if not isinstance(fields.get("verdict"), str):
+        raise TypeError("verdict must be text")
     return CaseResult(case=_case_from_json(doc["case"]), **fields)
 
 
@@ -162,6 +165,7 @@ class Journal:
     def __init__(self, out: Path, settings: CampaignSettings, header: dict[str, Any]) -> None:
         self.path = out / JOURNAL
         self.done: dict[str, CaseResult] = {}
+        self.skipped: list[SkippedLine] = []  # unreadable lines found on resume
         head = {"format": JOURNAL_FORMAT, "settings": asdict(settings), **header}
         if self.path.exists():
             self._resume(head)
@@ -170,12 +174,12 @@ class Journal:
             self._append(head)
 
     def _resume(self, head: dict[str, Any]) -> None:
-        lines = self.path.read_text(encoding="utf-8").splitlines()
+        raw = self.path.read_bytes().split(b"\n", 1)[0]
         try:
-            first = json.loads(lines[0]) if lines else {}
-        except json.JSONDecodeError:
+            first = parse_line(raw) if raw.strip() else {}
+        except ValueError:
             first = {}
-        if first.get("format") != JOURNAL_FORMAT:
+        if not isinstance(first, dict) or first.get("format") != JOURNAL_FORMAT:
             raise CampaignError(f"{self.path} is not a campaign journal: move it away or choose "
                                 "another --out")
         if first.get("code") != head.get("code"):
@@ -186,18 +190,14 @@ class Journal:
         if not same:
             raise CampaignError(f"{self.path} belongs to a campaign with other settings: resume it with "
                                 "the same options, or choose another --out")
-        for line in lines[1:]:
-            try:  # a line cut short by a crash is simply not there: that case runs again
-                result = result_from_json(json.loads(line))
-            except (json.JSONDecodeError, KeyError, TypeError):
-                continue
+        # A line cut short by a crash, or damaged, is not there: its case runs again (self.skipped
+        # says which lines, for the user); every sound line is kept.
+        records, self.skipped = read_records(self.path, result_from_json, first=2)
+        for _, result in records:
             self.done[result.case.name] = result
 
     def _append(self, doc: dict[str, Any]) -> None:
-        with open(self.path, "a", encoding="utf-8") as fh:
-            fh.write(json.dumps(doc) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
+        append_record(self.path, doc)
 
     def record(self, result: CaseResult) -> None:
         """Append one finished case (flushed to disk before returning)."""

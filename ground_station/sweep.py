@@ -26,7 +26,6 @@ import io
 import itertools
 import json
 import math
-import os
 import re
 import resource
 import time
@@ -42,6 +41,7 @@ from typing import Any
 import numpy as np
 from rich.table import Table
 
+from ground_station.jsonl import SkippedLine, append_record, read_records
 from ground_station.planner_io import finite_or_none, parse_thruster_sets
 from odin_fc.model.params import N_STATES, N_THRUSTERS, VehicleParams, default_params
 from odin_fc.util.files import atomic_write_text
@@ -286,39 +286,24 @@ class Journal:
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        self.skipped: list[SkippedLine] = []  # unreadable lines of the last load
 
     def load(self, fingerprint: str) -> dict[str, CellResult]:
         """Finished cells with these settings (last line per key wins); malformed lines are skipped
-        (a crash can cut the last line short)."""
+        and listed in :attr:`skipped` (a crash can cut the last line short)."""
         done: dict[str, CellResult] = {}
+        self.skipped = []
         if not self.path.exists():
             return done
-        with self.path.open(encoding="utf-8") as fh:
-            for line in fh:
-                try:
-                    res = CellResult.from_json(json.loads(line))
-                except (ValueError, KeyError, TypeError):
-                    continue
-                if res.fingerprint == fingerprint and res.status in FINAL_STATUSES:
-                    done[res.cell.key] = res
+        records, self.skipped = read_records(self.path, CellResult.from_json)
+        for _, res in records:
+            if res.fingerprint == fingerprint and res.status in FINAL_STATUSES:
+                done[res.cell.key] = res
         return done
 
     def append(self, result: CellResult) -> None:
         """Write one line and fsync it: after this returns, a crash cannot lose the cell."""
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        line = json.dumps(result.to_json(), separators=(",", ":")) + "\n"
-        with self.path.open("a", encoding="utf-8") as fh:
-            if fh.tell() > 0 and not _ends_with_newline(self.path):
-                fh.write("\n")  # the previous run died mid-line: start a fresh one
-            fh.write(line)
-            fh.flush()
-            os.fsync(fh.fileno())
-
-
-def _ends_with_newline(path: Path) -> bool:
-    with path.open("rb") as fh:
-        fh.seek(-1, os.SEEK_END)
-        return fh.read(1) == b"\n"
+        append_record(self.path, result.to_json(), separators=(",", ":"))
 
 
 # --- running ------------------------------------------------------------------------------------

@@ -91,7 +91,7 @@ class HostileVehicle:
         while not self._stop.is_set():
             try:
                 data, addr = self._sock.recvfrom(65535)
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 data, addr = b"", None
             except OSError:
                 return
@@ -110,6 +110,6 @@ class HostileVehicle:
                 if now >= next_tick:
                     next_tick = now + 0.02
                     self.behaviour.tick(self.out, now)
-            except Exception as exc:  # noqa: BLE001 - reported to the test
+            except Exception as exc:
                 self.errors.append(exc)
                 return

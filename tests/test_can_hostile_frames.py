@@ -59,7 +59,7 @@ def fuzz_simulator(frames: int, seed: int) -> tuple[list[str], list[str], Simula
             before = (list(sim.esc.setpoint), list(sim.esc.armed), list(sim.esc.last_counter))
             try:
                 sim._handle(msg, k * 0.001)
-            except Exception as exc:  # noqa: BLE001 - counted: the harness reports it
+            except Exception as exc:
                 errors.append(f"{msg}: {exc!r}")
                 continue
             after = (list(sim.esc.setpoint), list(sim.esc.armed), list(sim.esc.last_counter))

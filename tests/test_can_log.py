@@ -60,7 +60,8 @@ def test_hostile_frames_are_logged_as_what_they_are(tmp_path):
     import can
 
     frames = [
-        can.Message(arbitration_id=0x101, data=b"\x01\x02\x03\x04", is_extended_id=False, is_error_frame=True),
+        can.Message(arbitration_id=0x101, data=b"\x01\x02\x03\x04", is_extended_id=False,
+                    is_error_frame=True),
         can.Message(arbitration_id=0x301, data=bytes(range(64)), is_extended_id=False, is_fd=True,
                     bitrate_switch=True),
         can.Message(arbitration_id=0x101, is_extended_id=False, is_remote_frame=True, dlc=4),

@@ -11,16 +11,22 @@ from its documented timeouts.
 from __future__ import annotations
 
 import random
-import struct
 import time
 from typing import Any
 
 import pytest
-from hostile_vehicle import D, Behaviour, HostileVehicle, Reply
+from hostile_vehicle import Behaviour, D, HostileVehicle, Reply
 from test_mavlink_fixtures import make_plan
 
-from ground_station.link import GroundConnection, LinkError, command_long, download_plan, param_list, param_set
-from ground_station.link import transfer
+from ground_station.link import (
+    GroundConnection,
+    LinkError,
+    command_long,
+    download_plan,
+    param_list,
+    param_set,
+    transfer,
+)
 from ground_station.link.connection import MAX_PENDING_TEXT_CHUNKS, MAX_TEXT_CHUNKS
 from odin_fc.protocol.mavlink.plan_items import PLAN_MISSION_TYPE, wire_plan
 
@@ -152,7 +158,7 @@ def run_bounded(fn, bound: float) -> tuple[Any, float]:
 def test_an_upload_to_a_vehicle_that_never_finishes_fails_within_its_deadline(behaviour):
     with HostileVehicle(behaviour()) as vehicle, GroundConnection(vehicle.url) as gc:
         gc.wait_heartbeat(3)
-        result, _ = run_bounded(lambda: transfer.upload_plan(gc, WIRE, attempts=1, retries=1), upload_bound(1))
+        result, _ = run_bounded(lambda: OPERATIONS["upload"](gc), upload_bound(1))
         assert isinstance(result, LinkError), result
         assert not vehicle.errors
 
@@ -160,7 +166,7 @@ def test_an_upload_to_a_vehicle_that_never_finishes_fails_within_its_deadline(be
 def test_an_upload_acknowledged_for_another_plan_says_so():
     with HostileVehicle(AcksAnotherPlan()) as vehicle, GroundConnection(vehicle.url) as gc:
         gc.wait_heartbeat(3)
-        result, _ = run_bounded(lambda: transfer.upload_plan(gc, WIRE, attempts=1, retries=1), upload_bound(1))
+        result, _ = run_bounded(lambda: OPERATIONS["upload"](gc), upload_bound(1))
         assert isinstance(result, LinkError) and "0x0bad0bad" in str(result), result
 
 
@@ -200,7 +206,7 @@ def test_every_operation_against_a_random_vehicle_ends_with_a_result_or_a_link_e
     with HostileVehicle(RandomVehicle(seed)) as vehicle, GroundConnection(vehicle.url) as gc:
         gc.wait_heartbeat(3)
         for name, op in OPERATIONS.items():
-            run_bounded(lambda op=op: op(gc), BOUNDS[name])  # noqa: B023 - bound at once
+            run_bounded(lambda op=op: op(gc), BOUNDS[name])
         assert vehicle.out.sent > 500, vehicle.out.sent
         assert not vehicle.errors
 

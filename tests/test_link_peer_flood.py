@@ -34,7 +34,7 @@ def _received(sock: socket.socket, parser) -> list:
     while True:
         try:
             data = sock.recv(65535)
-        except (TimeoutError, socket.timeout):
+        except TimeoutError:
             return out
         out += [m for m in parser.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
 
@@ -61,7 +61,8 @@ def test_junk_from_many_ports_does_not_evict_the_signed_ground_station():
             link.publish(executor.telemetry(now))
             return commands
 
-        gcs.sendto(mav.heartbeat_encode(D.MAV_TYPE_GCS, D.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(mav), link.address)
+        heartbeat = mav.heartbeat_encode(D.MAV_TYPE_GCS, D.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        gcs.sendto(heartbeat.pack(mav), link.address)
         tick()
         _received(gcs, parser)
         # The ground's ARM, then junk (random bytes, unsigned MAVLink) from many ports, in one tick.

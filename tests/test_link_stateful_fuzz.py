@@ -89,15 +89,15 @@ def test_an_upload_begun_before_playback_cannot_complete_during_it():
     before = fz.store.current().plan_id
     wire = next(w for w in fz.valid.values() if w.n_knots == 33)
     mav = fz.legit
+    count = mav.mission_count_encode(1, 1, 33, fuzz.PLAN_MISSION_TYPE)
     fz.executor.mode = Mode.DIVE
     fz.poll()
     fz.replies()
-    fz.deliver([(("127.0.0.1", 40000), fz.pack(mav, [mav.mission_count_encode(1, 1, 33, fuzz.PLAN_MISSION_TYPE)]
-                                                + fz.items(mav, wire, list(range(10)))))])
+    fz.deliver([(fuzz.LEGIT_ADDR, fz.pack(mav, [count, *fz.items(mav, wire, list(range(10)))]))])
     assert fz.link._mission._receiver.active
     fz.executor.mode = Mode.PLAYBACK
     fz.poll()
-    fz.deliver([(("127.0.0.1", 40000), fz.pack(mav, fz.items(mav, wire, list(range(10, 33)))))])
+    fz.deliver([(fuzz.LEGIT_ADDR, fz.pack(mav, fz.items(mav, wire, list(range(10, 33)))))])
     for _ in range(3):
         fz.poll()
     assert fz.store.current().plan_id == before
@@ -107,7 +107,6 @@ def test_an_upload_begun_before_playback_cannot_complete_during_it():
     # After playback the same upload goes through.
     fz.executor.mode = Mode.PLAN_END_HOLD
     fz.poll()
-    fz.deliver([(("127.0.0.1", 40000), fz.pack(mav, [mav.mission_count_encode(1, 1, 33, fuzz.PLAN_MISSION_TYPE)]
-                                                + fz.items(mav, wire, list(range(33)))))])
+    fz.deliver([(fuzz.LEGIT_ADDR, fz.pack(mav, [count, *fz.items(mav, wire, list(range(33)))]))])
     fz.poll()
     assert fz.store.current().plan_id == wire.plan_id

@@ -73,7 +73,7 @@ def fuzz_logs(good: Path, tmp: Path, variants: int, seed: int) -> list[str]:
                 read(path)
             except LogError:
                 pass
-            except Exception as exc:  # noqa: BLE001 - what the harness reports
+            except Exception as exc:
                 found.append(f"variant {i} ({name}): {exc!r}")
     return found
 

@@ -32,6 +32,7 @@ from ground_station.campaign import (
     summary_table,
     write_summary,
 )
+from ground_station.jsonl import describe_skipped
 from ground_station.mission.replan import DEFAULT_REPLANNER, REPLANNERS
 from ground_station.montecarlo import (
     KINDS,
@@ -197,6 +198,9 @@ def _run(args: argparse.Namespace) -> int:
         except CampaignError as exc:
             console.print(f"[red]odin-gs campaign: {exc}[/red]")
             return 2
+        if journal.skipped:
+            console.print(f"[yellow]odin-gs campaign: {journal.path}: "
+                          f"{describe_skipped(journal.skipped, 'those cases run again')}[/yellow]")
         todo = [c for c in cases if c.name not in journal.done]
         if len(todo) < len(cases):
             console.print(f"resuming {journal.path}: {len(cases) - len(todo)} of {len(cases)} cases done")

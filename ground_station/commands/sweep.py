@@ -21,6 +21,7 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from ground_station.jsonl import describe_skipped
 from ground_station.planner_io import parse_numbers, target_state
 from ground_station.sweep import (
     DEFAULT_PLANNER,
@@ -143,6 +144,9 @@ def run(args: argparse.Namespace) -> int:
                   console=err, disable=args.quiet, transient=False) as bar:
         task = bar.add_task("cells", total=len(cells))
         done = set(journal.load(config.fingerprint)) & {c.key for c in cells}
+        if journal.skipped:
+            err.print(f"[yellow]sweep: {journal.path}: "
+                      f"{describe_skipped(journal.skipped, 'those cells are solved again')}[/]")
         bar.update(task, completed=0 if args.retry_failed else len(done))
 
         def report(res: CellResult) -> None:

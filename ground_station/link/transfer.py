@@ -7,9 +7,9 @@ MISSION_ACK.opaque_id): the upload succeeded when that status says ACCEPTED with
 The ground answers every request it gets, in any order and as often as asked; when it hears
 nothing for 1.5 s it sends MISSION_COUNT again (5 retries); only requests for knots of the plan
 count as hearing the vehicle, and one attempt never outlasts :func:`attempt_deadline`, so a
-broken vehicle that keeps asking (or acknowledges another plan) cannot hold it. A transfer the vehicle gave up on
-(lossy link) is started again, up to ``attempts`` times; the vehicle keeps its old plan until a
-complete, valid one is in, so a retry is always safe.
+broken vehicle that keeps asking (or acknowledges another plan) cannot hold it. A transfer the
+vehicle gave up on (lossy link) is started again, up to ``attempts`` times; the vehicle keeps its
+old plan until a complete, valid one is in, so a retry is always safe.
 
 Download: MISSION_REQUEST_LIST → MISSION_COUNT (+ ODIN_PLAN_STATUS with the identity) →
 MISSION_REQUEST_INT for each knot (pipelined, 250 ms re-requests) → MISSION_ACK. The items carry

@@ -55,7 +55,8 @@ class CandumpLogger:
         if msg.is_remote_frame:
             body = "R"
         elif msg.is_fd:  # candump's ID##<flags><data>: a 64-byte FD frame is not a classic frame
-            flags = (_CANFD_BRS if msg.bitrate_switch else 0) | (_CANFD_ESI if msg.error_state_indicator else 0)
+            flags = _CANFD_BRS if msg.bitrate_switch else 0
+            flags |= _CANFD_ESI if msg.error_state_indicator else 0
             body = f"#{flags:X}{msg.data.hex().upper()}"
         else:
             body = msg.data.hex().upper()
