@@ -270,10 +270,10 @@ class Parameters:
     def _load(self, path: Path) -> None:
         try:
             doc = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, ValueError) as exc:  # not readable, not UTF-8, not JSON
             raise ParameterValueError(f"{path}: cannot read the parameter file ({exc})") from exc
         values = doc.get("values") if isinstance(doc, dict) else None
-        if doc.get("format") != "odin-fc-params" or not isinstance(values, dict):
+        if not isinstance(doc, dict) or doc.get("format") != "odin-fc-params" or not isinstance(values, dict):
             raise ParameterValueError(f"{path}: not an odin-fc-params file")
         for name, value in values.items():
             try:

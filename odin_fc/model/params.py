@@ -140,13 +140,26 @@ def _positive(raw: dict[str, Any], key: str) -> float:
 
 
 def parse_params(text: str) -> VehicleParams:
-    """Build :class:`VehicleParams` from the JSON text of a parameter file."""
+    """Build :class:`VehicleParams` from the JSON text of a parameter file.
+
+    Any malformed content raises :class:`ParameterError` naming it: a file a user hands in is
+    checked at this boundary, whatever shape its JSON has."""
     try:
         raw = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ParameterError(f"vehicle parameters: not valid JSON ({exc})") from exc
-    if raw.get("format") != "odin-vehicle-params" or raw.get("version") != 1:
+    if not isinstance(raw, dict) or raw.get("format") != "odin-vehicle-params" or raw.get("version") != 1:
         raise ParameterError("vehicle parameters: expected format 'odin-vehicle-params' version 1")
+    try:
+        return _parse(raw, text)
+    except ParameterError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+        # A section of the wrong shape (a list where an object belongs, a missing TCM constant...).
+        raise ParameterError(f"vehicle parameters: malformed ({type(exc).__name__}: {exc})") from exc
+
+
+def _parse(raw: dict[str, Any], text: str) -> VehicleParams:
     thr = raw.get("thrusters")
     if not isinstance(thr, dict):
         raise ParameterError("vehicle parameters: missing field 'thrusters'")
@@ -186,7 +199,11 @@ def load_params(path: str | Path | None = None) -> VehicleParams:
     """Load a parameter file; with no path, the vehicle's own ``vehicle.json``."""
     if path is None:
         return default_params()
-    return parse_params(Path(path).read_text(encoding="utf-8"))
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"vehicle parameters: {path} is not UTF-8 text (byte {exc.start})") from exc
+    return parse_params(text)
 
 
 @lru_cache(maxsize=1)
