@@ -27,7 +27,8 @@ from ground_station.link import (
     param_set,
     transfer,
 )
-from ground_station.link.connection import MAX_PENDING_TEXT_CHUNKS, MAX_TEXT_CHUNKS
+from ground_station.link.statustext import MAX_PENDING_TEXT_CHUNKS, MAX_TEXT_CHUNKS
+from ground_station.mission.monitor import TelemetryMonitor
 from odin_fc.protocol.mavlink.plan_items import PLAN_MISSION_TYPE, wire_plan
 
 WIRE = wire_plan(make_plan(3))
@@ -177,10 +178,27 @@ def test_an_endless_chunked_statustext_keeps_bounded_memory():
         while time.monotonic() < deadline:
             gc.recv(0.05)
         assert vehicle.out.sent > 1000
-        assert len(gc._chunks) <= MAX_PENDING_TEXT_CHUNKS
-        assert all(len(t) <= MAX_TEXT_CHUNKS * 50 for t in gc._chunks.values())
+        pending = gc._texts.pending
+        assert len(pending) <= MAX_PENDING_TEXT_CHUNKS
+        assert all(len(t) <= MAX_TEXT_CHUNKS * 50 for t in pending.values())
         assert gc.text_count > 0  # over-long texts are cut and kept, not dropped in silence
         assert not vehicle.errors
+
+
+def test_the_mission_monitor_joins_texts_in_bounded_memory_too():
+    mon = TelemetryMonitor()
+    mav = D.MAVLink(None, 1, 1)
+    parser = D.MAVLink(None, 255, 190)
+    for k in range(20_000):
+        buf = mav.statustext_encode(D.MAV_SEVERITY_INFO, b"y" * 50, 1 + k % 40, 0).pack(mav)
+        mon.handle(parser.parse_buffer(buf)[0])
+    assert len(mon._texts.pending) <= MAX_PENDING_TEXT_CHUNKS
+    assert sum(len(t) for t in mon._texts.pending.values()) <= MAX_PENDING_TEXT_CHUNKS * MAX_TEXT_CHUNKS * 50
+    assert mon.events  # the cut and evicted texts are events, not lost
+    for chunk in (b"z" * 50, b"end"):  # a normal chunked text still works after the flood
+        buf = mav.statustext_encode(D.MAV_SEVERITY_INFO, chunk, 999, 0).pack(mav)
+        mon.handle(parser.parse_buffer(buf)[0])
+    assert mon.events[-1][1] == "z" * 50 + "end"
 
 
 OPERATIONS = {

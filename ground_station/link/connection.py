@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from ground_station.link.clock import GroundClock, WallClock
+from ground_station.link.statustext import TextAssembler
 from ground_station.link.tlog import TlogWriter
 from odin_fc.protocol.mavlink import dialect as load_dialect
 from odin_fc.protocol.mavlink import mavlink_connection
@@ -30,10 +31,6 @@ DEFAULT_VEHICLE_URL = "tcp:127.0.0.1:5760"
 DEFAULT_FAULT_URL = "udpout:127.0.0.1:14560"
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
-#: A chunked STATUSTEXT longer than this many chunks (chunk_seq is a uint8) is cut and kept.
-MAX_TEXT_CHUNKS = 256
-#: Unfinished chunked texts kept at once (the oldest is completed as it stands when one more starts).
-MAX_PENDING_TEXT_CHUNKS = 16
 
 
 class LinkError(Exception):
@@ -69,7 +66,7 @@ class GroundConnection:
         self.latest: dict[str, Any] = {}
         self.texts: deque[tuple[float, int, str]] = deque(maxlen=200)
         self.text_count = 0  # texts completed so far (``texts`` keeps the newest 200)
-        self._chunks: dict[int, str] = {}
+        self._texts = TextAssembler()  # chunked STATUSTEXT being joined
         self._tlog: TlogWriter | None = None
         self._last_heartbeat = -float("inf")
         self._vehicle_time = 0.0  # s, from the target's time_boot_ms (the vehicle clock)
@@ -164,25 +161,9 @@ class GroundConnection:
 
     def _add_text(self, msg: Any) -> None:
         """Collect STATUSTEXT, joining MAVLink 2 chunks (same id; the last chunk is shorter than 50)."""
-        text = str(msg.text)
-        ident = int(getattr(msg, "id", 0))
-        if ident:
-            text = self._chunks.pop(ident, "") + text
-            # pymavlink decodes the char[50] as ASCII with one replacement character per bad
-            # byte, so the length in characters is the length on the wire. A text that never ends
-            # (a broken or hostile vehicle) is cut at MAX_TEXT_CHUNKS, and at most
-            # MAX_PENDING_TEXT_CHUNKS are pending: memory stays bounded whatever arrives.
-            if len(str(msg.text)) >= 50 and len(text) < MAX_TEXT_CHUNKS * 50:
-                if len(self._chunks) >= MAX_PENDING_TEXT_CHUNKS:
-                    oldest = next(iter(self._chunks))
-                    self._append_text(int(msg.severity), self._chunks.pop(oldest))
-                self._chunks[ident] = text
-                return
-        self._append_text(int(msg.severity), text)
-
-    def _append_text(self, severity: int, text: str) -> None:
-        self.texts.append((self.clock.stamp(), severity, text))
-        self.text_count += 1
+        for text in self._texts.add(int(getattr(msg, "id", 0)), str(msg.text)):
+            self.texts.append((self.clock.stamp(), int(msg.severity), text))
+            self.text_count += 1
 
     def wait(
         self,

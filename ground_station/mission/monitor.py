@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ground_station.link.statustext import TextAssembler
 from ground_station.mission.faults import ThrusterFault, fault_from_message
 from odin_fc.protocol.modes import Mode
 
@@ -53,7 +54,7 @@ class TelemetryMonitor:
     _series_t: list[float] = field(default_factory=list)
     _series_depth: list[float] = field(default_factory=list)
     _series_att: list[tuple[float, float, float]] = field(default_factory=list)
-    _chunks: dict[int, list[str]] = field(default_factory=dict)
+    _texts: TextAssembler = field(default_factory=TextAssembler)  # chunked STATUSTEXT being joined
     vehicle_system: int = 1
     vehicle_component: int = 1
     odometry: tuple[float, np.ndarray] | None = None  # (vehicle time, 12-state in the mission frame)
@@ -159,14 +160,8 @@ class TelemetryMonitor:
     def _on_statustext(self, msg: Any) -> None:
         text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else str(msg.text)
         text = text.rstrip("\x00")
-        ident = int(getattr(msg, "id", 0) or 0)
-        if ident == 0:
-            self._event(text)
-            return
-        parts = self._chunks.setdefault(ident, [])
-        parts.append(text)
-        if len(text) < 50:  # a short chunk ends a chunked text (ASCII-decoded: characters = bytes)
-            self._event("".join(self._chunks.pop(ident)))
+        for done in self._texts.add(int(getattr(msg, "id", 0) or 0), text):
+            self._event(done)
 
     def _event(self, text: str) -> None:
         match = _STAMP.match(text)
