@@ -3,6 +3,7 @@
     python bench/bench_link_fuzz.py                       # 10^6 packets (4 runs of 250 000), a few min
     python bench/bench_link_fuzz.py --packets 20000       # quick look
     python bench/bench_link_fuzz.py --max-seconds 600     # bounded in time as well as in count
+    python bench/bench_link_fuzz.py --stateful-packets 10**6  # more protocol sequences (default 200 000)
 
 The link under test is the real ``MavlinkLink`` (parsers, signing, every handler, telemetry), with
 its UDP socket replaced by an in-memory endpoint so that 10^6 datagrams need no kernel buffers and
@@ -16,6 +17,15 @@ every dialect message id with random payloads, unsigned or with a random signatu
 ports); ``mission`` (mission-protocol abuse: counts 0..65535, items with random identities and
 seqs, acks, requests, clear-all, for several mission types); ``command`` (COMMAND_LONG/INT for all
 65 536 command ids with edge-case parameters).
+
+Then protocol *sequences* (:class:`StatefulFuzzer`, :func:`run_stateful`, unsigned link): uploads
+whole, partial, split across batches, shuffled, repeated, with wrong counts and ids, interleaved by
+several ground stations, in every executor mode; COMMAND_LONG/INT of every MAV_CMD with NaN, inf
+and huge parameters; PARAM_SET of every parameter with edge values; SET/GET_MESSAGE_INTERVAL and
+REQUEST_DATA_STREAM for every stream; SETUP_SIGNING. After every batch it checks that nothing
+raised, the stored plan is one of the valid plans offered and never changes in PLAYBACK, the
+transfer, command and parameter state is bounded, stream rates are finite and within the control
+rate; afterwards the legit ground station must still upload a plan and get a command through.
 
 Counted per run: crashes (an exception out of ``poll``, or a handler error the link logged),
 packets that reached a handler (signed runs: every one is an accepted forged, replayed or unsigned
@@ -713,9 +723,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--packets", type=int, default=1_000_000)
     parser.add_argument("--max-seconds", type=float, default=1800.0, help="stop early after this long")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--stateful-packets", type=int, default=200_000,
+                        help="packets of protocol sequences (run_stateful, unsigned link; 0: none)")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "link_fuzz.json")
     args = parser.parse_args(argv)
+    t0 = time.monotonic()
     summary = fuzz(args.packets, args.seed, args.max_seconds)
+    if args.stateful_packets > 0:
+        left = max(args.max_seconds - (time.monotonic() - t0), 1.0)
+        st = run_stateful(args.stateful_packets, args.seed, time.monotonic() + left)
+        summary["stateful"] = asdict(st)
     summary["machine"] = {"cpus": __import__("os").cpu_count(), "python": platform.python_version(),
                           "platform": platform.platform(), "note": "2 cores shared with other developers"}
     summary["seed"] = args.seed
@@ -731,7 +748,16 @@ def main(argv: list[str] | None = None) -> int:
           f"unintended state changes {summary['unintended_state_changes']}, accepted forged/replayed "
           f"{summary['accepted_forged_or_replayed']}; digest {digest[:12]}")
     ok = summary["crashes"] == 0 and summary["unintended_state_changes"] == 0 \
-        and summary["accepted_forged_or_replayed"] == 0 and summary["legit_command_after_every_run"]
+        and summary["accepted_forged_or_replayed"] == 0 and summary["legit_command_after_every_run"] \
+        and all(r["legit_peer_lost"] == 0 for r in summary["runs"] if r["signed"])
+    st_doc = summary.get("stateful")
+    if st_doc is not None:
+        print(f"stateful: {st_doc['packets']} packets in {st_doc['datagrams']} datagrams, "
+              f"{st_doc['seconds']:.1f} s: crashes {st_doc['crashes'] + st_doc['handler_errors']}, "
+              f"violations {len(st_doc['violations'])}, plans stored {st_doc['plans_stored']}, "
+              f"legit upload/command after {st_doc['legit_upload_after']}/{st_doc['legit_command_after']}")
+        ok = ok and st_doc["crashes"] == 0 and st_doc["handler_errors"] == 0 and not st_doc["violations"] \
+            and st_doc["legit_upload_after"] and st_doc["legit_command_after"]
     return 0 if ok else 1
 
 
