@@ -72,6 +72,11 @@ def fault_for(failure_type: int, param4: float, param5: float) -> FaultSpec | No
     raise ValueError(f"FAILURE_TYPE {failure_type} has no simulator equivalent")
 
 
+def _whole(value: float) -> int | None:
+    """``value`` as an int when it is a finite whole number, else None."""
+    return int(value) if math.isfinite(value) and value == int(value) else None
+
+
 class FaultEndpoint:
     """Serves MAV_CMD_INJECT_FAILURE on a UDP port in a background thread; a context manager."""
 
@@ -171,9 +176,13 @@ class FaultEndpoint:
         if msg.target_system not in (0, self.system_id) or msg.target_component not in (0, self.component_id):
             return
         result, text = d.MAV_RESULT_UNSUPPORTED, ""
-        if msg.command == d.MAV_CMD_INJECT_FAILURE and int(msg.param1) == FAILURE_UNIT_SYSTEM_MOTOR:
-            result, text = self._inject(int(msg.param2), int(msg.param3), float(msg.param4),
-                                        float(msg.param5))
+        if msg.command == d.MAV_CMD_INJECT_FAILURE and msg.param1 == float(FAILURE_UNIT_SYSTEM_MOTOR):
+            # Floats from anyone: NaN, inf or 2.5 must be refused, never reach int() (no ack at all).
+            failure_type, instance = _whole(msg.param2), _whole(msg.param3)
+            if failure_type is None or instance is None:
+                result, text = d.MAV_RESULT_DENIED, "sim fault: param2, param3 must be whole numbers"
+            else:
+                result, text = self._inject(failure_type, instance, float(msg.param4), float(msg.param5))
         with self._send_lock:
             if text:
                 severity = d.MAV_SEVERITY_WARNING if result == d.MAV_RESULT_ACCEPTED else d.MAV_SEVERITY_ERROR

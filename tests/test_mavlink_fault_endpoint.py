@@ -82,3 +82,36 @@ def test_garbage_does_not_stop_the_endpoint(endpoint):
     s.close()
     with _gc(ep) as gc:
         assert inject_failure(gc, 1, "off").accepted
+
+
+def test_every_edge_parameter_is_answered_and_never_applied_unless_valid():
+    """Found by fuzzing: NaN or inf in param1..param3 raised in int() inside the handler, so the
+    ground got no COMMAND_ACK at all (and 2.5 was taken as 2). Each command now gets one ack, and
+    only a finite, whole thruster and failure type with finite magnitudes is applied."""
+    import itertools
+    import math
+
+    from odin_fc.protocol.mavlink import dialect
+
+    d = dialect()
+    ep = FaultEndpoint(FaultInjector(), f"udpin:127.0.0.1:{free_port()}")
+    acks: list[int] = []
+    ep._mav.command_ack_send = lambda command, result, *rest: acks.append(result)
+    sender = d.MAVLink(None, 255, 190)
+    parser = d.MAVLink(None, 1, 25)
+    types = (math.nan, math.inf, 2.5, -1.0, 0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 7.0, 8.0, 1e30)
+    instances = (math.nan, -math.inf, 2.5, -1.0, 0.0, 3.0, 8.0, 9.0, 1e30)
+    cases = list(itertools.product((101.0, math.nan, math.inf), types, instances, (math.nan, 0.5)))
+    try:
+        for p1, p2, p3, p45 in cases:
+            buf = sender.command_long_encode(1, 25, d.MAV_CMD_INJECT_FAILURE, 0, p1, p2, p3, p45, p45, 0, 0)
+            before = len(ep.applied)
+            ep._on_command(parser.parse_buffer(buf.pack(sender))[0])
+            whole = all(math.isfinite(v) and v == int(v) for v in (p2, p3))
+            # stuck needs its thrust (param4), phantom its bias (param5); weak falls back to 0.5
+            known = whole and int(p2) in (0, 1, 2, 4, 5, 6, 7) and 0 <= p3 <= 8
+            valid = p1 == 101.0 and known and (math.isfinite(p45) or int(p2) not in (2, 4))
+            assert (len(ep.applied) > before) == valid, (p1, p2, p3, p45)
+        assert len(acks) == len(cases)  # one ack per command, whatever it held
+    finally:
+        ep.stop()
