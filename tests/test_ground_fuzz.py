@@ -240,3 +240,30 @@ def test_the_harness_notices_a_ground_station_that_raises_on_garbage(monkeypatch
         with pytest.raises(UnicodeEncodeError):
             for _ in range(5):
                 run_bounded(lambda: param_list(gc, timeout=2.0), BOUNDS["param_list"])
+
+
+class FrozenSimulator(Behaviour):
+    """A simulator that answers every ODIN_SIM_STEP at once, but its clock never moves."""
+
+    def on_message(self, msg: Any, out: Reply) -> None:
+        if msg.get_type() == "ODIN_SIM_STEP":
+            out.mav.odin_sim_clock_send(msg.seq, 20_000, 1, D.ODIN_SIM_CLOCK_STATE_PAUSED, 0)
+
+
+def test_a_lockstep_clock_that_never_advances_is_an_error_not_a_hang():
+    """Found here: with a simulator that answers grants without running, every wait on the
+    lockstep clock (a command's ack, a pump) lasted for ever: its deadline is vehicle time."""
+    from ground_station.link.clock import MAX_STALLED_GRANTS, ClockError, LockstepClock
+
+    with HostileVehicle(FrozenSimulator()) as sim, GroundConnection(sim.url) as sim_gc:
+        sim_gc.wait_heartbeat(3)
+        clock = LockstepClock(sim_gc, answer_timeout=2.0)
+        clock.start(timeout=3.0)
+        t0 = time.monotonic()
+        with pytest.raises(ClockError, match="without any time passing"):
+            clock.pump(sim_gc, 1.0)
+        with pytest.raises(ClockError, match="without any time passing"):
+            for _ in range(MAX_STALLED_GRANTS + 1):
+                clock.idle(sim_gc.conn, 0.05)
+        assert time.monotonic() - t0 < 30
+        assert not sim.errors

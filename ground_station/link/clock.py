@@ -85,6 +85,10 @@ class ClockStop:
     fc_mode: int | None
 
 
+#: Grants in a row answered without any vehicle time passing before :meth:`LockstepClock.pump` gives up.
+MAX_STALLED_GRANTS = 50
+
+
 class LockstepClock:
     """The SITL vehicle's clock, advanced by our grants over ``sim`` (the simulator's MAVLink component).
 
@@ -108,6 +112,7 @@ class LockstepClock:
         self._epoch = time.time()
         self.last: ClockStop | None = None
         self.grants = 0
+        self._stalled = 0  # grants in a row answered with no vehicle time passing
         self.wall_waiting = 0.0  # wall s spent waiting for the simulator (its share of the run)
 
     # --- GroundClock ------------------------------------------------------------------------------
@@ -173,8 +178,18 @@ class LockstepClock:
         return self._grant(self.period, False, max(timeout, self.answer_timeout))
 
     def advance(self, until: float, pause_on_mode_change: bool = False) -> ClockStop:
-        """Let the vehicle run until vehicle time ``until`` (or a mode change); returns where it stopped."""
-        return self._grant(until, pause_on_mode_change, self.answer_timeout)
+        """Let the vehicle run until vehicle time ``until`` (or a mode change); returns where it stopped.
+
+        :class:`ClockError` when :data:`MAX_STALLED_GRANTS` grants in a row were answered without any
+        vehicle time passing: every wait on this clock (``recv``, ``pump``) would otherwise last for
+        ever with a simulator that answers but never runs."""
+        before = self._time
+        stop = self._grant(until, pause_on_mode_change, self.answer_timeout)
+        self._stalled = self._stalled + 1 if until > before and self._time <= before else 0
+        if self._stalled >= MAX_STALLED_GRANTS:
+            raise ClockError(f"the simulator's clock stays at t = {self._time:.3f} s: {self._stalled} "
+                             "grants in a row were answered without any time passing")
+        return stop
 
     def _grant(self, until: float, pause_on_mode_change: bool, wait: float) -> ClockStop:
         d = self.sim.d
