@@ -267,3 +267,44 @@ def test_a_lockstep_clock_that_never_advances_is_an_error_not_a_hang():
                 clock.idle(sim_gc.conn, 0.05)
         assert time.monotonic() - t0 < 30
         assert not sim.errors
+
+
+class ServesAPlan(Behaviour):
+    """Serves a download of WIRE's knots, with ``tamper(seq, fields)`` applied to each item."""
+
+    def __init__(self, tamper) -> None:
+        self.tamper = tamper
+
+    def on_message(self, msg: Any, out: Reply) -> None:
+        kind = msg.get_type()
+        if kind == "MISSION_REQUEST_LIST":
+            out.mav.mission_count_send(255, 190, WIRE.n_knots, PLAN_MISSION_TYPE)
+        elif kind == "MISSION_REQUEST_INT" and 0 <= msg.seq < WIRE.n_knots:
+            s = msg.seq
+            fields = {"mask": WIRE.failed_mask, "criterion": 2, "params_hash": WIRE.params_hash}
+            self.tamper(s, fields)
+            out.mav.odin_plan_item_send(255, 190, s, PLAN_MISSION_TYPE, WIRE.plan_id, float(WIRE.times[s]),
+                                        [float(x) for x in WIRE.thrusts[s]], fields["mask"],
+                                        fields["criterion"], fields["params_hash"])
+
+
+@pytest.mark.parametrize(("tamper", "says"), [
+    (lambda s, f: f.update(params_hash=f["params_hash"] ^ (s == 2)), "item 2: failed_mask/criterion"),
+    (lambda s, f: f.update(criterion=1 if s == 1 else 2), "item 1: failed_mask/criterion"),
+])
+def test_a_downloaded_plan_whose_items_disagree_is_refused(tamper, says):
+    """Found here: the download took item 0's criterion and parameter tag for all knots (they are
+    not in the identity hash), so a plan whose items disagree was returned as if intact."""
+    with HostileVehicle(ServesAPlan(tamper)) as vehicle, GroundConnection(vehicle.url) as gc:
+        gc.wait_heartbeat(3)
+        with pytest.raises(LinkError, match=says):
+            download_plan(gc)
+        assert not vehicle.errors
+
+
+def test_an_intact_download_from_the_scripted_vehicle_succeeds():
+    """The scripted vehicle itself is sound: untampered, the download returns WIRE."""
+    with HostileVehicle(ServesAPlan(lambda s, f: None)) as vehicle, GroundConnection(vehicle.url) as gc:
+        gc.wait_heartbeat(3)
+        got = download_plan(gc)
+        assert got is not None and got.same_content(WIRE)

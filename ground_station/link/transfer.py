@@ -283,6 +283,12 @@ def _assemble(items: dict[int, Any], count: int, plan_id: int) -> WirePlan:
     first = ordered[0]
     if first.criterion not in CRITERION_NAMES:
         raise LinkError(f"plan download: unknown criterion code {first.criterion}")
+    # As the vehicle checks an upload (and the dialect says): one failed set, criterion and
+    # parameter tag for all knots; the identity hashes only the knots and the failed set.
+    meta = (first.failed_mask, first.criterion, first.params_hash)
+    odd = next((m.seq for m in ordered if (m.failed_mask, m.criterion, m.params_hash) != meta), None)
+    if odd is not None:
+        raise LinkError(f"plan download: item {odd}: failed_mask/criterion/params_hash differ from item 0")
     wire = WirePlan(
         times=np.array([m.time for m in ordered], dtype=np.float32).astype(np.float64),
         thrusts=np.array([list(m.thrust) for m in ordered], dtype=np.float32).astype(np.float64),
