@@ -213,3 +213,22 @@ def test_one_shot_replan_plans_from_the_vehicle_state_and_uploads(tmp_path, caps
     assert float(np.linalg.norm(new.xT[:2])) == pytest.approx(float(np.linalg.norm(target[:2])), abs=1e-6)
     assert new.xT[5] == pytest.approx(target[5] - 0.3, abs=1e-3)
     assert main(["replan", str(tmp_path / "missing.json")]) == 2
+
+
+def test_a_wait_for_nan_seconds_is_refused_not_endless(tmp_path):
+    """Found fuzzing the console's inputs: ``wait-for PLAYBACK nan`` never ended (its deadline
+    compared False for ever); every wait takes a finite duration >= 0 now."""
+    import time
+
+    from hostile_vehicle import Behaviour, HostileVehicle
+
+    with HostileVehicle(Behaviour()) as vehicle:
+        t0 = time.monotonic()
+        script = ("wait-for PLAYBACK nan\nwait-for PLAYBACK -1\nwait-for PLAYBACK inf\nwait nan\n"
+                  "wait-for ARMED 0.1\n")
+        code, text = _console(tmp_path, vehicle.url, script)
+        assert code == 1
+        assert time.monotonic() - t0 < 20
+    errors = [line for line in text.splitlines() if line.startswith("error:")]
+    assert len(errors) == 5, text
+    assert sum("finite number >= 0" in e for e in errors) == 4 and "not in ARMED after 0.1 s" in errors[-1]

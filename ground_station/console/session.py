@@ -321,10 +321,7 @@ class ConsoleSession:
     def _cmd_wait(self, args: list[str]) -> None:
         if len(args) != 1:
             raise CommandError("usage: wait SECONDS")
-        seconds = float(args[0])
-        if not 0 <= seconds < float("inf"):
-            raise CommandError(f"seconds must be >= 0, got {args[0]}")
-        self.pump(seconds)
+        self.pump(_seconds(args[0]))
 
     def _cmd_wait_for(self, args: list[str]) -> None:
         if not 1 <= len(args) <= 2:
@@ -334,7 +331,7 @@ class ConsoleSession:
         except KeyError:
             names = ", ".join(m.name for m in Mode)
             raise CommandError(f"unknown mode {args[0]!r} (one of {names})") from None
-        limit = float(args[1]) if len(args) == 2 else 120.0
+        limit = _seconds(args[1]) if len(args) == 2 else 120.0
         deadline = time.monotonic() + limit
         while not self.monitor.mode_is(mode):
             if time.monotonic() > deadline:
@@ -378,6 +375,14 @@ class ConsoleSession:
         if self.fault_gc is not None:
             self.fault_gc.close()
             self.fault_gc = None
+
+
+def _seconds(text: str) -> float:
+    """A finite duration >= 0 (``nan`` would make a wait endless: every comparison with it is False)."""
+    seconds = float(text)
+    if not 0 <= seconds < float("inf"):
+        raise CommandError(f"seconds must be a finite number >= 0, got {text}")
+    return seconds
 
 
 def _severity(gc: GroundConnection, value: int) -> str:
