@@ -31,7 +31,7 @@ from odin_fc.messages import (
     ThrusterFaultKind,
     ThrustRequest,
 )
-from odin_fc.model import default_params
+from odin_fc.model import controllability, default_params
 from odin_fc.model.mismatch import ModelMismatch
 from odin_fc.parameters import Parameters
 from odin_fc.protocol.mavlink import dialect as load_dialect
@@ -285,3 +285,14 @@ def test_stuck_down_thruster_the_survivors_cannot_hold_in_sitl_takes_the_best_as
     late = t > t[-1] - 3.0
     rate = np.polyfit(t[late], x[late, 2], 1)[0]
     assert 0.0 < rate < 0.05, rate
+
+
+def test_a_hold_impossible_even_at_zero_wrench_is_said_in_words_not_as_minus_inf():
+    from odin_fc.model.thrusters import thrust_bounds
+
+    lo, hi = thrust_bounds(P, failed=(2, 3))
+    lo[0] = hi[0] = -7.9  # 1 stuck: the five left cannot cancel it in every direction
+    ctrl = controllability(P, (2, 3), bounds=(lo, hi))
+    assert ctrl.hold == -math.inf and not ctrl.can_hold
+    assert "-inf" not in ctrl.hold_text() and "stuck thrusts" in ctrl.hold_text()
+    assert controllability(P, (6,)).hold_text() == "hold capability 1.00 of the hold wrench"

@@ -27,7 +27,6 @@ delivered thrust to commands.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
@@ -250,12 +249,9 @@ def replan(replanner: Replanner, state: FloatArray, target: FloatArray, failed: 
     params = params or default_params()
     ctrl = controllability(params, failed, bounds=bounds)
     if not ctrl.can_hold:
-        # -inf: not even a zero wrench is possible (stuck thrusts the others cannot cancel)
-        capability = (f"hold capability {ctrl.hold:.0%} of the hold wrench" if math.isfinite(ctrl.hold)
-                      else "the stuck thrusts alone are more than the others can cancel")
         raise ReplanError(f"the survivors cannot hold depth and attitude with thrusters {list(failed)} failed"
                           + ("" if bounds is None else " and the identified bounds")
-                          + f" ({capability}): no plan can help")
+                          + f" ({ctrl.hold_text()}): no plan can help")
     x0, xT = replan_frame(state, target)
     t0 = time.perf_counter()
     plan = replanner.make(x0, xT, tuple(sorted(failed)), bounds)

@@ -425,7 +425,7 @@ class Executor:
         least FS_PASSIVE_MIN_N, else the survivors' best ascent when it rises more (a thruster stuck
         pushing down: with 0.1 N up a passive ascent takes hours, ODIN's damping is quadratic)."""
         what = self._fault_summary()
-        why = (f"cannot hold with thrusters {what} (hold capability {ctrl.hold:.2f} of the hold wrench)")
+        why = f"cannot hold with thrusters {what} ({ctrl.hold_text()})"
         lo, hi = self.fault_bounds()
         passive = passive_vertical_force(self.vehicle, lo, hi)
         off = f"{why}; thrusters off, the vehicle rises by buoyancy (net {-passive:.2f} N up)"
@@ -614,8 +614,7 @@ class Executor:
             self.mission = mission
             return CommandResult(False, f"the dive and settle are closed-loop, and without thrusters "
                                  f"{sorted(set(plan.failed) | self.pinned())} (failed in the plan or on the "
-                                 f"vehicle) the others cannot hold depth and attitude (hold capability "
-                                 f"{max(ctrl.hold, 0.0):.2f} of the hold wrench)")
+                                 f"vehicle) the others cannot hold depth and attitude ({ctrl.hold_text()})")
         self.controller.reset()
         self.setpoint = Setpoint(depth=self.tunables.get("DIVE_DEPTH"), yaw=float(est.state[5]))
         self._settle_since = None

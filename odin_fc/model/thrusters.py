@@ -15,6 +15,7 @@ instance numbers) and 0..7 in arrays.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -156,6 +157,13 @@ class Controllability:
     def can_hold(self) -> bool:
         """True when the survivors can hold depth and attitude (the whole hold wrench)."""
         return self.hold >= 1.0 - 1e-9
+
+    def hold_text(self) -> str:
+        """The hold capability in words: "hold capability 0.76 of the hold wrench", or, when not even
+        a zero wrench is possible (-inf: stuck thrusts the others cannot cancel), that."""
+        if math.isfinite(self.hold):
+            return f"hold capability {self.hold:.2f} of the hold wrench"
+        return "the stuck thrusts alone are more than the others can cancel"
 
     def missing_directions(self) -> list[str]:
         """The pure directions (of ±surge, ±sway, ±heave) the survivors cannot give while holding."""
