@@ -42,7 +42,6 @@ from odin_fc.plan import Plan
 from odin_fc.protocol.faults import FaultEvent
 from odin_fc.protocol.modes import Mode
 
-#: Exit codes of ``odin-gs mission run`` (README "Exit codes", `odin-gs mission run --help`).
 #: A failsafe ascent is followed for as long as it makes progress: at least SURFACING_PROGRESS_M
 #: up in every SURFACING_WINDOW_S of vehicle time (a crippled vehicle rising on 0.25 N spare thrust
 #: climbs about 1 cm/s and needs minutes), and for at most SURFACING_LIMIT_S in all.
@@ -50,6 +49,7 @@ SURFACING_WINDOW_S = 60.0
 SURFACING_PROGRESS_M = 0.05
 SURFACING_LIMIT_S = 1800.0
 
+#: Exit codes of ``odin-gs mission run`` (README "Exit codes", `odin-gs mission run --help`).
 EXIT_COMPLETED = 0  # verdict "reached": the last plan played to the end, within tolerance of the target
 EXIT_FAILED = 1  # verdict "failed": aborted, no playback, vehicle or link failure, failsafe not surfaced
 EXIT_BAD_INPUT = 2  # the plan file or an option is wrong: nothing was flown

@@ -332,20 +332,23 @@ class Executor:
                         "commands through the new model")
         return quiet
 
-    def hold_test(self) -> Controllability:
-        """§2.5 test with the identified bounds (stuck thrusts as disturbances)."""
-        lo, hi = self.fault_bounds()
+    def hold_test(self, plan: Plan | None = None) -> Controllability:
+        """§2.5 test with the identified bounds (stuck thrusts as disturbances), flying ``plan``
+        (default: the mission's)."""
+        lo, hi = self.fault_bounds(plan)
         return controllability(self.vehicle, sorted(self.pinned()),
                                threshold=self.tunables.get("FS_CTRL_MARGIN"), bounds=(lo, hi))
 
-    def fault_bounds(self) -> tuple[FloatArray, FloatArray]:
+    def fault_bounds(self, plan: Plan | None = None) -> tuple[FloatArray, FloatArray]:
         """Delivered-thrust bounds of the eight thrusters with the identified faults, as the allocator
-        may use them: the stored plan's failed thrusters are commanded 0 in every mode
-        (:meth:`unusable`), so they count only with what they deliver at zero command (a stuck
-        thrust, a phantom's bias, else nothing). The hold test and the failsafe ascent judge these."""
+        may use them: the failed thrusters of ``plan`` (default: the mission's) are commanded 0 in
+        every mode (:meth:`unusable`), so they count only with what they deliver at zero command (a
+        stuck thrust, a phantom's bias, else nothing). The hold test and the failsafe ascent judge these."""
         models = {i: f for i, f in self.fault_models.items() if i in self.faulted}
         lo, hi = fault_bounds(self.vehicle, models, self.pinned())
-        for i in self.mission.plan.failed if self.mission is not None else ():
+        if plan is None and self.mission is not None:
+            plan = self.mission.plan
+        for i in plan.failed if plan is not None else ():
             model = models.get(i)
             lo[i - 1] = hi[i - 1] = model.delivered(0.0) if model is not None else 0.0
         return lo, hi
@@ -608,13 +611,12 @@ class Executor:
         est = self._estimate
         if est is None or now - est.time > ESTIMATE_TIMEOUT:
             return CommandResult(False, "no state estimate (sensors silent)")
-        mission, self.mission = self.mission, _Mission(plan=plan, started=now)
-        ctrl = self.hold_test()  # with the plan's failed thrusters commanded 0, as in the dive
+        ctrl = self.hold_test(plan)  # with the plan's failed thrusters commanded 0, as in the dive
         if not ctrl.can_hold:
-            self.mission = mission
             return CommandResult(False, f"the dive and settle are closed-loop, and without thrusters "
                                  f"{sorted(set(plan.failed) | self.pinned())} (failed in the plan or on the "
                                  f"vehicle) the others cannot hold depth and attitude ({ctrl.hold_text()})")
+        self.mission = _Mission(plan=plan, started=now)
         self.controller.reset()
         self.setpoint = Setpoint(depth=self.tunables.get("DIVE_DEPTH"), yaw=float(est.state[5]))
         self._settle_since = None
