@@ -382,8 +382,8 @@ class FlightController:
         t2 = clock()
         # Health: what the ESCs were told last tick decides whether the checks run; in ABORT too
         # (thrusters off in the water: one that pushes anyway is a fault the failsafe must know).
-        self.health.update(now, self.command is not None and (self.command.armed
-                                                              or self.executor.mode == Mode.ABORT))
+        self.health.check(now, self.command is not None and (self.command.armed
+                                                             or self.executor.mode == Mode.ABORT))
         faults = self.health.identified()
         found = {f.thruster for f in faults}
         key = tuple(sorted((f.thruster, int(f.kind)) for f in faults))

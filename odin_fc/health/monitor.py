@@ -46,6 +46,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import NamedTuple
 
 from odin_fc.ground_link import ParameterSource
 from odin_fc.health.identify import ThrusterIdentifier
@@ -100,6 +101,20 @@ class _Track:
     foreign: list[float] = field(default_factory=list)  # times of recent commands from another node
 
 
+class _FrameLimits(NamedTuple):
+    """The per-frame check's parameters, read once per update."""
+
+    thr_abs: float
+    thr_rel: float
+    cur_abs: float
+    cur_rel: float
+    stuck_eps: float
+    stuck_dlt: float
+    stuck_n: int
+    flag_n: int
+    mis_n: int
+
+
 class HealthMonitor:
     """Turns ESC statuses and commands into :class:`ThrusterHealth`; one object per vehicle.
 
@@ -131,8 +146,25 @@ class HealthMonitor:
         self._command_time: float | None = None
         self._armed_since: float | None = None
         self._now = 0.0
-        self.health: tuple[ThrusterHealth, ...] = tuple(
-            ThrusterHealth(0.0, i + 1, True) for i in range(N_THRUSTERS))
+        # The detections as of the last update (or reset): `health` is built from them on demand,
+        # so a tick does not build eight healthy ThrusterHealth objects nobody reads.
+        self._snapshot: tuple[ThrusterHealth | None, ...] = (None,) * N_THRUSTERS
+        self._snapshot_time = 0.0
+        self._health: tuple[ThrusterHealth, ...] | None = None
+
+    @property
+    def health(self) -> tuple[ThrusterHealth, ...]:
+        """The health of thrusters 1..8 as of the last :meth:`update` (or :meth:`reset`)."""
+        if self._health is None:
+            t = self._snapshot_time
+            self._health = tuple(h if h is not None else ThrusterHealth(t, k + 1, True)
+                                 for k, h in enumerate(self._snapshot))
+        return self._health
+
+    def _take_snapshot(self, now: float) -> None:
+        self._snapshot = tuple(tr.fault for tr in self._tracks)
+        self._snapshot_time = now
+        self._health = None
 
     # --- inputs -------------------------------------------------------------------------------
 
@@ -180,13 +212,18 @@ class HealthMonitor:
         for k, tr in enumerate(self._tracks):
             self._tracks[k] = _Track(last_frame=tr.last_frame)
             self._foreign_sp[k] = []
-        self.health = tuple(ThrusterHealth(self._now, i + 1, True) for i in range(N_THRUSTERS))
+        self._take_snapshot(self._now)
         self.identifier.reset()
 
     # --- the tick -----------------------------------------------------------------------------
 
     def update(self, now: float, armed: bool) -> tuple[ThrusterHealth, ...]:
         """Check the frames received since the last call against the expected output at ``now``."""
+        self.check(now, armed)
+        return self.health
+
+    def check(self, now: float, armed: bool) -> None:
+        """:meth:`update` without building its result (the FC's tick reads :meth:`identified`)."""
         self._now = now
         self._propagate(now)
         if armed and self._armed_since is None:
@@ -198,13 +235,14 @@ class HealthMonitor:
         grace = self.tunables.get("HLTH_GRACE_S")
         watching = self._armed_since is not None and now - self._armed_since > grace
         pending, self._pending = self._pending, []
+        limits = self._frame_limits() if watching and pending else None
         for st in pending:
             tr = self._tracks[st.thruster - 1]
             tr.last_frame = max(tr.last_frame, st.time)
             tr.stale = 0
             self.identifier.observe(st.thruster, st.time, self._expected[st.thruster - 1], st.thrust)
-            if watching and tr.fault is None:
-                self._check_frame(tr, st, now)
+            if limits is not None and tr.fault is None:
+                self._check_frame(tr, st, now, limits)
         if watching:
             assert self._armed_since is not None
             silent_after = self.tunables.get("HLTH_SILENT_S")
@@ -227,10 +265,7 @@ class HealthMonitor:
                     self._declare(tr, k + 1, now, FaultKind.SILENT, self._armed_since,
                                   f"no fresh ESC status since arming {now - self._armed_since:.2f} s ago"
                                   f"{frozen}")
-        self.health = tuple(
-            tr.fault if tr.fault is not None else ThrusterHealth(now, k + 1, True)
-            for k, tr in enumerate(self._tracks))
-        return self.health
+        self._take_snapshot(now)
 
     def faults(self) -> dict[int, str]:
         """Thrusters (1..8) declared failed, with a sentence saying why."""
@@ -239,8 +274,8 @@ class HealthMonitor:
     def identified(self) -> tuple[ThrusterFault, ...]:
         """The identification of every thruster declared failed, as of the last :meth:`update`."""
         out = []
-        for h in self.health:
-            if not h.healthy:
+        for h in self._snapshot:  # only the detections: healthy entries are never built here
+            if h is not None:
                 fault = self.identifier.identify(h.thruster, self._now)
                 if fault is not None:
                     out.append(fault)
@@ -274,8 +309,14 @@ class HealthMonitor:
         a, b = self._amps(lo), self._amps(hi)
         return (0.0 if lo <= 0.0 <= hi else min(a, b)), max(a, b)
 
-    def _check_frame(self, tr: _Track, st: ThrusterStatus, now: float) -> None:
+    def _frame_limits(self) -> _FrameLimits:
+        # Read once per update, not ten times per frame: parameters change between ticks only.
         g = self.tunables.get
+        return _FrameLimits(g("HLTH_THR_ABS"), g("HLTH_THR_REL"), g("HLTH_CUR_ABS"), g("HLTH_CUR_REL"),
+                            g("HLTH_STUCK_EPS"), g("HLTH_STUCK_DLT"), int(g("HLTH_STUCK_N")),
+                            int(g("HLTH_FLAG_N")), int(g("HLTH_MIS_N")))
+
+    def _check_frame(self, tr: _Track, st: ThrusterStatus, now: float, lim: _FrameLimits) -> None:
         i = st.thruster
         expected = self._expected[i - 1]
         env_lo, env_hi = self._env_lo[i - 1], self._env_hi[i - 1]
@@ -287,7 +328,7 @@ class HealthMonitor:
         else:
             tr.flag_streak = 0
         # 2. Reported thrust against the lag model of the command.
-        tol = g("HLTH_THR_ABS") + g("HLTH_THR_REL") * abs(expected)
+        tol = lim.thr_abs + lim.thr_rel * abs(expected)
         if _outside(st.thrust, env_lo, env_hi) > tol:
             tr.thrust_streak += 1
             bad_frame = True
@@ -296,7 +337,7 @@ class HealthMonitor:
         # 3. Current against the current law of the expected thrust.
         amps = self._amps(expected)
         amp_lo, amp_hi = self._amp_range(env_lo, env_hi)
-        if _outside(st.current, amp_lo, amp_hi) > g("HLTH_CUR_ABS") + g("HLTH_CUR_REL") * amps:
+        if _outside(st.current, amp_lo, amp_hi) > lim.cur_abs + lim.cur_rel * amps:
             tr.current_streak += 1
             bad_frame = True
         else:
@@ -305,8 +346,8 @@ class HealthMonitor:
         # expected output does (a lost command only delays the ESC by a tick: it breaks the streak).
         prev = tr.previous
         tr.previous = (st.thrust, expected)
-        if prev is not None and (abs(st.thrust - prev[0]) <= g("HLTH_STUCK_EPS")
-                                 and abs(expected - prev[1]) >= g("HLTH_STUCK_DLT")):
+        if prev is not None and (abs(st.thrust - prev[0]) <= lim.stuck_eps
+                                 and abs(expected - prev[1]) >= lim.stuck_dlt):
             tr.stuck_streak += 1
             bad_frame = True
         else:
@@ -316,19 +357,19 @@ class HealthMonitor:
         else:
             tr.evidence_since = None
         since = tr.evidence_since if tr.evidence_since is not None else st.time
-        if tr.stuck_streak >= int(g("HLTH_STUCK_N")):
+        if tr.stuck_streak >= lim.stuck_n:
             self._declare(tr, i, now, FaultKind.STUCK, since,
                           f"output stuck at {st.thrust:.2f} N for {tr.stuck_streak} frames while the "
                           f"command moved (now {expected:.2f} N expected)")
             return
-        if tr.flag_streak >= int(g("HLTH_FLAG_N")):
+        if tr.flag_streak >= lim.flag_n:
             names = [f.name or "" for f in EscFault if st.fault_flags & f & HARD_FAULTS]
             self._declare(tr, i, now, FaultKind.ESC_FLAGS, since,
                           f"ESC reports {'+'.join(names).lower()} (flags 0x{st.fault_flags:02X})")
-        elif tr.thrust_streak >= int(g("HLTH_MIS_N")):
+        elif tr.thrust_streak >= lim.mis_n:
             self._declare(tr, i, now, FaultKind.THRUST, since,
                           f"thrust {st.thrust:.2f} N reported, {expected:.2f} N expected")
-        elif tr.current_streak >= int(g("HLTH_MIS_N")):
+        elif tr.current_streak >= lim.mis_n:
             self._declare(tr, i, now, FaultKind.CURRENT, since,
                           f"current {st.current:.2f} A, {amps:.2f} A expected for {expected:.2f} N")
 
