@@ -66,7 +66,7 @@ from odin_fc.model.params import N_THRUSTERS
 from odin_fc.parameters import Parameters
 from odin_fc.plan import load_plan
 from odin_fc.protocol.can.bus import open_bus
-from odin_fc.protocol.can.codec import decode, encode, is_known_id, thruster_of
+from odin_fc.protocol.can.codec import decode, is_known_id, message_codec, thruster_of
 from odin_fc.protocol.can.logger import CandumpLogger
 from odin_fc.sensors import SensorInput
 
@@ -180,6 +180,9 @@ class FlightController:
         self.allocator = Allocator(self.vehicle)
         self.driver = ThrusterDriver(self.params, self.vehicle)
         self.node_status = NodeStatusPublisher()
+        self._fc_sync = message_codec("FC_SYNC")  # encoded every tick: positional, looked up once
+        if self._fc_sync.signal_names != ("Tick",):
+            raise RuntimeError(f"FC_SYNC signals in the DBC are {self._fc_sync.signal_names}")
         self.health = HealthMonitor(self.params, self.vehicle)
         self.phantom = PhantomDetector(self.params, self.vehicle)
         self.thrust_lag = ThrustLag()
@@ -601,14 +604,14 @@ class FlightController:
             self._pending_sync = None
             if repeat:  # this tick's commands are on the bus already: answer again, no second step
                 self.sync_repeats += 1
-                self._send(encode("FC_SYNC", timestamp=self.now, Tick=tick))
+                self._send(self._fc_sync.encode(tick, timestamp=self.now))
                 return 0
             self.tick = tick
             self._period_us = period_us
             cpu0 = self._cost_clock()
             self._rx_time = cpu0 - self._rx_start
             self._run(tick * period_us * 1e-6, cpu0)
-            self._send(encode("FC_SYNC", timestamp=self.now, Tick=tick))
+            self._send(self._fc_sync.encode(tick, timestamp=self.now))
             return 1
 
     def run_free(self, stop: threading.Event) -> int:

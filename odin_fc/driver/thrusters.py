@@ -19,12 +19,13 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import can
+import numpy as np
 
 from odin_fc.ground_link import ParameterSource
 from odin_fc.messages import ThrustCommand, ThrusterStatus
 from odin_fc.model import VehicleParams, default_params
 from odin_fc.model.params import N_THRUSTERS
-from odin_fc.protocol.can.codec import encode_thruster_command, thruster_of
+from odin_fc.protocol.can.codec import message_codec, thruster_command_name, thruster_of
 
 
 class ThrusterDriver:
@@ -44,19 +45,27 @@ class ThrusterDriver:
         self._charge_time: float | None = None
         self._armed_since: float | None = None
         self.frames_sent = 0
+        # One codec per thruster, looked up once: a tick encodes eight frames.
+        self._codecs = [message_codec(thruster_command_name(i + 1)) for i in range(N_THRUSTERS)]
+        for codec in self._codecs:
+            if codec.signal_names != ("Setpoint", "Arm", "Counter"):  # positional below
+                raise RuntimeError(f"{codec.name} signals in the DBC are {codec.signal_names}")
         self.verdict = ""  # of the last status frame handled: "fresh", "stale" or "implausible"
 
     # --- commands -----------------------------------------------------------------------------
 
     def frames(self, cmd: ThrustCommand) -> list[can.Message]:
         """The eight command frames for ``cmd`` (thrusters 1..8), counters advanced."""
-        out = []
         arm = bool(cmd.armed)
-        for i in range(N_THRUSTERS):
-            c = self._counter[i]
-            self._counter[i] = (c + 1) & 0xFF
-            setpoint = float(cmd.thrust[i]) if arm else 0.0
-            out.append(encode_thruster_command(i + 1, setpoint, arm, c, timestamp=cmd.time))
+        arm_value = 1 if arm else 0
+        counters, t = self._counter, cmd.time
+        # Python floats, as float() of each element gave.
+        setpoints = np.asarray(cmd.thrust, dtype=float).tolist() if arm else [0.0] * N_THRUSTERS
+        out = []
+        for i, codec in enumerate(self._codecs):
+            c = counters[i]
+            counters[i] = (c + 1) & 0xFF
+            out.append(codec.encode(setpoints[i], arm_value, c, timestamp=t))
         self.frames_sent += len(out)
         return out
 
