@@ -34,6 +34,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
@@ -68,13 +69,15 @@ from odin_fc.plan import load_plan
 from odin_fc.protocol.can.bus import open_bus
 from odin_fc.protocol.can.codec import decode, is_known_id, message_codec, thruster_of
 from odin_fc.protocol.can.logger import CandumpLogger
-from odin_fc.sensors import SensorInput
+from odin_fc.sensors import SENSOR_FRAMES, SensorInput
 
 log = logging.getLogger(__name__)
 
 #: SITL_SYNC periods the FC accepts (µs): the 1..1000 Hz of ``FcConfig.rate_hz``.
 SYNC_PERIOD_US = (1_000, 1_000_000)
 #: Frames on the FC's own ids: another node sending them is a conflict worth reporting.
+_STATUS_THRUSTER = {f"THRUSTER_STATUS_{i}": i for i in range(1, N_THRUSTERS + 1)}
+_SENSOR_FRAMES = frozenset(SENSOR_FRAMES)
 _OWN_FRAMES = frozenset({f"THRUSTER_CMD_{i}" for i in range(1, N_THRUSTERS + 1)} | {"FC_SYNC", "FC_STATUS"})
 MAV_SEVERITY_WARNING = 4
 MAV_SEVERITY_INFO = 6
@@ -282,28 +285,35 @@ class FlightController:
                 self._frame_error("unknown", f"id 0x{msg.arbitration_id:X} is not in odin.dbc")
             return
         name, signals = decoded
-        if name == "SENSOR_DEPTH" and "Temperature" in signals:
-            self.water_temperature = float(signals["Temperature"])  # telemetry only (SCALED_PRESSURE)
-        if self.sensors.handle(name, signals, self.now):
-            return
-        if self.driver.handle(name, signals, self.now):
-            i = thruster_of(name) or 1
-            status = self.driver.status[i - 1]
-            verdict = self.driver.verdict
-            if verdict == "fresh" and status is not None:
-                self.health.observe_status(status)
-            elif verdict == "stale":
-                # The simulator repeats tick 0's frames until a late-joining FC answers: repeats
-                # between tick 0 and tick 1 are that start-up, not a frozen ESC, and are not counted
-                # (how many arrive depends on how long the FC took to start, which must not show in a
-                # reproducible run).
-                if self.tick != 0:
-                    self.health.observe_stale(i)
-                    self._frame_error("status-stale", f"{name} repeated counter {int(signals['Counter'])}")
+        # Most frames are ESC statuses and sensor readings: one look-up sends them to their stage
+        # (instead of offering every frame to the sensor stage, then the driver, then the rest).
+        i = _STATUS_THRUSTER.get(name)
+        if i is None:
+            if name in _SENSOR_FRAMES:
+                if name == "SENSOR_DEPTH" and "Temperature" in signals:
+                    self.water_temperature = float(signals["Temperature"])  # telemetry (SCALED_PRESSURE)
+                self.sensors.handle(name, signals, self.now)  # a duplicate is counted there, not here
             else:
-                self._frame_error("status-implausible", f"{name}: thrust {signals['Thrust']:.3f} N, "
-                                  f"current {signals['Current']:.3f} A")
+                self._route_other(name, signals)
             return
+        verdict = self.driver.handle_status(i, signals, self.now)
+        status = self.driver.status[i - 1]
+        if verdict == "fresh" and status is not None:
+            self.health.observe_status(status)
+        elif verdict == "stale":
+            # The simulator repeats tick 0's frames until a late-joining FC answers: repeats
+            # between tick 0 and tick 1 are that start-up, not a frozen ESC, and are not counted
+            # (how many arrive depends on how long the FC took to start, which must not show in a
+            # reproducible run).
+            if self.tick != 0:
+                self.health.observe_stale(i)
+                self._frame_error("status-stale", f"{name} repeated counter {int(signals['Counter'])}")
+        else:
+            self._frame_error("status-implausible", f"{name}: thrust {signals['Thrust']:.3f} N, "
+                              f"current {signals['Current']:.3f} A")
+
+    def _route_other(self, name: str, signals: dict[str, Any]) -> None:
+        """A known frame that is neither an ESC status nor a sensor reading."""
         if name == "SITL_SYNC":
             self._note_sync(int(signals["Tick"]), int(signals["PeriodUs"]))
         elif name in _OWN_FRAMES:

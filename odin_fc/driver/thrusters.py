@@ -80,11 +80,17 @@ class ThrusterDriver:
         i = thruster_of(name)
         if i is None or not name.startswith("THRUSTER_STATUS_"):
             return False
+        self.handle_status(i, signals, now)
+        return True
+
+    def handle_status(self, i: int, signals: Mapping[str, float], now: float) -> str:
+        """Take the decoded ``THRUSTER_STATUS_i`` frame of thruster ``i`` (1..8); returns (and keeps in
+        :attr:`verdict`) "fresh", "stale" or "implausible" (the FC's router knows the id already)."""
         counter = int(signals["Counter"])
         if self._status_counter[i - 1] == counter:
             self.stale_status[i - 1] += 1  # a frozen ESC repeats its last frame: not news
             self.verdict = "stale"
-            return True
+            return "stale"
         thrust, current = float(signals["Thrust"]), float(signals["Current"])
         margin = self.tunables.get("ESC_CHK_MARGIN")
         # Only the thrust: a current beyond the law is real evidence (a stall, OVERCURRENT) for the
@@ -92,7 +98,7 @@ class ThrusterDriver:
         if not self._lo[i - 1] - margin <= thrust <= self._hi[i - 1] + margin:
             self.rejected_status[i - 1] += 1
             self.verdict = "implausible"
-            return True  # its counter is not kept: a corrupt frame cannot make the next real one stale
+            return "implausible"  # its counter is not kept: a corrupt frame cannot make the next one stale
         self._status_counter[i - 1] = counter
         self.verdict = "fresh"
         flags = int(signals["FaultFlags"])
@@ -101,7 +107,7 @@ class ThrusterDriver:
             current=current, temperature=float(signals["Temperature"]),
             fault_flags=flags, counter=counter,
         )
-        return True
+        return "fresh"
 
     def total_current(self) -> float:
         """Sum of the latest ESC currents (A)."""

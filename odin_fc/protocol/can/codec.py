@@ -335,7 +335,7 @@ def decode(msg: can.Message) -> tuple[str, dict[str, Any]] | None:
     data = msg.data
     if len(data) != spec.length:
         return None
-    return spec.name, spec.unpack(data)
+    return spec.name, spec._unpack(data)  # (not the unpack method: one call less per frame)
 
 
 def _check_thruster(i: int) -> int:
