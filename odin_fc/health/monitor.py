@@ -48,6 +48,8 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import NamedTuple
 
+import numpy as np
+
 from odin_fc.ground_link import ParameterSource
 from odin_fc.health.identify import ThrusterIdentifier
 from odin_fc.messages import ThrustCommand, ThrusterFault, ThrusterStatus
@@ -196,9 +198,9 @@ class HealthMonitor:
 
     def observe_command(self, cmd: ThrustCommand) -> None:
         """The command sent this tick: the ESC output now moves towards it (first-order lag)."""
+        thrust = np.asarray(cmd.thrust, dtype=float).tolist() if cmd.armed else [0.0] * N_THRUSTERS
         for i in range(N_THRUSTERS):
-            sp = float(cmd.thrust[i]) if cmd.armed else 0.0
-            self._command[i] = min(max(sp, self._lo[i]), self._hi[i])  # the ESC clamps too
+            self._command[i] = min(max(thrust[i], self._lo[i]), self._hi[i])  # the ESC clamps too
             recent = self._recent[i]
             recent.append(self._command[i])
             if len(recent) > LOST_COMMANDS + 1:
@@ -297,8 +299,8 @@ class HealthMonitor:
             lo, hi = self._env_lo[i], self._env_hi[i]
             targets = self._recent[i] + [f for f, _ in self._foreign_sp[i]] if self._foreign_sp[i] \
                 else self._recent[i]
-            self._env_lo[i] = min(r + (lo - r) * decay for r in targets)
-            self._env_hi[i] = max(r + (hi - r) * decay for r in targets)
+            self._env_lo[i] = min([r + (lo - r) * decay for r in targets])  # (a list: cheaper than
+            self._env_hi[i] = max([r + (hi - r) * decay for r in targets])  # a generator here)
         self._command_time = now
 
     def _amps(self, thrust: float) -> float:
