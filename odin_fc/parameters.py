@@ -181,6 +181,9 @@ DEFINITIONS: tuple[ParamDef, ...] = (
        "Phantom gain/bias fit: prior 1-sigma of the gain around its last value"),
     _p("PHAN_RECKON", 1, 0, 1, "Phantom: redo the dead reckoning of x, y when its model changes: 1 on, 0 off",
        integer=True),
+    _p("PHAN_TWIN_FORCE", 1, 0, 1, "Phantom: weigh torque twins also by the accelerometer, each against "
+       "the velocity its own model implies, and fit vertical twins together as both phantoms: 1 on, 0 off",
+       integer=True),
     _p("PHAN_MIN_DEPTH", 0.3, 0.0, 100.0, "Phantom detection: only deeper than this (m; the surface floors)"),
     _p("PLAN_REFINE_NS", 1.0, 0.0, 100.0,
        "Playback goes on after a fault refinement if the rest asks at most this (N s) beyond the bounds"),

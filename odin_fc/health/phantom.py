@@ -58,6 +58,7 @@ from odin_fc.estimator.model_functions import BufferedFunction
 from odin_fc.ground_link import ParameterSource
 from odin_fc.health.phantom_fit import GainBias, GainBiasFit
 from odin_fc.health.reckoning import DeadReckoningLog
+from odin_fc.health.twin_force import TwinForceBank
 from odin_fc.messages import (
     EstimatorInnovation,
     FaultEvidence,
@@ -90,6 +91,13 @@ LATCHED_GAIN_SIGMA = 1.0
 #: second). A constant horizontal force shows in the accelerometer only for the drag time constant
 #: (~7 s) after it starts: that evidence is in the detection window, not later.
 FIT_ROWS = np.array([0.0, 0.0, 1.0, 1.0, 1.0, 1.0])
+#: Two torque twins are also tried together ("both are phantoms") when their columns, over the rows the
+#: fits use, are this far from parallel (|cos| below it): 2 and 6, 4 and 8 (heave tells their sum from
+#: their difference); never the horizontal ones, which differ in unsensed force only.
+JOINT_MAX_COS = 0.9999
+#: Likelihood ratio of "both" over the best one alone below which the pair adds nothing (the 95 %
+#: point of chi-squared with two degrees of freedom: its extra bias and gain).
+JOINT_TIE = 6.0
 #: A twin ambiguity's published weights move only in steps at least this large (each move is a
 #: refinement of the models the executor, the allocator and the dead reckoning use).
 WEIGHT_STEP = 0.1
@@ -116,6 +124,13 @@ class _Track:
     # model scaled by its weight (the torque they share in full, the force as the posterior mean).
     parts: tuple[ThrusterFault, ...] = ()
     reckoned: tuple[ThrusterFault, ...] = ()  # the parts the dead-reckoning log accounts for
+    # While ambiguous (PHAN_TWIN_FORCE): each candidate's accelerometer evidence against the velocity
+    # its own model implies (odin_fc.health.twin_force), the horizontal force the fits leave out.
+    bank: TwinForceBank | None = None
+    # While ambiguous between two twins that the fit rows can tell apart together: the fit of "both
+    # are phantoms" (biases, gains), against which each one alone is judged.
+    joint: GainBiasFit | None = None
+    both: bool = False  # the two twins are both phantoms: published whole, refined by ``joint``
 
 
 class PhantomDetector:
@@ -149,6 +164,7 @@ class PhantomDetector:
         # waits in ``correction`` for the FC to apply (take_correction).
         self.reckoning = DeadReckoningLog(vehicle)
         self.correction: FloatArray | None = None
+        self._last_state: FloatArray | None = None  # the estimate of the tick being judged
 
     @property
     def faults(self) -> tuple[ThrusterFault, ...]:
@@ -164,13 +180,14 @@ class PhantomDetector:
     @property
     def leading(self) -> tuple[ThrusterFault, ...]:
         """Per latched phantom, its most likely thruster with its whole (unweighted) model."""
-        return tuple(t.fault if not t.rivals else {t.fault.thruster: t.fault, **t.rivals}[
-            max(t.weights, key=lambda k: t.weights[k])] for t in self._tracks)
+        return tuple(f for t in self._tracks for f in (
+            t.parts if t.both else (t.fault if not t.rivals else {t.fault.thruster: t.fault, **t.rivals}[
+                max(t.weights, key=lambda k: t.weights[k])],)))
 
     @property
     def ambiguous(self) -> tuple[dict[int, float], ...]:
         """Per latched phantom still ambiguous between torque twins: each candidate's weight."""
-        return tuple(dict(t.weights) for t in self._tracks if t.rivals)
+        return tuple(dict(t.weights) for t in self._tracks if t.rivals and not t.both)
 
     @property
     def reisolations(self) -> int:
@@ -218,6 +235,8 @@ class PhantomDetector:
                 self._since = None
                 self._chunk_samples = 0
             return self.fault
+        self._last_state = est.state
+        self._step_banks(est, inn, thrust)
         if est.time < self._quiet_until:
             return self.fault
         self._add(est, inn, thrust)
@@ -254,11 +273,48 @@ class PhantomDetector:
                 since = f.evidence_since - window
             elif f is not None and j in old:
                 since = f.detected_at - window
+            elif f is not None and f.evidence_since > track.fault.evidence_since:
+                since = f.evidence_since - window  # a later phantom on its twin, merged (both)
             dx = self.reckoning.correct(f, since, est.state, key * N_THRUSTERS + j - 1)
             if dx is not None:
                 self.correction = dx if self.correction is None else self.correction + dx
+                for other in self._tracks:  # the estimate's velocity moves: each hypothesis's offset too
+                    if other.bank is not None:
+                        other.bank.shift(dx[6:9])
 
     # --- internals ----------------------------------------------------------------------------
+
+    def _step_banks(self, est: StateEstimate, inn: EstimatorInnovation, thrust: FloatArray) -> None:
+        """Every ambiguous phantom's candidates judged on the accelerometer (PHAN_TWIN_FORCE)."""
+        assert inn.accel is not None
+        q_force = self._inertia[:3] * inn.accel
+        for track in self._tracks:
+            if track.bank is None:
+                continue
+            models = {track.fault.thruster: track.fault, **track.rivals}
+            base = np.array(thrust, dtype=float)
+            for f in track.parts:  # under any one hypothesis the other candidates deliver their commands
+                base[f.thruster - 1] = (base[f.thruster - 1] - f.bias) / f.gain
+            thrusts = {}
+            for k, f in models.items():
+                t = base.copy()
+                t[k - 1] = f.gain * base[k - 1] + f.bias
+                thrusts[k] = t
+            track.bank.step(inn.dt, est.state[6:9], est.state[9:12], q_force, thrusts,
+                            np.asarray(thrust, dtype=float), inn.correction[6:9], True)
+
+    def _start_bank(self, track: _Track) -> None:
+        """An ambiguous latch: each candidate's velocity offset starts at what its own model, rather
+        than the nominal one the estimate was driven with, implies since the evidence began (the
+        dead reckoning's redo then moves the estimate by the published model's part)."""
+        models = {track.fault.thruster: track.fault, **track.rivals}
+        bank = TwinForceBank(self.vehicle, self._w, sorted(models))
+        since = track.fault.evidence_since - self.tunables.get("PHAN_WINDOW_S")
+        state = self._last_state
+        for k, f in models.items():
+            if state is not None and self.tunables.get("PHAN_RECKON") >= 0.5:
+                bank.dv[k] += self.reckoning.velocity_effect(f, since, state)
+        track.bank = bank
 
     def _add(self, est: StateEstimate, inn: EstimatorInnovation, thrust: FloatArray) -> None:
         assert inn.accel is not None
@@ -294,6 +350,9 @@ class PhantomDetector:
             track.fit.add(est.time, absolute, base, float(commands[i - 1]), float(commands[i - 1]))
             for k, twin in track.twins.items():
                 twin.add(est.time, absolute, base, float(commands[k - 1]), float(commands[k - 1]))
+            if track.joint is not None:
+                pair = [j - 1 for j in sorted({i, *track.rivals})]
+                track.joint.add(est.time, absolute, base, commands[pair], commands[pair])
         if est.time >= self._search_from:
             self._window.append((q, nuisance))
         n = max(2, round(self.tunables.get("PHAN_WINDOW_S") / inn.dt))
@@ -354,6 +413,20 @@ class PhantomDetector:
         self._since = None
         self._chunk_samples = 0
         self._search_from = now + g("PHAN_HOLDOFF_S")
+        partner = self._joint_partner(i)
+        if partner is not None:
+            # The twin of a latched phantom, and the fit rows tell the pair apart together (2 and 6, 4
+            # and 8): both, fitted jointly; fitted apart, each would take the other's torque for its own.
+            a, b = sorted((i, partner.fault.thruster))
+            why = f"; both torque twins {a} and {b} are phantoms (the second found on what the first leaves)"
+            first = partner.fault
+            partner.fault = replace(first, reason=first.reason.split("; identified", 1)[0] + why)
+            partner.rivals = {i: replace(fault, reason=fault.reason + why)}
+            partner.both, partner.twin_since = True, now
+            partner.joint = self._joint_fit(partner, new_tracks=0)
+            partner.twins = {}
+            self._publish(partner)
+            return
         track = _Track(fault, self._new_fit(i), {}, now, exclude)
         # Torque twins (same torque signature: told apart by force alone) whose likelihood is within
         # PHAN_GLR of the best stay candidates: no commitment the evidence does not support.
@@ -364,6 +437,9 @@ class PhantomDetector:
                     track.rivals[k] = latch(k)
                     track.prior[k] = 0.5 * float(t_all[k - 1])
         track.weights = _softmax(track.prior)
+        if track.rivals and g("PHAN_TWIN_FORCE") >= 0.5:
+            self._start_bank(track)
+        track.joint = self._joint_fit(track)
         self._tracks.append(track)
         self._start_twins(track, now)
         self._publish(track)
@@ -377,8 +453,42 @@ class PhantomDetector:
     def _new_fit(self, thruster: int) -> GainBiasFit:
         """A (gain, bias) fit of one thruster after a latch: without the horizontal-force rows when
         twins are compared fairly (PHAN_AMBIG; FIT_ROWS says why)."""
-        w = self._w * FIT_ROWS if self.tunables.get("PHAN_AMBIG") >= 0.5 else self._w
-        return GainBiasFit(self._tcm[:, thruster - 1], w, NUISANCE_PRIOR)
+        return GainBiasFit(self._tcm[:, thruster - 1], self._fit_weights(), NUISANCE_PRIOR)
+
+    def _joint_fit(self, track: _Track, new_tracks: int = 1) -> GainBiasFit | None:
+        """The fit of "both twins are phantoms", for two twins whose columns the fit rows tell apart
+        together (JOINT_MAX_COS), with PHAN_TWIN_FORCE, if PHAN_MAX leaves room for both
+        (``new_tracks``: whether ``track`` is still to be added)."""
+        pair = sorted({track.fault.thruster, *track.rivals})
+        g = self.tunables.get
+        room = len(self._tracks) + new_tracks + 1 <= round(g("PHAN_MAX"))
+        if len(pair) != 2 or g("PHAN_TWIN_FORCE") < 0.5 or not room:
+            return None
+        if not self._jointly_identifiable(*pair):
+            return None
+        return GainBiasFit(self._tcm[:, [j - 1 for j in pair]], self._fit_weights(), NUISANCE_PRIOR)
+
+    def _fit_weights(self) -> FloatArray:
+        """The samples' weights in the fits after a latch (FIT_ROWS with PHAN_AMBIG)."""
+        return self._w * FIT_ROWS if self.tunables.get("PHAN_AMBIG") >= 0.5 else self._w
+
+    def _jointly_identifiable(self, a: int, b: int) -> bool:
+        """Whether the fit rows tell two thrusters' biases apart when both are fitted (JOINT_MAX_COS)."""
+        cols = self._tcm[:, [a - 1, b - 1]] * np.sqrt(self._fit_weights())[:, None]
+        cos = float(cols[:, 0] @ cols[:, 1]) / float(np.linalg.norm(cols[:, 0]) * np.linalg.norm(cols[:, 1]))
+        return abs(cos) < JOINT_MAX_COS
+
+    def _joint_partner(self, thruster: int) -> _Track | None:
+        """A latched single phantom on a twin of ``thruster`` that the fit rows tell apart from it
+        together, if any (and PHAN_TWIN_FORCE is on)."""
+        if self.tunables.get("PHAN_TWIN_FORCE") < 0.5:
+            return None
+        for track in self._tracks:
+            k = track.fault.thruster
+            if (not track.rivals and thruster in self._ambiguous[k]
+                    and self._jointly_identifiable(k, thruster)):
+                return track
+        return None
 
     def _others(self, track: _Track) -> set[int]:
         """Thrusters the other latched phantoms are modelled on."""
@@ -395,9 +505,9 @@ class PhantomDetector:
         candidate k at weight p: gain 1 + p·(g_k − 1), bias p·b_k. Twins share the torque, so the
         weighted models add up to the whole torque; the force is the posterior mean (a tie between
         opposite forces models none: a wrong pick would model the opposite one, twice the error)."""
-        if not track.rivals:
-            track.weights = {track.fault.thruster: 1.0}
-            track.parts = (track.fault,)
+        if not track.rivals or track.both:
+            track.parts = (track.fault, *track.rivals.values())
+            track.weights = {f.thruster: 1.0 for f in track.parts}
             return
         models = {track.fault.thruster: track.fault, **track.rivals}
         names = ", ".join(str(k) for k in sorted(models))
@@ -421,14 +531,30 @@ class PhantomDetector:
         memory, sig = g("PHAN_ID_MEMORY_S"), g("PHAN_GAIN_SIG")
         fits = {track.fault.thruster: track.fit, **{k: track.twins[k] for k in track.rivals}}
         logl = dict(track.prior)
+        if track.bank is not None:
+            for k in logl:
+                logl[k] += track.bank.logl[k]
         for k, fit in fits.items():
             r = fit.residual(now, memory, sig)
             if r is None:
                 return
             logl[k] -= 0.5 * r[0]
         order = sorted(logl, key=lambda k: -logl[k])
+        settled = now - track.twin_since >= g("PHAN_REISO_S")
+        pair_lead = 0.0  # how much better "both" explains the samples than the best one alone
+        if track.joint is not None and settled:
+            # "Both": it nests each one alone, so it starts from the best one's evidence.
+            # "Both" nests each one alone: it has the best one's other evidence, and its likelihood ratio
+            # against it is the difference of the two fits' residuals.
+            both, best = track.joint.residual(now, memory, sig), fits[order[0]].residual(now, memory, sig)
+            if both is not None and best is not None:
+                pair_lead = best[0] - both[0]
+                if pair_lead > g("PHAN_GLR") and self._split(track, pair_lead, now):
+                    return
         lead = 2.0 * (logl[order[0]] - logl[order[1]])
-        if lead > g("PHAN_GLR") and now - track.twin_since >= g("PHAN_REISO_S"):
+        # One alone wins only when the pair does not explain the samples better either (beyond chance
+        # for its two more parameters): a heave error of both twins resolves slower than the wrong pick.
+        if lead > g("PHAN_GLR") and settled and pair_lead < JOINT_TIE:
             self._resolve(track, order[0], lead, now)
             return
         weights = _softmax(logl)
@@ -449,12 +575,45 @@ class PhantomDetector:
             f"{head}; told apart from its torque twins ({names}) by a likelihood ratio of {lead:.0f} > "
             f"PHAN_GLR {self.tunables.get('PHAN_GLR'):g} over {now - track.twin_since:.0f} s"))
         track.rivals = {}
+        track.bank = track.joint = None
         self.restart(now)  # the model changed: the window's column count too
+
+    def _split(self, track: _Track, lead: float, now: float) -> bool:
+        """An ambiguity between two twins is both of them: each is published with its whole model,
+        and both models come from their joint fit from now on (fitted apart, each would take the
+        other's torque for its own: their columns are nearly opposite)."""
+        g = self.tunables.get
+        assert track.joint is not None
+        sols = track.joint.solve_all(now, g("PHAN_ID_MEMORY_S"), g("PHAN_GAIN_SIG"))
+        if sols is None:
+            return False
+        models = {track.fault.thruster: track.fault, **track.rivals}
+        pair = sorted(models)
+        why = (f"; both torque twins {pair[0]} and {pair[1]} are phantoms: together they explain the motion "
+               f"better than either alone by a likelihood ratio of {lead:.0f} > PHAN_GLR {g('PHAN_GLR'):g}")
+        for k in pair:
+            head = models[k].reason.split("; identified", 1)[0]
+            models[k] = replace(models[k], detected_at=track.fault.detected_at, reason=head + why)
+        track.both, track.bank = True, None
+        self._identify_both(track, now, models, sols)
+        self.restart(now)
+        return True
+
+    def _identify_both(self, track: _Track, now: float, models: dict[int, ThrusterFault],
+                       sols: list[GainBias]) -> None:
+        """Both twins' models from their joint fit's solution (in thruster order)."""
+        fitted = {k: self._identified(models[k], now, sol)
+                  for k, sol in zip(sorted(models), sols, strict=True)}
+        i = track.fault.thruster
+        track.fault = fitted.pop(i)
+        track.rivals = fitted
 
     def _drop_since(self, track: _Track, time: float) -> None:
         track.fit.drop_since(time)
         for twin in track.twins.values():
             twin.drop_since(time)
+        if track.joint is not None:
+            track.joint.drop_since(time)
 
     def _refine(self, now: float) -> None:
         """After a latch: once a window, each latched phantom's gain and bias fit over every sample
@@ -468,10 +627,21 @@ class PhantomDetector:
             track.fit.close_chunk()
             for twin in track.twins.values():
                 twin.close_chunk()
+            if track.joint is not None:
+                track.joint.close_chunk()
         for track in list(self._tracks):
             if not track.rivals and self._reisolate(track, now):
                 self._publish(track)
                 return
+            if track.both:
+                # A pair merged at a second latch refines only once its joint fit has PHAN_REISO_S of
+                # samples (the pair's difference is weakly determined: noisy on a few).
+                sols = (track.joint.solve_all(now, g("PHAN_ID_MEMORY_S"), g("PHAN_GAIN_SIG"))
+                        if track.joint is not None and now - track.twin_since >= g("PHAN_REISO_S") else None)
+                if sols is not None:
+                    self._identify_both(track, now, {track.fault.thruster: track.fault, **track.rivals}, sols)
+                self._publish(track)
+                continue
             sol = track.fit.solve(now, g("PHAN_ID_MEMORY_S"), track.fault.gain, g("PHAN_GAIN_SIG"))
             if sol is not None:
                 track.fault = self._identified(track.fault, now, sol)

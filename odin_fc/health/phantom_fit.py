@@ -66,32 +66,48 @@ class _Chunk:
 
 
 class GainBiasFit:
-    """Forgetting least squares of (bias, gain, nuisance) of one thruster over absolute samples."""
+    """Forgetting least squares of (bias, gain, nuisance) of one thruster over absolute samples; with
+    a 6 x m ``tcm_column``, of m thrusters at once (biases, then gains, then the nuisance: the
+    hypothesis "all of them", compared through :meth:`residual` and solved by :meth:`solve_all`)."""
 
     def __init__(self, tcm_column: FloatArray, weights: FloatArray, nuisance_prior: FloatArray) -> None:
-        self._col = np.asarray(tcm_column, dtype=float) * np.sqrt(weights)  # whitened TCMᵢ (6)
-        self._sw = np.sqrt(np.asarray(weights, dtype=float))
+        sw = np.sqrt(np.asarray(weights, dtype=float))
+        col = np.asarray(tcm_column, dtype=float)
+        self._m = 1 if col.ndim == 1 else col.shape[1]
+        self._n_par = 2 * self._m + 3
+        self._col = col * sw if col.ndim == 1 else col * sw[:, None]  # whitened TCMᵢ (6, or 6 x m)
+        self._sw = sw
         self._nu_prior = 1.0 / np.asarray(nuisance_prior, dtype=float) ** 2
         self._chunks: list[_Chunk] = []
         self._open: _Chunk | None = None
 
-    def add(self, time: float, q: FloatArray, nuisance: FloatArray, command: float, modelled: float) -> None:
+    def add(self, time: float, q: FloatArray, nuisance: FloatArray, command: float | FloatArray,
+            modelled: float | FloatArray) -> None:
         """One sample: the unexplained wrench ``q`` (6), the nuisance regressors (6 x 3), the command
-        and the thrust the model had thruster i deliver for it (both after the ESC lag)."""
-        x = np.empty((6, _N_PAR))
-        x[:, _B] = self._col
-        x[:, _G] = self._col * command
-        x[:, 2:] = nuisance * self._sw[:, None]
-        y = q * self._sw + self._col * modelled
+        and the thrust the model had thruster i deliver for it (both after the ESC lag; m of each
+        for m thrusters)."""
+        m, n_par = self._m, self._n_par
+        x = np.empty((6, n_par))
+        if m == 1:
+            x[:, _B] = self._col
+            x[:, _G] = self._col * command
+            y = q * self._sw + self._col * modelled
+            first = float(command)
+        else:
+            x[:, :m] = self._col
+            x[:, m:2 * m] = self._col * np.asarray(command, dtype=float)[None, :]
+            y = q * self._sw + self._col @ np.asarray(modelled, dtype=float)
+            first = float(np.asarray(command)[0])  # the excitation figure is the first thruster's
+        x[:, 2 * m:] = nuisance * self._sw[:, None]
         ch = self._open
         if ch is None:
-            ch = self._open = _Chunk(time, np.zeros((_N_PAR, _N_PAR)), np.zeros(_N_PAR), 0, 0.0, 0.0)
+            ch = self._open = _Chunk(time, np.zeros((n_par, n_par)), np.zeros(n_par), 0, 0.0, 0.0)
         ch.aa += x.T @ x
         ch.ay += x.T @ y
         ch.yy += float(y @ y)
         ch.n += 1
-        ch.sc += command
-        ch.scc += command * command
+        ch.sc += first
+        ch.scc += first * first
         ch.end = time
 
     def close_chunk(self) -> None:
@@ -116,11 +132,28 @@ class GainBiasFit:
         over the chunks, the gain with a weak prior around 1 (±``gain_sigma`` × 3): how well "this
         thruster is the phantom" explains the samples. Two fits fed the same samples, each in its own
         hypothesis' absolute terms, compare by the difference: a likelihood ratio (whitened samples)."""
+        sol = self._weak_prior_fit(now, memory, gain_sigma)
+        return None if sol is None else (sol[0], sol[1])
+
+    def solve_all(self, now: float, memory: float, gain_sigma: float) -> list[GainBias] | None:
+        """Each thruster's (gain, bias) of the fit :meth:`residual` judges (gains with the weak prior
+        around 1, kept within GAIN_RANGE): the starting models when "all of them" wins."""
+        sol = self._weak_prior_fit(now, memory, gain_sigma)
+        if sol is None:
+            return None
+        _, n, theta, cov = sol
+        m, lo, hi = self._m, *GAIN_RANGE
+        return [GainBias(min(max(float(theta[m + j]), lo), hi), math.sqrt(cov[m + j, m + j]),
+                         float(theta[j]), math.sqrt(cov[j, j]), n, 0.0) for j in range(m)]
+
+    def _weak_prior_fit(self, now: float, memory: float,
+                        gain_sigma: float) -> tuple[float, float, FloatArray, FloatArray] | None:
+        """(residual, weighted samples, parameters, their covariance) with the gains' prior N(1, (3σ)²)."""
         chunks = [c for c in self._chunks if math.exp(-(now - c.end) / memory) >= MIN_WEIGHT]
         if not chunks:
             return None
-        aa = np.zeros((_N_PAR, _N_PAR))
-        ay = np.zeros(_N_PAR)
+        aa = np.zeros((self._n_par, self._n_par))
+        ay = np.zeros(self._n_par)
         yy = n = 0.0
         for c in chunks:
             w = math.exp(-(now - c.end) / memory)
@@ -128,19 +161,26 @@ class GainBiasFit:
             ay += w * c.ay
             yy += w * c.yy
             n += w * c.n
-        aa[2:, 2:] += np.diag(self._nu_prior)
+        m = self._m
+        aa[2 * m:, 2 * m:] += np.diag(self._nu_prior)
         prior = 1.0 / (3.0 * gain_sigma) ** 2
-        aa[_G, _G] += prior
-        ay[_G] += prior  # centred at gain 1
+        gains = np.arange(m, 2 * m)
+        aa[gains, gains] += prior
+        ay[gains] += prior  # centred at gain 1
         try:
             theta = np.linalg.solve(aa, ay)
         except np.linalg.LinAlgError:
             return None
-        return float(yy - ay @ theta), n
+        cov = np.linalg.inv(aa) if m > 1 else np.zeros((self._n_par, self._n_par))
+        # The minimum of |y − Xθ|² + prior·Σ(g − 1)²: the priors' own constant counts, so fits of
+        # different numbers of thrusters compare fairly.
+        residual = float(yy + m * prior - ay @ theta)
+        return residual, n, np.asarray(theta, dtype=float), np.asarray(cov, dtype=float)
 
     def solve(self, now: float, memory: float, prior_gain: float, gain_sigma: float) -> GainBias | None:
         """The current estimate (None before the first chunk): chunks weighted by their age, the gain
         with a prior N(prior_gain, gain_sigma²), the nuisance with its prior."""
+        assert self._m == 1, "solve() fits one thruster; solve_all() several"
         self._chunks = [c for c in self._chunks if math.exp(-(now - c.end) / memory) >= MIN_WEIGHT]
         if not self._chunks:
             return None

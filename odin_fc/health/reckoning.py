@@ -95,23 +95,25 @@ class DeadReckoningLog:
         ticks = list(self._ticks)[first:]
         if not ticks:
             return None
-        thrust = np.stack([t[3] for t in ticks])  # n x 8
-        command = np.stack([t[4] for t in ticks])
-        new = thrust.copy()
-        if old is not None and (fault is None or old.thruster != fault.thruster):
-            new[:, old.thruster - 1] = command[:, old.thruster - 1]  # withdrawn: it delivered its command
-        if fault is not None:
-            k = fault.thruster - 1
-            new[:, k] = fault.gain * command[:, k] + fault.bias
-        delta = new - thrust
-        pos, vel = self._integrate(ticks, delta)
+        thrust, new = _thrusts(ticks, old, fault)
+        pos, vel = self._integrate(ticks, new - thrust)
         for j, tick in enumerate(ticks):  # from now on the ticks account for the new model
             tick[3][:] = new[j]
         dx = np.zeros(N_STATES)
         dx[0:2] = pos
-        r = rotation(float(state[3]), float(state[4]), float(state[5]))
-        dx[6:9] = r.T @ np.array([vel[0], vel[1], 0.0])
+        dx[6:9] = _body(vel, state)
         return dx
+
+    def velocity_effect(self, fault: ThrusterFault, since: float, state: FloatArray) -> FloatArray:
+        """The body velocity (3) ``fault``'s model would add to the estimate over the ticks from
+        ``since`` on, against what they account for now; nothing is changed (a hypothesis's
+        starting offset, odin_fc.health.twin_force)."""
+        times = np.fromiter((t[0] for t in self._ticks), float, len(self._ticks))
+        ticks = list(self._ticks)[int(np.searchsorted(times, since)):]
+        if not ticks:
+            return np.zeros(3)
+        thrust, new = _thrusts(ticks, None, fault)
+        return _body(self._integrate(ticks, new - thrust)[1], state)
 
     def _integrate(self, ticks: list, delta: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Horizontal position and velocity (earth frame) a thrust difference ``delta`` (n x 8) adds
@@ -129,6 +131,26 @@ class DeadReckoningLog:
             vx, vy = vx * kj + axj, vy * kj + ayj
             px, py = px + vx * dt, py + vy * dt
         return np.array([px, py]), np.array([vx, vy])
+
+
+def _thrusts(ticks: list, old: ThrusterFault | None,
+             fault: ThrusterFault | None) -> tuple[FloatArray, FloatArray]:
+    """The thrust the ticks account for (n x 8) and the thrust with ``old`` replaced by ``fault``."""
+    thrust = np.stack([t[3] for t in ticks])  # n x 8
+    command = np.stack([t[4] for t in ticks])
+    new = thrust.copy()
+    if old is not None and (fault is None or old.thruster != fault.thruster):
+        new[:, old.thruster - 1] = command[:, old.thruster - 1]  # withdrawn: it delivered its command
+    if fault is not None:
+        k = fault.thruster - 1
+        new[:, k] = fault.gain * command[:, k] + fault.bias
+    return thrust, new
+
+
+def _body(vel: FloatArray, state: FloatArray) -> FloatArray:
+    """A horizontal earth-frame velocity in the body frame of the estimate ``state``."""
+    r = rotation(float(state[3]), float(state[4]), float(state[5]))
+    return np.asarray(r.T @ np.array([vel[0], vel[1], 0.0]))
 
 
 def _same(a: ThrusterFault | None, b: ThrusterFault | None) -> bool:
