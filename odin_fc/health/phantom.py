@@ -543,7 +543,6 @@ class PhantomDetector:
         settled = now - track.twin_since >= g("PHAN_REISO_S")
         pair_lead = 0.0  # how much better "both" explains the samples than the best one alone
         if track.joint is not None and settled:
-            # "Both": it nests each one alone, so it starts from the best one's evidence.
             # "Both" nests each one alone: it has the best one's other evidence, and its likelihood ratio
             # against it is the difference of the two fits' residuals.
             both, best = track.joint.residual(now, memory, sig), fits[order[0]].residual(now, memory, sig)
