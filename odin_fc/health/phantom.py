@@ -301,7 +301,7 @@ class PhantomDetector:
                 t[k - 1] = f.gain * base[k - 1] + f.bias
                 thrusts[k] = t
             track.bank.step(inn.dt, est.state[6:9], est.state[9:12], q_force, thrusts,
-                            np.asarray(thrust, dtype=float), inn.correction[6:9], True)
+                            np.asarray(thrust, dtype=float), inn.correction[6:9])
 
     def _start_bank(self, track: _Track) -> None:
         """An ambiguous latch: each candidate's velocity offset starts at what its own model, rather

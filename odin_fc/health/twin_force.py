@@ -47,18 +47,16 @@ class TwinForceBank:
         self.logl: dict[int, float] = dict.fromkeys(candidates, 0.0)
 
     def step(self, dt: float, nu: FloatArray, omega: FloatArray, q_force: FloatArray,
-             thrusts: dict[int, FloatArray], modelled: FloatArray, velocity_correction: FloatArray,
-             score: bool) -> None:
+             thrusts: dict[int, FloatArray], modelled: FloatArray, velocity_correction: FloatArray) -> None:
         """One estimator tick: propagate every δν_k over ``dt`` with candidate k's thrust
         ``thrusts[k]`` against the estimator's ``modelled`` one, score the sample ``q_force`` (M ⊙
-        accel innovation) when ``score``, then take out the estimator's own velocity correction."""
+        accel innovation), then take out the estimator's own velocity correction."""
         slope = self._lin + 3.0 * self._cub * nu * nu  # ∂drag/∂ν per axis at the estimate's speed
         for k, dv in self.dv.items():
             d_force = self._force @ (thrusts[k] - modelled)
             dv += dt * (np.cross(dv, omega) + (d_force + slope * dv) / self._mass)
-            if score:
-                r = (q_force - d_force - slope * dv)[ROWS]
-                self.logl[k] -= 0.5 * float(np.dot(self._w * r, r))
+            r = (q_force - d_force - slope * dv)[ROWS]
+            self.logl[k] -= 0.5 * float(np.dot(self._w * r, r))
             dv -= velocity_correction
 
     def shift(self, dv_estimate: FloatArray) -> None:
