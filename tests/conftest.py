@@ -25,3 +25,14 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> objec
             and item.get_closest_marker("vcan") is not None and not hasattr(report, "wasxfail")):
         report.outcome = "failed"
         report.longrepr = f"vcan test skipped where SocketCAN is required: {report.longrepr}"
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # pytest-xdist's --dist loadgroup (README, "Tests"): the tests that share a module-scoped fixture
+    # (one SITL run flown for a whole file) go to one worker, or each worker would fly it again;
+    # every other test goes to whichever worker is free.
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        defs = info.name2fixturedefs.values() if info is not None else ()
+        if any(d.scope == "module" for chain in defs for d in chain):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__ if item.module else item.nodeid))

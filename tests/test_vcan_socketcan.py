@@ -263,8 +263,11 @@ def _fly(plan_path: Path, spec: str, out: Path) -> tuple[int, dict[str, Any], di
     from ground_station.mission.runner import MissionOptions, MissionRunner
     from odin_fc.plan import load_plan
 
+    # lean: no report figures and no simulator-side can.log (minutes each in the emulated guest);
+    # the FC's own can.log, which these tests read, is kept
     options = MissionOptions(plan_path=plan_path, plan=load_plan(plan_path), out=out, can=spec,
-                             fc="process", end_hold=1.0, heartbeat_timeout=GUEST_START_S)
+                             fc="process", end_hold=1.0, heartbeat_timeout=GUEST_START_S,
+                             artifacts="lean")
     outcome = MissionRunner(options).run()
     report_path = out / "report" / "report.json"
     assert report_path.exists(), f"mission: {outcome}"
@@ -482,7 +485,8 @@ def test_bus_load_measured_on_vcan_is_the_computed_one(vcan_mission):
 
     out = vcan_mission.out
     epoch = json.loads((out / "vehicle" / "summary.json").read_text())["can_log_epoch"]
-    frames = read_log(out / "vehicle" / "can.log")
+    # the FC's own log: every frame on the bus once it listens (the candump test below checks that)
+    frames = read_log(out / "vehicle" / "fc" / "can.log")
     t0, t1 = epoch + 1.0, frames[-1].time - 1.0  # whole seconds away from the start and the end
     counts: dict[int, int] = {}
     for f in frames:

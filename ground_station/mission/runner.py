@@ -31,7 +31,7 @@ from ground_station.link.operations import arm, param_set, start_mission, surfac
 from ground_station.link.transfer import PlanRejectedError, upload_plan
 from ground_station.mission.monitor import TelemetryMonitor
 from ground_station.mission.recovery import Recovery, RecoveryRecord
-from ground_station.mission.replan import DEFAULT_REPLANNER
+from ground_station.mission.replan import DEFAULT_REPLANNER, REPLANNERS
 from ground_station.mission.replan_service import ReplanService
 from ground_station.mission.run_files import load_truth
 from ground_station.mission.vehicle_process import VehicleProcess, VehicleProcessConfig
@@ -151,17 +151,23 @@ class MissionRunner:
                                     faults=tuple(e.describe() for e in opts.faults), extra_args=extra,
                                     signing_key=opts.signing_key)
         outcome, code = "failed", EXIT_FAILED
-        # its own process, started now: it builds and compiles while the vehicle dives, and a
-        # solve (which holds the GIL) never stalls this process's link (replan_service.py)
+        # Its own process, so that a solve (which holds the GIL) never stalls this process's link
+        # (replan_service.py). Started now, to build and compile while the vehicle dives, when the
+        # mission has faults to recover from or runs on the wall clock. Otherwise on first need
+        # (_recover): in the lockstep the vehicle's clock waits for the ground station, so a late
+        # start costs wall time only, and most fault-free missions never replan (~13 s CPU saved).
+        if opts.replanner not in REPLANNERS:  # said now, not at the first fault
+            raise ValueError(f"replanner: '{opts.replanner}' is not one of {', '.join(REPLANNERS)}")
         if self._replanner is None:
-            self._replanner = ReplanService(opts.replanner, opts.out / "replanner.log")
+            if opts.faults or not opts.lockstep:
+                self._replanner = ReplanService(opts.replanner, opts.out / "replanner.log")
         elif self._replanner.name != opts.replanner:
             raise ValueError(f"replanner: the mission asks {opts.replanner!r}, the one given is "
                              f"{self._replanner.name!r}")
         try:
             vehicle = VehicleProcess(vcfg).start_ready(opts.heartbeat_timeout)
         except BaseException:
-            if self._own_replanner:  # a vehicle that never started leaves no replanner behind
+            if self._own_replanner and self._replanner is not None:  # nothing left behind
                 self._replanner.close()
             raise
         vcfg = vehicle.config  # the ports it really listens on
@@ -188,11 +194,12 @@ class MissionRunner:
                 outcome += f"\nvehicle log (last lines):\n{tail}"
         finally:
             self._set_status("stopping the vehicle")
-            if self._own_replanner:  # ends while the vehicle writes its folder
-                self._replanner.stop()
+            owned = self._replanner if self._own_replanner else None
+            if owned is not None:  # ends while the vehicle writes its folder
+                owned.stop()
             vehicle.stop()
-            if self._own_replanner:
-                self._replanner.close()
+            if owned is not None:
+                owned.close()
         summary = self._write(outcome)
         if code == EXIT_COMPLETED and summary.get("verdict") == "missed":
             code = EXIT_MISSED  # played to the end, but not where it should be: not a success
