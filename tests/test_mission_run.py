@@ -22,6 +22,9 @@ def _fly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fc: str) -> dict:
     for name in ("telemetry.tlog", "vehicle/can.log", "vehicle/truth.npz", "report/report.html",
                  "report/pose.png", "report/thrusts.png", "report/consumption.png"):
         assert (out / name).stat().st_size > 0, name
+    # no fault, and the vehicle's clock waits for the ground station: no replanner was started
+    # (one starts on the first recovery; runner.py), and so it wrote no log
+    assert not (out / "replanner.log").exists()
     return json.loads((out / "report" / "report.json").read_text())
 
 
