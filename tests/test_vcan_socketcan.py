@@ -5,7 +5,8 @@
 - the pool mission with the FC as its own process on vcan0 ends within the tolerances of the same
   mission on ``virtual`` (tests/test_mission_run.py); ``candump -L vcan0`` taken throughout it and the
   FC's own can.log, both decoded by ``python -m cantools decode``, agree frame for frame;
-- the frame rates of that mission, counted on vcan0, are the ones the bus load is computed from;
+- the frame rates of that mission, counted in what the FC received from vcan0, are the ones the bus
+  load is computed from;
 - a ``cangen`` flood (random ids, DLCs and payloads at the bus's limit for 10 s) plus replayed
   (stale-counter) and truncated ESC status frames on vcan1 during a second mission: the FC survives,
   flags no thruster, and counts (fc.log) and reports (STATUSTEXT) every frame it refused;

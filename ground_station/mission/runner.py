@@ -155,7 +155,7 @@ class MissionRunner:
         # (replan_service.py). Started now, to build and compile while the vehicle dives, when the
         # mission has faults to recover from or runs on the wall clock. Otherwise on first need
         # (_recover): in the lockstep the vehicle's clock waits for the ground station, so a late
-        # start costs wall time only, and most fault-free missions never replan (~13 s CPU saved).
+        # start costs wall time only, and most fault-free missions never replan (its build: ~14 s CPU).
         if opts.replanner not in REPLANNERS:  # said now, not at the first fault
             raise ValueError(f"replanner: '{opts.replanner}' is not one of {', '.join(REPLANNERS)}")
         if self._replanner is None:
